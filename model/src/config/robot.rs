@@ -1,0 +1,320 @@
+//! `robot.toml`: body, leg geometry, screws, hips and the CAN layout of the drives.
+
+use serde::{Deserialize, Serialize};
+
+use super::{KeyPath, Problems, Validate};
+
+/// Legs are numbered 1-6 counter-clockwise seen from above, from the left front leg:
+/// 1 left front, 2 left middle, 3 left rear, 4 right rear, 5 right middle, 6 right front.
+/// Tripods are {1, 3, 5} and {2, 4, 6}; leg `k` mirrors leg `7 - k` across the body x-z plane.
+pub const LEG_COUNT: usize = 6;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    /// Robot id used in every key expression (`hexapod/<id>/...`).
+    pub id: String,
+    pub body: BodyConfig,
+    pub leg: LegConfig,
+    pub drives: DrivesConfig,
+    pub legs: Vec<HipConfig>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodyConfig {
+    pub length_m: f64,
+    pub width_m: f64,
+    pub height_m: f64,
+    /// Mass of the body alone.
+    pub mass_kg: f64,
+    /// Mass of the whole robot, legs included.
+    pub total_mass_kg: f64,
+    /// Centre of gravity relative to the body's geometric centre, body frame.
+    pub cog_offset_m: [f64; 3],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LegConfig {
+    /// `L1 - |p|`, see the derivation in robot.toml.
+    pub up_screw_offset_m: f64,
+    /// Universal joints A2, A3 of the UPS chains, leg frame.
+    pub ups_hip_joints_m: [[f64; 3]; 2],
+    /// Spherical joints e2, e3 of the UPS chains, shin frame, relative to the foot tip.
+    pub ups_shin_joints_m: [[f64; 3]; 2],
+    /// Lower bounds of L1, L2, L3.
+    pub screw_min_m: [f64; 3],
+    /// Upper bounds of L1, L2, L3.
+    pub screw_max_m: [f64; 3],
+    pub screw_max_speed_m_s: f64,
+    pub screw_max_accel_m_s2: f64,
+    pub foot_tip_diameter_m: f64,
+    /// Radius of the shin tube, for collision models.
+    pub shin_radius_m: f64,
+    /// Grid step used to cut WS_convex out of the true workspace.
+    pub workspace_grid_step_m: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DrivesConfig {
+    /// Metres of screw travel per drive position count.
+    pub metres_per_count: f64,
+    /// Bit rate of every CAN bus.
+    pub bitrate_bps: u32,
+    /// Control cycle rate (SYNC rate).
+    pub cycle_hz: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HipConfig {
+    /// Leg number 1-6 (see [`LEG_COUNT`]).
+    pub number: u8,
+    pub name: String,
+    /// Hip (leg frame origin) in the body frame.
+    pub hip_position_m: [f64; 3],
+    /// Yaw of the leg frame relative to the body frame.
+    pub hip_yaw_deg: f64,
+    /// CAN interface that carries this leg's three drives.
+    pub can_interface: String,
+    /// CANopen node ids of the drives of L1, L2, L3.
+    pub node_ids: [u8; 3],
+}
+
+/// Tolerance of the symmetry check on hip poses.
+const SYMMETRY_TOLERANCE: f64 = 1e-6;
+
+impl Validate for RobotConfig {
+    fn validate(&self, p: &mut Problems) {
+        let root = KeyPath::root();
+        if !crate::keys::is_valid_chunk(&self.id) {
+            p.push(
+                root.key("id"),
+                format!(
+                    "`{}` cannot be a key-expression chunk: use letters, digits, `_` or `-`",
+                    self.id
+                ),
+            );
+        }
+        self.body.validate_at(&root.key("body"), p);
+        self.leg.validate_at(&root.key("leg"), p);
+        self.drives.validate_at(&root.key("drives"), p);
+        self.validate_legs(&root.key("legs"), p);
+    }
+}
+
+impl BodyConfig {
+    fn validate_at(&self, at: &KeyPath, p: &mut Problems) {
+        p.positive(at.key("length_m"), self.length_m);
+        p.positive(at.key("width_m"), self.width_m);
+        p.positive(at.key("height_m"), self.height_m);
+        p.positive(at.key("mass_kg"), self.mass_kg);
+        p.positive(at.key("total_mass_kg"), self.total_mass_kg);
+        if self.mass_kg > self.total_mass_kg {
+            p.push(
+                at.key("mass_kg"),
+                format!(
+                    "body mass {} kg exceeds the total mass {} kg",
+                    self.mass_kg, self.total_mass_kg
+                ),
+            );
+        }
+        p.finite(at.key("cog_offset_m"), &self.cog_offset_m);
+        if self.cog_offset_m[1].abs() > SYMMETRY_TOLERANCE {
+            p.push(
+                at.key("cog_offset_m"),
+                "the COG must lie in the body x-z plane (y = 0): the robot is symmetric",
+            );
+        }
+    }
+}
+
+impl LegConfig {
+    fn validate_at(&self, at: &KeyPath, p: &mut Problems) {
+        p.finite(at.key("up_screw_offset_m"), &[self.up_screw_offset_m]);
+        for k in 0..2 {
+            p.finite(
+                at.key("ups_hip_joints_m").index(k),
+                &self.ups_hip_joints_m[k],
+            );
+            p.finite(
+                at.key("ups_shin_joints_m").index(k),
+                &self.ups_shin_joints_m[k],
+            );
+        }
+        // Each leg is symmetric about its own x-z plane, so that mirrored legs share one geometry.
+        let [a2, a3] = self.ups_hip_joints_m;
+        let [e2, e3] = self.ups_shin_joints_m;
+        let mirrored = |u: [f64; 3], v: [f64; 3]| {
+            (u[0] - v[0]).abs() + (u[1] + v[1]).abs() + (u[2] - v[2]).abs()
+        };
+        if mirrored(a2, a3) > SYMMETRY_TOLERANCE {
+            p.push(
+                at.key("ups_hip_joints_m"),
+                "A2 and A3 must mirror each other across the leg x-z plane (same x and z, opposite y)",
+            );
+        }
+        if mirrored(e2, e3) > SYMMETRY_TOLERANCE {
+            p.push(
+                at.key("ups_shin_joints_m"),
+                "e2 and e3 must mirror each other across the leg x-z plane (same x and z, opposite y)",
+            );
+        }
+        for k in 0..3 {
+            let (lo, hi) = (self.screw_min_m[k], self.screw_max_m[k]);
+            if !(lo.is_finite() && lo > 0.0) {
+                p.push(
+                    at.key("screw_min_m").index(k),
+                    format!("L{} lower bound must be positive, got {lo}", k + 1),
+                );
+            }
+            if !(hi.is_finite() && lo < hi) {
+                p.push(
+                    at.key("screw_max_m").index(k),
+                    format!(
+                        "L{} bounds must have min < max, got min {lo} and max {hi}",
+                        k + 1
+                    ),
+                );
+            }
+        }
+        if self.screw_min_m[0] - self.up_screw_offset_m <= 0.0 {
+            p.push(
+                at.key("up_screw_offset_m"),
+                "the shortest L1 must leave the foot below the hip (L1 min > up_screw_offset_m)",
+            );
+        }
+        p.positive(at.key("screw_max_speed_m_s"), self.screw_max_speed_m_s);
+        p.positive(at.key("screw_max_accel_m_s2"), self.screw_max_accel_m_s2);
+        p.positive(at.key("foot_tip_diameter_m"), self.foot_tip_diameter_m);
+        p.positive(at.key("shin_radius_m"), self.shin_radius_m);
+        p.within(
+            at.key("workspace_grid_step_m"),
+            self.workspace_grid_step_m,
+            0.002,
+            0.05,
+        );
+    }
+}
+
+impl DrivesConfig {
+    fn validate_at(&self, at: &KeyPath, p: &mut Problems) {
+        p.positive(at.key("metres_per_count"), self.metres_per_count);
+        if !(10_000..=1_000_000).contains(&self.bitrate_bps) {
+            p.push(
+                at.key("bitrate_bps"),
+                format!(
+                    "classic CAN runs at 10 kbit/s to 1 Mbit/s, got {} bit/s",
+                    self.bitrate_bps
+                ),
+            );
+        }
+        p.within(at.key("cycle_hz"), self.cycle_hz, 1.0, 10_000.0);
+    }
+}
+
+impl RobotConfig {
+    fn validate_legs(&self, at: &KeyPath, p: &mut Problems) {
+        if self.legs.len() != LEG_COUNT {
+            p.push(
+                at.clone(),
+                format!(
+                    "the robot has six legs, found {} [[legs]] tables",
+                    self.legs.len()
+                ),
+            );
+            return;
+        }
+        for (i, leg) in self.legs.iter().enumerate() {
+            let here = at.index(i);
+            if usize::from(leg.number) != i + 1 {
+                p.push(
+                    here.key("number"),
+                    format!(
+                        "legs must be listed 1 to 6 in order; entry {} says {}",
+                        i + 1,
+                        leg.number
+                    ),
+                );
+            }
+            p.finite(here.key("hip_position_m"), &leg.hip_position_m);
+            p.finite(here.key("hip_yaw_deg"), &[leg.hip_yaw_deg]);
+            if leg.can_interface.is_empty() || leg.can_interface.len() > 15 {
+                p.push(
+                    here.key("can_interface"),
+                    "must be a network interface name of 1 to 15 characters",
+                );
+            }
+            for (k, &node) in leg.node_ids.iter().enumerate() {
+                if !(1..=127).contains(&node) {
+                    p.push(
+                        here.key("node_ids").index(k),
+                        format!("CANopen node ids are 1 to 127, got {node}"),
+                    );
+                }
+            }
+        }
+        // Left legs (1-3) on the left (y > 0), right legs mirrored.
+        for i in 0..3 {
+            let (left, right) = (&self.legs[i], &self.legs[LEG_COUNT - 1 - i]);
+            if left.hip_position_m[1] <= 0.0 {
+                p.push(
+                    at.index(i).key("hip_position_m"),
+                    format!("leg {} is a left leg: its hip needs y > 0", i + 1),
+                );
+            }
+            let (l, r) = (left.hip_position_m, right.hip_position_m);
+            let off = (l[0] - r[0]).abs() + (l[1] + r[1]).abs() + (l[2] - r[2]).abs();
+            if off > SYMMETRY_TOLERANCE {
+                p.push(
+                    at.index(LEG_COUNT - 1 - i).key("hip_position_m"),
+                    format!(
+                        "hip of leg {} must mirror leg {} across the body x-z plane: expected [{}, {}, {}], got {:?}",
+                        LEG_COUNT - i, i + 1, l[0], -l[1], l[2], r
+                    ),
+                );
+            }
+            let yaw_off = angle_difference_deg(left.hip_yaw_deg, -right.hip_yaw_deg);
+            if yaw_off > SYMMETRY_TOLERANCE {
+                p.push(
+                    at.index(LEG_COUNT - 1 - i).key("hip_yaw_deg"),
+                    format!(
+                        "hip yaw of leg {} must mirror leg {}: expected {}, got {}",
+                        LEG_COUNT - i,
+                        i + 1,
+                        -left.hip_yaw_deg,
+                        right.hip_yaw_deg
+                    ),
+                );
+            }
+        }
+        // Every (interface, node id) pair drives one screw only.
+        let mut seen: Vec<(&str, u8, usize, usize)> = Vec::new();
+        for (i, leg) in self.legs.iter().enumerate() {
+            for (k, &node) in leg.node_ids.iter().enumerate() {
+                if let Some(&(_, _, li, lk)) = seen
+                    .iter()
+                    .find(|(bus, n, _, _)| *bus == leg.can_interface && *n == node)
+                {
+                    p.push(
+                        at.index(i).key("node_ids").index(k),
+                        format!(
+                            "node id {node} on {} already drives L{} of leg {}",
+                            leg.can_interface,
+                            lk + 1,
+                            li + 1
+                        ),
+                    );
+                }
+                seen.push((&leg.can_interface, node, i, k));
+            }
+        }
+    }
+}
+
+fn angle_difference_deg(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(360.0);
+    d.min(360.0 - d)
+}

@@ -1,0 +1,327 @@
+//! Kinematics of one 2UPS-1UP leg (section 2.1, Fig. 2), in its leg frame.
+//!
+//! The geometry (derived in `config/robot.toml`):
+//! - The UP chain: a universal joint at the leg-frame origin (first axis along leg x, fixed to the
+//!   hip; second axis along the rotated y) and a prismatic screw along the shin to the foot tip.
+//!   The shin direction is therefore `d = p / |p|` and the first screw length is
+//!   `L1 = |p| + up_screw_offset_m`.
+//! - The universal joint fixes the shin's orientation as `R_s = Rx(alpha) Ry(beta)` (no twist about
+//!   the shin: the UP chain has only three freedoms), with the shin pointing along `-z` of `R_s`.
+//! - The two UPS chains: screws from universal joints `A_k` on the hip frame to spherical joints on
+//!   the shin at `B_k = p + R_s e_k`, so `L_k = |B_k - A_k|` (k = 2, 3).
+//!
+//! The foot position `p` is the tip's contact point (the lowest point of its hemisphere when the
+//! shin is vertical).
+
+use nalgebra::{Matrix3, Vector3};
+use thiserror::Error;
+
+/// Joint centres and screw bounds of one leg. All six legs share it (the robot is symmetric and
+/// each leg is symmetric about its own x-z plane).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LegGeometry {
+    /// `L1 - |p|`: how much longer the UP screw reads than the hip-to-foot distance.
+    pub up_screw_offset_m: f64,
+    /// Universal joints `A_2`, `A_3` of the UPS chains, leg frame.
+    pub ups_hip_joints_m: [Vector3<f64>; 2],
+    /// Spherical joints `e_2`, `e_3` of the UPS chains on the shin, shin frame, from the foot tip.
+    pub ups_shin_joints_m: [Vector3<f64>; 2],
+    /// Lower bounds of L1, L2, L3.
+    pub screw_min_m: [f64; 3],
+    /// Upper bounds of L1, L2, L3.
+    pub screw_max_m: [f64; 3],
+}
+
+/// Why a kinematic computation has no answer.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum KinematicsError {
+    #[error("foot position {0:?} is not finite")]
+    NotFinite([f64; 3]),
+    #[error("foot position {0:?} is at the hip or with the shin horizontal: no leg configuration")]
+    Singular([f64; 3]),
+    #[error(
+        "forward kinematics did not converge for screws {screws_m:?} (residual {residual_m:.3e} m after {iterations} iterations)"
+    )]
+    NoConvergence {
+        screws_m: [f64; 3],
+        residual_m: f64,
+        iterations: usize,
+    },
+}
+
+/// Shin orientation (`R_s`) and its derivatives for a foot position.
+struct ShinFrame {
+    rotation: Matrix3<f64>,
+    d_alpha: Matrix3<f64>,
+    d_beta: Matrix3<f64>,
+    grad_alpha: Vector3<f64>,
+    grad_beta: Vector3<f64>,
+}
+
+/// Smallest |cos(beta)| (shin horizontal along leg x) and hip distance treated as regular.
+const SINGULAR_EPS: f64 = 1e-9;
+
+impl LegGeometry {
+    /// `R_s = Rx(alpha) Ry(beta)` from the shin direction, without trigonometric calls.
+    fn shin_rotation(p: &Vector3<f64>) -> Result<(Matrix3<f64>, [f64; 4], f64), KinematicsError> {
+        let r = p.norm();
+        let rho = (p.y * p.y + p.z * p.z).sqrt();
+        if r < SINGULAR_EPS || rho < SINGULAR_EPS * r {
+            return Err(KinematicsError::Singular((*p).into()));
+        }
+        // d = p / r = (-sin b, cos b sin a, -cos b cos a)
+        let sb = -p.x / r;
+        let cb = rho / r;
+        let sa = p.y / rho;
+        let ca = -p.z / rho;
+        #[rustfmt::skip]
+        let rotation = Matrix3::new(
+            cb,      0.0, sb,
+            sa * sb, ca,  -sa * cb,
+            -ca * sb, sa, ca * cb,
+        );
+        Ok((rotation, [sa, ca, sb, cb], r))
+    }
+
+    fn shin_frame(p: &Vector3<f64>) -> Result<ShinFrame, KinematicsError> {
+        let (rotation, [sa, ca, sb, cb], r) = Self::shin_rotation(p)?;
+        let rho2 = p.y * p.y + p.z * p.z;
+        let rho = rho2.sqrt();
+        // alpha = atan2(y, -z), beta = atan2(-x, rho)
+        let grad_alpha = Vector3::new(0.0, -p.z / rho2, p.y / rho2);
+        let r2 = r * r;
+        let grad_beta = Vector3::new(-rho / r2, p.x * p.y / (rho * r2), p.x * p.z / (rho * r2));
+        #[rustfmt::skip]
+        let d_alpha = Matrix3::new(
+            0.0,      0.0, 0.0,
+            ca * sb,  -sa, -ca * cb,
+            sa * sb,  ca,  -sa * cb,
+        );
+        #[rustfmt::skip]
+        let d_beta = Matrix3::new(
+            -sb,      0.0, cb,
+            sa * cb,  0.0, sa * sb,
+            -ca * cb, 0.0, -ca * sb,
+        );
+        Ok(ShinFrame {
+            rotation,
+            d_alpha,
+            d_beta,
+            grad_alpha,
+            grad_beta,
+        })
+    }
+
+    /// Closed-form inverse kinematics, eq. (1): leg-frame foot position -> `[L1, L2, L3]`.
+    pub fn inverse(&self, foot_m: &Vector3<f64>) -> Result<[f64; 3], KinematicsError> {
+        if !(foot_m.x.is_finite() && foot_m.y.is_finite() && foot_m.z.is_finite()) {
+            return Err(KinematicsError::NotFinite((*foot_m).into()));
+        }
+        let (rotation, _, r) = Self::shin_rotation(foot_m)?;
+        let mut screws = [r + self.up_screw_offset_m, 0.0, 0.0];
+        for k in 0..2 {
+            let b = foot_m + rotation * self.ups_shin_joints_m[k];
+            screws[k + 1] = (b - self.ups_hip_joints_m[k]).norm();
+        }
+        Ok(screws)
+    }
+
+    /// Screw lengths and their Jacobian `dL/dp` (rows L1, L2, L3).
+    pub fn inverse_with_jacobian(
+        &self,
+        foot_m: &Vector3<f64>,
+    ) -> Result<([f64; 3], Matrix3<f64>), KinematicsError> {
+        if !(foot_m.x.is_finite() && foot_m.y.is_finite() && foot_m.z.is_finite()) {
+            return Err(KinematicsError::NotFinite((*foot_m).into()));
+        }
+        let shin = Self::shin_frame(foot_m)?;
+        let r = foot_m.norm();
+        let mut screws = [r + self.up_screw_offset_m, 0.0, 0.0];
+        let mut jacobian = Matrix3::zeros();
+        jacobian.set_row(0, &(foot_m / r).transpose());
+        for k in 0..2 {
+            let e = self.ups_shin_joints_m[k];
+            let strut = foot_m + shin.rotation * e - self.ups_hip_joints_m[k];
+            let length = strut.norm();
+            let u = strut / length;
+            let row = u
+                + shin.grad_alpha * u.dot(&(shin.d_alpha * e))
+                + shin.grad_beta * u.dot(&(shin.d_beta * e));
+            screws[k + 1] = length;
+            jacobian.set_row(k + 1, &row.transpose());
+        }
+        Ok((screws, jacobian))
+    }
+
+    /// Centres `B_2`, `B_3` of the spherical joints on the shin, leg frame.
+    pub fn spherical_joints(
+        &self,
+        foot_m: &Vector3<f64>,
+    ) -> Result<[Vector3<f64>; 2], KinematicsError> {
+        let (rotation, _, _) = Self::shin_rotation(foot_m)?;
+        Ok(self.ups_shin_joints_m.map(|e| foot_m + rotation * e))
+    }
+
+    /// Whether every screw length is within its bounds (inclusive).
+    pub fn screws_in_bounds(&self, screws_m: &[f64; 3]) -> bool {
+        (0..3).all(|k| screws_m[k] >= self.screw_min_m[k] && screws_m[k] <= self.screw_max_m[k])
+    }
+
+    /// How far the screws are inside their bounds (negative: the worst violation), metres.
+    pub fn screw_bound_slack_m(&self, screws_m: &[f64; 3]) -> f64 {
+        (0..3)
+            .map(|k| (screws_m[k] - self.screw_min_m[k]).min(self.screw_max_m[k] - screws_m[k]))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Whether a leg-frame foot position is in the true workspace (every screw within bounds).
+    pub fn in_workspace(&self, foot_m: &Vector3<f64>) -> bool {
+        self.inverse(foot_m)
+            .map(|s| self.screws_in_bounds(&s))
+            .unwrap_or(false)
+    }
+
+    /// Numerical forward kinematics: Newton's method on the inverse kinematics with its Jacobian,
+    /// from `initial_guess_m` (a foot position below the hip). Converges to 1e-12 m in screw length.
+    pub fn forward_from(
+        &self,
+        screws_m: &[f64; 3],
+        initial_guess_m: &Vector3<f64>,
+    ) -> Result<Vector3<f64>, KinematicsError> {
+        const MAX_ITERATIONS: usize = 50;
+        const TOLERANCE_M: f64 = 1e-12;
+        let no_convergence = |residual_m: f64, iterations: usize| KinematicsError::NoConvergence {
+            screws_m: *screws_m,
+            residual_m,
+            iterations,
+        };
+        if screws_m.iter().any(|s| !s.is_finite()) {
+            return Err(no_convergence(f64::NAN, 0));
+        }
+        let target = Vector3::from(*screws_m);
+        let mut p = *initial_guess_m;
+        let (s, mut jacobian) = self.inverse_with_jacobian(&p)?;
+        let mut residual = Vector3::from(s) - target;
+        for iteration in 1..=MAX_ITERATIONS {
+            let residual_norm = residual.amax();
+            if residual_norm < TOLERANCE_M {
+                return Ok(p);
+            }
+            let step = jacobian
+                .lu()
+                .solve(&residual)
+                .ok_or_else(|| no_convergence(residual_norm, iteration))?;
+            // Backtracking keeps Newton from jumping to the mirror solution above the hip.
+            let mut scale = 1.0;
+            loop {
+                let candidate = p - step * scale;
+                match self.inverse_with_jacobian(&candidate) {
+                    Ok((s, j)) if candidate.z < 0.0 => {
+                        let new_residual = Vector3::from(s) - target;
+                        if new_residual.amax() < residual_norm || scale < 1e-3 {
+                            p = candidate;
+                            residual = new_residual;
+                            jacobian = j;
+                            break;
+                        }
+                    }
+                    _ if scale < 1e-3 => return Err(no_convergence(residual_norm, iteration)),
+                    _ => {}
+                }
+                scale *= 0.5;
+            }
+        }
+        Err(no_convergence(residual.amax(), MAX_ITERATIONS))
+    }
+
+    /// Forward kinematics from a guess straight below the hip at the UP screw's reach.
+    pub fn forward(&self, screws_m: &[f64; 3]) -> Result<Vector3<f64>, KinematicsError> {
+        let reach = screws_m[0] - self.up_screw_offset_m;
+        self.forward_from(screws_m, &Vector3::new(0.0, 0.0, -reach.max(0.1)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn leg() -> LegGeometry {
+        crate::robot::tests::test_robot().leg.clone()
+    }
+
+    #[test]
+    fn up_screw_is_hip_distance_plus_offset() {
+        let leg = leg();
+        let p = Vector3::new(0.1, 0.05, -0.7);
+        let s = leg.inverse(&p).unwrap();
+        assert!((s[0] - (p.norm() + leg.up_screw_offset_m)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn vertical_shin_puts_spherical_joints_straight_above_the_foot() {
+        // With the shin vertical R_s = I, so B_k = p + e_k exactly.
+        let leg = leg();
+        let p = Vector3::new(0.0, 0.0, -0.7);
+        let s = leg.inverse(&p).unwrap();
+        for k in 0..2 {
+            let expected = (p + leg.ups_shin_joints_m[k] - leg.ups_hip_joints_m[k]).norm();
+            assert!((s[k + 1] - expected).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn jacobian_matches_central_differences() {
+        let leg = leg();
+        for p in [
+            Vector3::new(0.12, 0.03, -0.65),
+            Vector3::new(-0.1, -0.08, -0.8),
+            Vector3::new(0.2, 0.1, -0.55),
+        ] {
+            let (_, jacobian) = leg.inverse_with_jacobian(&p).unwrap();
+            let h = 1e-6;
+            for axis in 0..3 {
+                let mut dp = Vector3::zeros();
+                dp[axis] = h;
+                let plus = leg.inverse(&(p + dp)).unwrap();
+                let minus = leg.inverse(&(p - dp)).unwrap();
+                for k in 0..3 {
+                    let numeric = (plus[k] - minus[k]) / (2.0 * h);
+                    assert!(
+                        (numeric - jacobian[(k, axis)]).abs() < 1e-7,
+                        "dL{}/dp{axis}: {numeric} vs {}",
+                        k + 1,
+                        jacobian[(k, axis)]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn singular_and_non_finite_feet_are_errors() {
+        let leg = leg();
+        assert!(matches!(
+            leg.inverse(&Vector3::zeros()),
+            Err(KinematicsError::Singular(_))
+        ));
+        assert!(matches!(
+            leg.inverse(&Vector3::new(0.5, 0.0, 0.0)),
+            Err(KinematicsError::Singular(_))
+        ));
+        assert!(matches!(
+            leg.inverse(&Vector3::new(f64::NAN, 0.0, -0.7)),
+            Err(KinematicsError::NotFinite(_))
+        ));
+    }
+
+    #[test]
+    fn forward_kinematics_reports_unreachable_screws() {
+        let leg = leg();
+        // L1 far shorter than any reachable combination with long UPS screws.
+        let err = leg.forward(&[0.3, 1.6, 1.6]).unwrap_err();
+        assert!(
+            matches!(err, KinematicsError::NoConvergence { .. }),
+            "{err}"
+        );
+    }
+}

@@ -1,0 +1,15 @@
+//! Shared by every hexapod process: the robot model of Tian & Gao (2017), section 2.1 (2UPS-1UP
+//! leg kinematics, WS_convex, RCMKM), the configuration loader, the message types and the key
+//! expressions.
+
+pub mod config;
+pub mod keys;
+pub mod leg;
+pub mod pose;
+pub mod robot;
+pub mod workspace;
+
+pub use leg::{KinematicsError, LegGeometry};
+pub use pose::{BodyPose, HipPose, LegFrameMap, YawPitchRoll};
+pub use robot::{LegId, ModelError, RobotModel};
+pub use workspace::ConvexWorkspace;
