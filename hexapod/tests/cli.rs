@@ -1,0 +1,130 @@
+//! The `hexapod` command as a user runs it.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn config_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+}
+
+fn hexapod(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hexapod"))
+        .args(args)
+        .env("HEXAPOD_CONFIG_DIR", config_dir())
+        .output()
+        .unwrap()
+}
+
+fn json(output: &Output) -> Value {
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).unwrap()
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+#[test]
+fn config_check_says_ok_for_the_shipped_files() {
+    let out = hexapod(&["config", "check"]);
+    assert!(out.status.success());
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "ok");
+}
+
+#[test]
+fn config_check_names_the_bad_key() {
+    let dir = std::env::temp_dir().join(format!("hexapod-cli-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for entry in std::fs::read_dir(config_dir()).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), dir.join(entry.file_name())).unwrap();
+    }
+    let perception = std::fs::read_to_string(dir.join("perception.toml")).unwrap();
+    std::fs::write(
+        dir.join("perception.toml"),
+        perception.replace("cell_size_m = 0.025", "cell_size_m = -1.0"),
+    )
+    .unwrap();
+    let out = hexapod(&["config", "check", "--config-dir", dir.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("perception.toml:") && err.contains("map.cell_size_m"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn ik_and_fk_agree_in_both_frames() {
+    for frame in ["leg", "body"] {
+        let foot = if frame == "leg" {
+            "0.05,-0.02,-0.62"
+        } else {
+            "0.68,0.22,-0.66"
+        };
+        let ik = json(&hexapod(&[
+            "kin", "ik", "--leg", "1", "--foot", foot, "--frame", frame,
+        ]));
+        assert_eq!(ik["in_bounds"], true);
+        assert_eq!(ik["in_convex_workspace"], true);
+        assert!(ik["margin_m"].as_f64().unwrap() > 0.0);
+        let screws = floats(&ik["screws_m"]);
+        let screws = format!("{},{},{}", screws[0], screws[1], screws[2]);
+        let fk = json(&hexapod(&[
+            "kin", "fk", "--leg", "1", "--screws", &screws, "--frame", frame,
+        ]));
+        let back = floats(&fk["foot_m"]);
+        let expected: Vec<f64> = foot.split(',').map(|v| v.parse().unwrap()).collect();
+        for k in 0..3 {
+            assert!(
+                (back[k] - expected[k]).abs() < 1e-6,
+                "{frame}: {back:?} vs {expected:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn rcmkm_lists_six_mirrored_legs() {
+    let out = json(&hexapod(&["kin", "rcmkm"]));
+    let legs = out["legs"].as_array().unwrap();
+    assert_eq!(legs.len(), 6);
+    for (i, leg) in legs.iter().enumerate() {
+        assert_eq!(leg["leg"], i as u64 + 1);
+        let f = floats(&leg["foot_m"]);
+        let g = floats(&legs[5 - i]["foot_m"]);
+        assert!((f[0] - g[0]).abs() < 1e-6 && (f[1] + g[1]).abs() < 1e-6);
+        assert!(leg["margin_m"].as_f64().unwrap() > 0.15);
+    }
+    // Left legs on the left.
+    assert!(floats(&legs[0]["foot_m"])[1] > 0.0 && floats(&legs[5]["foot_m"])[1] < 0.0);
+}
+
+#[test]
+fn a_foot_out_of_reach_is_reported_out_of_bounds() {
+    let ik = json(&hexapod(&[
+        "kin",
+        "ik",
+        "--leg",
+        "2",
+        "--foot",
+        "0,0,-0.95",
+    ]));
+    assert_eq!(ik["in_bounds"], false);
+    assert_eq!(ik["in_convex_workspace"], false);
+    assert!(ik["margin_m"].as_f64().unwrap() < 0.0);
+    let out = hexapod(&["kin", "ik", "--leg", "9", "--foot", "0,0,-0.6"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("legs are 1-6"));
+}
