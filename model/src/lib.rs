@@ -5,6 +5,7 @@
 pub mod config;
 pub mod keys;
 pub mod leg;
+pub mod messages;
 pub mod pose;
 pub mod robot;
 pub mod workspace;

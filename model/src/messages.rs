@@ -1,0 +1,738 @@
+//! Every message type of the stack and its wire encoding.
+//!
+//! Wire format: JSON (Zenoh encoding `application/json;<schema name>`), with a JSON Schema per type
+//! from schemars. Bulk numeric arrays (cloud points, map layers) are packed little-endian and
+//! base64-encoded in the layouts of foxglove.PointCloud and foxglove.Grid, so a recording opens in
+//! Foxglove. Every message carries `timestamp` (`{sec, nsec}`, nanosecond resolution), `seq` and
+//! `frame_id`. Decoding checks the schema name, the JSON shape and every invariant ([`Message::
+//! validate`]): a bad message is an error, never a panic.
+
+use base64::Engine;
+use schemars::JsonSchema;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::pose::{BodyPose, YawPitchRoll};
+
+/// Why a received message was refused.
+#[derive(Debug, Error)]
+pub enum MessageError {
+    #[error("schema `{got}` where `{expected}` was expected")]
+    UnknownSchema { expected: &'static str, got: String },
+    #[error("`{0}` is not a schema of this stack")]
+    NotASchema(String),
+    #[error("malformed {schema} JSON: {source}")]
+    Json {
+        schema: &'static str,
+        source: serde_json::Error,
+    },
+    #[error("invalid {schema}: {reason}")]
+    Invalid {
+        schema: &'static str,
+        reason: String,
+    },
+}
+
+/// A timestamp as foxglove writes it.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default, Serialize, Deserialize, JsonSchema,
+)]
+#[serde(deny_unknown_fields)]
+pub struct Time {
+    pub sec: u32,
+    pub nsec: u32,
+}
+
+impl Time {
+    pub fn from_nanos(nanos: u64) -> Self {
+        Self {
+            sec: (nanos / 1_000_000_000) as u32,
+            nsec: (nanos % 1_000_000_000) as u32,
+        }
+    }
+
+    pub fn as_nanos(&self) -> u64 {
+        u64::from(self.sec) * 1_000_000_000 + u64::from(self.nsec)
+    }
+}
+
+/// A message type with a schema name and invariants.
+pub trait Message: Serialize + DeserializeOwned + JsonSchema {
+    /// Schema name, also the Zenoh encoding's schema and the MCAP schema name.
+    const SCHEMA: &'static str;
+
+    /// Checks every invariant the type does not express (lengths, finiteness, ranges).
+    fn validate(&self) -> Result<(), String>;
+}
+
+/// The Zenoh encoding string of a message type.
+pub fn encoding<T: Message>() -> String {
+    format!("application/json;{}", T::SCHEMA)
+}
+
+/// Encode a message as JSON bytes.
+pub fn encode<T: Message>(message: &T) -> Vec<u8> {
+    serde_json::to_vec(message).expect("message types serialize infallibly")
+}
+
+/// Decode and validate a message; `schema` is the name the sender declared (`None`: not declared).
+pub fn decode<T: Message>(bytes: &[u8], schema: Option<&str>) -> Result<T, MessageError> {
+    if let Some(got) = schema {
+        if got != T::SCHEMA {
+            return Err(MessageError::UnknownSchema {
+                expected: T::SCHEMA,
+                got: got.to_owned(),
+            });
+        }
+    }
+    let message: T = serde_json::from_slice(bytes).map_err(|source| MessageError::Json {
+        schema: T::SCHEMA,
+        source,
+    })?;
+    message.validate().map_err(|reason| MessageError::Invalid {
+        schema: T::SCHEMA,
+        reason,
+    })?;
+    Ok(message)
+}
+
+/// The JSON Schema of a message type.
+pub fn json_schema<T: Message>() -> serde_json::Value {
+    serde_json::to_value(schemars::schema_for!(T)).expect("schemas serialize")
+}
+
+fn finite(name: &str, values: &[f64]) -> Result<(), String> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(format!("{name}[{i}] is not finite ({})", values[i])),
+        None => Ok(()),
+    }
+}
+
+fn frame(frame_id: &str) -> Result<(), String> {
+    if frame_id.is_empty() || !frame_id.bytes().all(|b| b.is_ascii_graphic()) {
+        return Err(format!(
+            "frame_id `{frame_id}` must be non-empty printable ASCII"
+        ));
+    }
+    Ok(())
+}
+
+/// foxglove.PackedElementField numeric types used here.
+pub const FLOAT32: u8 = 7;
+pub const FLOAT64: u8 = 8;
+
+/// One packed field, as foxglove.PackedElementField.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PackedElementField {
+    pub name: String,
+    pub offset: u32,
+    /// foxglove NumericType: 7 float32, 8 float64.
+    #[serde(rename = "type")]
+    pub numeric_type: u8,
+}
+
+impl PackedElementField {
+    fn size(&self) -> Result<u32, String> {
+        match self.numeric_type {
+            FLOAT32 => Ok(4),
+            FLOAT64 => Ok(8),
+            t => Err(format!(
+                "field `{}` has unsupported numeric type {t}",
+                self.name
+            )),
+        }
+    }
+}
+
+/// Bytes carried as a base64 string (`contentEncoding: base64` in the schema).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PackedBytes(pub Vec<u8>);
+
+impl Serialize for PackedBytes {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&base64::engine::general_purpose::STANDARD.encode(&self.0))
+    }
+}
+
+impl<'de> Deserialize<'de> for PackedBytes {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        base64::engine::general_purpose::STANDARD
+            .decode(text.as_bytes())
+            .map(PackedBytes)
+            .map_err(serde::de::Error::custom)
+    }
+}
+
+impl JsonSchema for PackedBytes {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "PackedBytes".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({ "type": "string", "contentEncoding": "base64" })
+    }
+}
+
+/// Packs `f32` values little-endian.
+pub fn pack_f32(values: impl IntoIterator<Item = f32>) -> PackedBytes {
+    PackedBytes(values.into_iter().flat_map(f32::to_le_bytes).collect())
+}
+
+/// Checks that packed fields fit their element stride and that the data holds whole elements.
+fn check_packed(
+    fields: &[PackedElementField],
+    stride: u32,
+    required: &[&str],
+    data_len: usize,
+    elements: usize,
+) -> Result<(), String> {
+    for f in fields {
+        if f.offset + f.size()? > stride {
+            return Err(format!(
+                "field `{}` at offset {} overruns the stride {stride}",
+                f.name, f.offset
+            ));
+        }
+    }
+    for name in required {
+        if !fields
+            .iter()
+            .any(|f| f.name == *name && f.numeric_type == FLOAT32)
+        {
+            return Err(format!("no float32 field `{name}`"));
+        }
+    }
+    let expected = elements * stride as usize;
+    if data_len != expected {
+        return Err(format!(
+            "data has {data_len} bytes, header says {elements} elements x {stride} bytes = {expected}"
+        ));
+    }
+    Ok(())
+}
+
+/// A position and quaternion (foxglove.Pose).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Pose {
+    pub position: Vector3Msg,
+    pub orientation: QuaternionMsg,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Vector3Msg {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct QuaternionMsg {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub w: f64,
+}
+
+impl Pose {
+    pub fn identity() -> Self {
+        Self {
+            position: Vector3Msg::default(),
+            orientation: QuaternionMsg {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            },
+        }
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        let (p, q) = (&self.position, &self.orientation);
+        finite("pose", &[p.x, p.y, p.z, q.x, q.y, q.z, q.w])?;
+        let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+        if (norm - 1.0).abs() > 1e-3 {
+            return Err(format!(
+                "pose orientation is not a unit quaternion (norm {norm})"
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// An organized depth point cloud in the layout of foxglove.PointCloud (plus `width`, `height`).
+/// Invalid pixels are NaN points: marked invalid, never faked.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PointCloud {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    /// Sensor origin in `frame_id`.
+    pub pose: Pose,
+    pub width: u32,
+    pub height: u32,
+    pub point_stride: u32,
+    pub fields: Vec<PackedElementField>,
+    pub data: PackedBytes,
+}
+
+impl Message for PointCloud {
+    const SCHEMA: &'static str = "hexapod.PointCloud";
+
+    fn validate(&self) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        self.pose.validate()?;
+        let points = self.width as usize * self.height as usize;
+        check_packed(
+            &self.fields,
+            self.point_stride,
+            &["x", "y", "z"],
+            self.data.0.len(),
+            points,
+        )
+    }
+}
+
+/// A grid of float32 layers in the layout of foxglove.Grid: the elevation map (layers `height`,
+/// `variance`) and the planner's cost map (layer `cost`). NaN cells are unknown.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Grid {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    /// Origin (corner of cell 0) and orientation of the grid in `frame_id`.
+    pub pose: Pose,
+    pub column_count: u32,
+    pub cell_size: Vector2Msg,
+    pub row_stride: u32,
+    pub cell_stride: u32,
+    pub fields: Vec<PackedElementField>,
+    pub data: PackedBytes,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Vector2Msg {
+    pub x: f64,
+    pub y: f64,
+}
+
+impl Grid {
+    fn validate_layers(&self, layers: &[&str]) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        self.pose.validate()?;
+        let (cx, cy) = (self.cell_size.x, self.cell_size.y);
+        if !(cx.is_finite() && cx > 0.0 && cy.is_finite() && cy > 0.0) {
+            return Err(format!("cell_size must be positive, got {cx} x {cy}"));
+        }
+        if self.row_stride != self.column_count * self.cell_stride {
+            return Err(format!(
+                "row_stride {} != column_count {} x cell_stride {}",
+                self.row_stride, self.column_count, self.cell_stride
+            ));
+        }
+        if self.row_stride == 0 || self.data.0.len() % self.row_stride as usize != 0 {
+            return Err(format!(
+                "data has {} bytes, not whole rows of {}",
+                self.data.0.len(),
+                self.row_stride
+            ));
+        }
+        let cells = self.data.0.len() / self.cell_stride as usize;
+        check_packed(
+            &self.fields,
+            self.cell_stride,
+            layers,
+            self.data.0.len(),
+            cells,
+        )
+    }
+}
+
+/// A newtype over [`Grid`] whose schema is the Grid's, inline at the root (Foxglove reads the
+/// fields of the root object).
+macro_rules! grid_schema {
+    ($name:ident) => {
+        impl JsonSchema for $name {
+            fn schema_name() -> std::borrow::Cow<'static, str> {
+                stringify!($name).into()
+            }
+
+            fn inline_schema() -> bool {
+                true
+            }
+
+            fn json_schema(generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+                Grid::json_schema(generator)
+            }
+        }
+    };
+}
+
+/// The elevation map (`perception/elevation_map`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct ElevationMap(pub Grid);
+
+grid_schema!(ElevationMap);
+
+impl Message for ElevationMap {
+    const SCHEMA: &'static str = "hexapod.ElevationMap";
+
+    fn validate(&self) -> Result<(), String> {
+        self.0.validate_layers(&["height", "variance"])
+    }
+}
+
+/// The planner's footstep cost map (debug layer).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct CostMap(pub Grid);
+
+grid_schema!(CostMap);
+
+impl Message for CostMap {
+    const SCHEMA: &'static str = "hexapod.CostMap";
+
+    fn validate(&self) -> Result<(), String> {
+        self.0.validate_layers(&["cost"])
+    }
+}
+
+/// IMU orientation (`sensors/imu`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Imu {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    pub orientation: YawPitchRoll,
+}
+
+impl Message for Imu {
+    const SCHEMA: &'static str = "hexapod.Imu";
+
+    fn validate(&self) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        let o = &self.orientation;
+        finite("orientation", &[o.yaw_rad, o.pitch_rad, o.roll_rad])
+    }
+}
+
+/// Phase of the current step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum StepPhase {
+    /// Holding position: no valid plan.
+    Holding,
+    /// Executing a plan's trajectories.
+    Moving,
+    /// Extending swing legs that have not touched down.
+    Extending,
+    /// Drives quick-stopped after a fault.
+    Fault,
+}
+
+/// The robot state (`servo/state`): legs 1-6 in order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RobotState {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    /// Screw lengths L1, L2, L3 of each leg.
+    pub screws_m: [[f64; 3]; 6],
+    /// Foot positions from the forward kinematics, body frame.
+    pub feet_body_m: [[f64; 3]; 6],
+    pub contacts: [bool; 6],
+    /// Body pose estimate in the ground frame (orientation from the IMU).
+    pub body_pose: BodyPose,
+    pub step_index: u64,
+    pub phase: StepPhase,
+}
+
+impl Message for RobotState {
+    const SCHEMA: &'static str = "hexapod.RobotState";
+
+    fn validate(&self) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        finite("screws_m", self.screws_m.as_flattened())?;
+        finite("feet_body_m", self.feet_body_m.as_flattened())?;
+        if !self.body_pose.is_finite() {
+            return Err("body_pose is not finite".into());
+        }
+        Ok(())
+    }
+}
+
+/// One featured configuration Cf_j of a step (eq. 15 with the orientation fixed per segment).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FeaturedConfiguration {
+    /// Body position p_bj, ground frame.
+    pub body_m: [f64; 3],
+    /// Foot positions p_fij of legs 1-6, ground frame.
+    pub feet_m: [[f64; 3]; 6],
+}
+
+/// A step plan (`planner/step_plan`): the four featured configurations Cf0..Cf3 joined by the
+/// sinusoidal segments of eq. (23), the orientation interpolated by eq. (24).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StepPlan {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    /// The step this plan is for; servo accepts only the expected one.
+    pub step_index: u64,
+    /// Legs 1-6 that swing in this step (one tripod).
+    pub swing_legs: [u8; 3],
+    pub start_orientation: YawPitchRoll,
+    pub end_orientation: YawPitchRoll,
+    pub configurations: [FeaturedConfiguration; 4],
+    /// Durations T1, T2, T3 of the ascent, horizontal and descent segments.
+    pub segment_durations_s: [f64; 3],
+    /// Smallest stability margin of the plan sampled at 1 ms.
+    pub min_stability_margin_m: f64,
+}
+
+impl Message for StepPlan {
+    const SCHEMA: &'static str = "hexapod.StepPlan";
+
+    fn validate(&self) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        let mut legs = self.swing_legs;
+        legs.sort_unstable();
+        if legs != [1, 3, 5] && legs != [2, 4, 6] {
+            return Err(format!("swing legs {:?} are not a tripod", self.swing_legs));
+        }
+        for o in [&self.start_orientation, &self.end_orientation] {
+            if !o.is_finite() {
+                return Err("orientation is not finite".into());
+            }
+        }
+        for (j, c) in self.configurations.iter().enumerate() {
+            finite(&format!("configurations[{j}].body_m"), &c.body_m)?;
+            finite(
+                &format!("configurations[{j}].feet_m"),
+                c.feet_m.as_flattened(),
+            )?;
+        }
+        if let Some(t) = self
+            .segment_durations_s
+            .iter()
+            .find(|t| !(t.is_finite() && **t > 0.0))
+        {
+            return Err(format!("segment duration {t} must be positive"));
+        }
+        finite("min_stability_margin_m", &[self.min_stability_margin_m])
+    }
+}
+
+/// Servo loop health (`servo/status`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ServoStatus {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    pub cycle_hz: f64,
+    pub cycle_time_p50_us: f64,
+    pub cycle_time_max_us: f64,
+    pub deadline_misses: u64,
+    /// CAN transport in use (`socketcan` or `virtual`).
+    pub can_transport: String,
+    /// A fault naming the drive, if any.
+    pub fault: Option<String>,
+}
+
+impl Message for ServoStatus {
+    const SCHEMA: &'static str = "hexapod.ServoStatus";
+
+    fn validate(&self) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        finite(
+            "cycle times",
+            &[
+                self.cycle_hz,
+                self.cycle_time_p50_us,
+                self.cycle_time_max_us,
+            ],
+        )
+    }
+}
+
+/// Candidate and chosen footholds of a step (planner debug layer).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Footholds {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    pub step_index: u64,
+    /// One entry per swing leg.
+    pub legs: Vec<LegFootholds>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LegFootholds {
+    pub leg: u8,
+    /// Search centre (RCMKM moved by the estimated body displacement).
+    pub search_centre_m: [f64; 3],
+    /// Feasible candidates and their cost J (eq. 14).
+    pub candidates_m: Vec<[f64; 3]>,
+    pub candidate_costs: Vec<f64>,
+    pub chosen_m: [f64; 3],
+}
+
+impl Message for Footholds {
+    const SCHEMA: &'static str = "hexapod.Footholds";
+
+    fn validate(&self) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        for l in &self.legs {
+            if !(1..=6).contains(&l.leg) {
+                return Err(format!("leg {} does not exist", l.leg));
+            }
+            if l.candidates_m.len() != l.candidate_costs.len() {
+                return Err(format!(
+                    "leg {}: {} candidates but {} costs",
+                    l.leg,
+                    l.candidates_m.len(),
+                    l.candidate_costs.len()
+                ));
+            }
+            finite("candidates_m", l.candidates_m.as_flattened())?;
+            finite("candidate_costs", &l.candidate_costs)?;
+            finite("chosen_m", &l.chosen_m)?;
+            finite("search_centre_m", &l.search_centre_m)?;
+        }
+        Ok(())
+    }
+}
+
+/// The generalized trapezoids of a step (section 4.1, Table II), one per swing leg.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TerrainProfiles {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    pub step_index: u64,
+    pub legs: Vec<Trapezoid>,
+}
+
+/// Table II parameters plus the sampled terrain profile they envelope.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Trapezoid {
+    pub leg: u8,
+    /// Ascent and descent gradients K1, K2.
+    pub k1: f64,
+    pub k2: f64,
+    /// Ascending and descending heights H1, H2.
+    pub h1_m: f64,
+    pub h2_m: f64,
+    pub clearance_m: f64,
+    /// Profile samples (distance along the advancing plane, terrain height).
+    pub profile_m: Vec<[f64; 2]>,
+}
+
+impl Message for TerrainProfiles {
+    const SCHEMA: &'static str = "hexapod.TerrainProfiles";
+
+    fn validate(&self) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        for t in &self.legs {
+            finite("trapezoid", &[t.k1, t.k2, t.h1_m, t.h2_m, t.clearance_m])?;
+            // Profile samples may be NaN (unknown cells) but distances may not.
+            if t.profile_m.iter().any(|s| !s[0].is_finite()) {
+                return Err(format!("leg {}: profile distance not finite", t.leg));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Runs `$m!` with every message type of the stack.
+macro_rules! with_message_types {
+    ($m:ident) => {
+        $m!(
+            PointCloud,
+            ElevationMap,
+            CostMap,
+            Imu,
+            RobotState,
+            StepPlan,
+            ServoStatus,
+            Footholds,
+            TerrainProfiles
+        )
+    };
+}
+
+/// The schema names of every message type.
+pub fn schema_names() -> Vec<&'static str> {
+    macro_rules! names {
+        ($($t:ident),*) => { vec![$($t::SCHEMA),*] };
+    }
+    with_message_types!(names)
+}
+
+/// The JSON Schema of the message type called `schema`.
+pub fn json_schema_named(schema: &str) -> Option<serde_json::Value> {
+    macro_rules! find {
+        ($($t:ident),*) => {
+            match schema {
+                $(s if s == $t::SCHEMA => Some(json_schema::<$t>()),)*
+                _ => None,
+            }
+        };
+    }
+    with_message_types!(find)
+}
+
+/// Decode and validate a message of any type by its schema name, as JSON (for generic tools).
+pub fn decode_named(schema: &str, bytes: &[u8]) -> Result<serde_json::Value, MessageError> {
+    macro_rules! dispatch {
+        ($($t:ident),*) => {
+            match schema {
+                $(s if s == $t::SCHEMA => {
+                    let m: $t = decode(bytes, Some(s))?;
+                    Ok(serde_json::to_value(m).expect("messages serialize"))
+                })*
+                other => Err(MessageError::NotASchema(other.to_owned())),
+            }
+        };
+    }
+    with_message_types!(dispatch)
+}
+
+/// The schema of the messages published on a topic, where the topic carries one of these types.
+pub fn schema_of_topic(topic: crate::keys::Topic) -> Option<&'static str> {
+    use crate::keys::Topic;
+    Some(match topic {
+        Topic::DepthPoints => PointCloud::SCHEMA,
+        Topic::Imu => Imu::SCHEMA,
+        Topic::ElevationMap => ElevationMap::SCHEMA,
+        Topic::StepPlan => StepPlan::SCHEMA,
+        Topic::CostMap => CostMap::SCHEMA,
+        Topic::Footholds => Footholds::SCHEMA,
+        Topic::TerrainProfiles => TerrainProfiles::SCHEMA,
+        Topic::RobotState => RobotState::SCHEMA,
+        Topic::ServoStatus => ServoStatus::SCHEMA,
+        // Their types arrive with the planner, servo and sim.
+        Topic::PlannerStatus | Topic::StepComplete | Topic::SimTruth => return None,
+    })
+}
+
+#[cfg(test)]
+mod tests;
