@@ -1,0 +1,149 @@
+//! Zenoh glue shared by every process node: one clap struct for session arguments (as zenoh's
+//! examples share one), opening a session from `config/zenoh.json5`, publishing messages as JSON
+//! with their schema in the encoding, and decoding received samples with full validation.
+//!
+//! The pure logic of each process never sees this crate: its node module does.
+
+use std::path::{Path, PathBuf};
+
+use hexapod_model::config::ZENOH_FILE;
+use hexapod_model::messages::{self, Message, MessageError};
+use thiserror::Error;
+use zenoh::bytes::Encoding;
+use zenoh::sample::Sample;
+
+/// Why a session could not be opened or a message sent.
+#[derive(Debug, Error)]
+pub enum NodeError {
+    #[error("zenoh configuration {path}: {message}")]
+    Config { path: PathBuf, message: String },
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+impl NodeError {
+    fn zenoh(e: impl std::fmt::Display) -> Self {
+        NodeError::Zenoh(e.to_string())
+    }
+}
+
+/// Zenoh session arguments shared by every process and tool.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct SessionArgs {
+    /// Zenoh JSON5 configuration [default: <config-dir>/zenoh.json5].
+    #[arg(long, env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Endpoints to connect to, replacing the file's (e.g. tcp/127.0.0.1:7447). Repeatable.
+    #[arg(long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on, replacing the file's (e.g. tcp/127.0.0.1:7447). Repeatable.
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+}
+
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|e| format!("{e:?}")).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+impl SessionArgs {
+    /// The Zenoh configuration: the file, then the endpoint overrides.
+    pub fn zenoh_config(&self, config_dir: &Path) -> Result<zenoh::Config, NodeError> {
+        let path = self
+            .zenoh_config
+            .clone()
+            .unwrap_or_else(|| config_dir.join(ZENOH_FILE));
+        let config_error = |message: String| NodeError::Config {
+            path: path.clone(),
+            message,
+        };
+        let mut config =
+            zenoh::Config::from_file(&path).map_err(|e| config_error(e.to_string()))?;
+        if !self.connect.is_empty() {
+            config
+                .insert_json5("connect/endpoints", &json_list(&self.connect))
+                .map_err(|e| config_error(format!("--connect: {e}")))?;
+        }
+        if !self.listen.is_empty() {
+            config
+                .insert_json5("listen/endpoints", &json_list(&self.listen))
+                .map_err(|e| config_error(format!("--listen: {e}")))?;
+        }
+        Ok(config)
+    }
+
+    /// Open a session with this configuration.
+    pub async fn open(&self, config_dir: &Path) -> Result<zenoh::Session, NodeError> {
+        let config = self.zenoh_config(config_dir)?;
+        zenoh::open(config).await.map_err(NodeError::zenoh)
+    }
+}
+
+/// The Zenoh encoding of a message type: JSON with the type's schema name.
+pub fn encoding_of<T: Message>() -> Encoding {
+    Encoding::APPLICATION_JSON.with_schema(T::SCHEMA)
+}
+
+/// A publisher of one message type on one key.
+pub struct JsonPublisher<T: Message> {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    _type: std::marker::PhantomData<T>,
+}
+
+impl<T: Message> JsonPublisher<T> {
+    pub async fn declare(session: &zenoh::Session, key: String) -> Result<Self, NodeError> {
+        let publisher = session
+            .declare_publisher(key)
+            .encoding(encoding_of::<T>())
+            .await
+            .map_err(NodeError::zenoh)?;
+        Ok(Self {
+            publisher,
+            _type: std::marker::PhantomData,
+        })
+    }
+
+    pub async fn put(&self, message: &T) -> Result<(), NodeError> {
+        self.publisher
+            .put(messages::encode(message))
+            .await
+            .map_err(NodeError::zenoh)
+    }
+
+    pub fn key(&self) -> &str {
+        self.publisher.key_expr().as_str()
+    }
+}
+
+/// The schema name a sample declares in its encoding (`application/json;<schema>`), if any.
+pub fn schema_of(sample: &Sample) -> Option<String> {
+    let encoding = sample.encoding().to_string();
+    let (_, schema) = encoding.split_once(';')?;
+    Some(schema.to_owned())
+}
+
+/// Decode and validate a received sample as `T`: the encoding must be JSON naming `T`'s schema.
+pub fn decode_sample<T: Message>(sample: &Sample) -> Result<T, MessageError> {
+    let encoding = sample.encoding().to_string();
+    if encoding != messages::encoding::<T>() {
+        return Err(MessageError::UnknownSchema {
+            expected: T::SCHEMA,
+            got: encoding,
+        });
+    }
+    messages::decode(&sample.payload().to_bytes(), Some(T::SCHEMA))
+}
+
+/// Declare this process's liveliness token `hexapod/<robot_id>/alive/<process>`; it lives as long
+/// as the returned token (or the session).
+pub async fn declare_alive(
+    session: &zenoh::Session,
+    keys: &hexapod_model::keys::Keys,
+    process: hexapod_model::keys::Process,
+) -> Result<zenoh::liveliness::LivelinessToken, NodeError> {
+    session
+        .liveliness()
+        .declare_token(keys.alive(process))
+        .await
+        .map_err(NodeError::zenoh)
+}

@@ -1,0 +1,148 @@
+//! The shipped zenoh.json5 works, and messages cross a real Zenoh session with their schema.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use hexapod_model::keys::{Keys, Topic};
+use hexapod_model::messages::{Imu, Message, MessageError, Time};
+use hexapod_model::YawPitchRoll;
+use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+
+fn config_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn the_shipped_zenoh_config_loads_and_overrides_apply() {
+    let args = SessionArgs {
+        listen: vec!["tcp/127.0.0.1:7999".into()],
+        ..SessionArgs::default()
+    };
+    let config = args.zenoh_config(&config_dir()).unwrap();
+    let text = format!("{config}");
+    assert!(text.contains("tcp/127.0.0.1:7999"), "{text}");
+    let missing = SessionArgs {
+        zenoh_config: Some("/nonexistent/zenoh.json5".into()),
+        ..SessionArgs::default()
+    };
+    assert!(missing
+        .zenoh_config(&config_dir())
+        .unwrap_err()
+        .to_string()
+        .contains("/nonexistent"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_message_crosses_loopback_with_its_schema_and_bad_ones_are_refused() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let listener = SessionArgs {
+        listen: vec![endpoint.clone()],
+        connect: vec![],
+        ..Default::default()
+    };
+    let dialer = SessionArgs {
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        connect: vec![endpoint],
+        ..Default::default()
+    };
+    let a = listener.open(&config_dir()).await.unwrap();
+    let b = dialer.open(&config_dir()).await.unwrap();
+    let keys = Keys::new("t1").unwrap();
+    let key = keys.topic(Topic::Imu);
+    let subscriber = b.declare_subscriber(&key).await.unwrap();
+    let publisher = JsonPublisher::<Imu>::declare(&a, key.clone())
+        .await
+        .unwrap();
+    let imu = Imu {
+        timestamp: Time::from_nanos(123),
+        seq: 5,
+        frame_id: "body".into(),
+        orientation: YawPitchRoll::new(0.1, -0.02, 0.03),
+    };
+    // Peers need a moment to connect and propagate the subscription.
+    let mut received = None;
+    for _ in 0..50 {
+        publisher.put(&imu).await.unwrap();
+        if let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(100), subscriber.recv_async()).await
+        {
+            received = Some(sample);
+            break;
+        }
+    }
+    let sample = received.expect("no sample within 5 s");
+    assert_eq!(
+        sample.encoding().to_string(),
+        "application/json;hexapod.Imu"
+    );
+    let back: Imu = decode_sample(&sample).unwrap();
+    assert_eq!(back, imu);
+    // Under another type's schema, or as plain bytes, the same payload is refused.
+    assert!(matches!(
+        decode_sample::<hexapod_model::messages::RobotState>(&sample),
+        Err(MessageError::UnknownSchema { .. })
+    ));
+    a.put(&key, "{}").await.unwrap();
+    let raw = tokio::time::timeout(Duration::from_secs(5), subscriber.recv_async())
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(decode_sample::<Imu>(&raw).is_err());
+    assert_eq!(Imu::SCHEMA, "hexapod.Imu");
+    a.close().await.unwrap();
+    b.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn liveliness_tokens_appear_and_vanish() {
+    use hexapod_model::keys::Process;
+    use zenoh::sample::SampleKind;
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let a = SessionArgs {
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    }
+    .open(&config_dir())
+    .await
+    .unwrap();
+    let b = SessionArgs {
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        connect: vec![endpoint],
+        ..Default::default()
+    }
+    .open(&config_dir())
+    .await
+    .unwrap();
+    let keys = Keys::new("t2").unwrap();
+    let watcher = b
+        .liveliness()
+        .declare_subscriber(keys.alive_any())
+        .history(true)
+        .await
+        .unwrap();
+    let token = hexapod_node::declare_alive(&a, &keys, Process::Planner)
+        .await
+        .unwrap();
+    let put = tokio::time::timeout(Duration::from_secs(5), watcher.recv_async())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(put.kind(), SampleKind::Put);
+    assert_eq!(put.key_expr().as_str(), "hexapod/t2/alive/planner");
+    token.undeclare().await.unwrap();
+    let gone = tokio::time::timeout(Duration::from_secs(5), watcher.recv_async())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(gone.kind(), SampleKind::Delete);
+    a.close().await.unwrap();
+    b.close().await.unwrap();
+}
