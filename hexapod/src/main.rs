@@ -125,6 +125,11 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
             RobotModel::from_config(&set.robot).context("robot model")?;
+            let zenoh = hexapod_node::SessionArgs {
+                zenoh_config: Some(set.zenoh_path.clone()),
+                ..Default::default()
+            };
+            zenoh.zenoh_config(&set.dir)?;
             println!("ok");
         }
         Command::Kin { config, command } => {
