@@ -28,6 +28,11 @@ enum Command {
         #[command(subcommand)]
         command: ConfigCommand,
     },
+    /// Terrain files: generate and inspect ESRI ASCII grids (x forward, y left, z up, metres).
+    Terrain {
+        #[command(subcommand)]
+        command: TerrainCommand,
+    },
     /// Leg kinematics of the configured robot.
     ///
     /// Legs are numbered 1-6 counter-clockwise seen from above, from the left front leg:
@@ -47,6 +52,109 @@ enum ConfigCommand {
         #[command(flatten)]
         config: ConfigArgs,
     },
+}
+
+#[derive(Debug, Subcommand)]
+enum TerrainCommand {
+    /// Generate a terrain (seeded, deterministic) and write it as an .asc file.
+    Gen {
+        /// flat, stairs, obstacles, rough or slope.
+        kind: String,
+        #[arg(short = 'o', long = "out")]
+        out: std::path::PathBuf,
+        #[command(flatten)]
+        params: TerrainParams,
+    },
+    /// Print a terrain file's size, extent and height range as JSON.
+    Info { file: std::path::PathBuf },
+}
+
+/// Generator parameters (defaults: 8 m x 3 m at 0.01 m, feature from x = 2 m).
+#[derive(Debug, clap::Args)]
+struct TerrainParams {
+    #[arg(long, default_value_t = 8.0)]
+    length_m: f64,
+    #[arg(long, default_value_t = 3.0)]
+    width_m: f64,
+    #[arg(long, default_value_t = 0.01)]
+    cell_m: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Where the feature starts along x.
+    #[arg(long, default_value_t = 2.0)]
+    start_m: f64,
+    /// Stairs riser height.
+    #[arg(long, default_value_t = 0.15)]
+    rise_m: f64,
+    /// Stairs tread depth.
+    #[arg(long, default_value_t = 0.35)]
+    tread_m: f64,
+    /// Steps up (and as many down).
+    #[arg(long, default_value_t = 4)]
+    steps: usize,
+    /// Stairs landing length.
+    #[arg(long, default_value_t = 1.0)]
+    landing_m: f64,
+    /// Obstacle heights.
+    #[arg(long, default_value_t = 0.1)]
+    min_height_m: f64,
+    #[arg(long, default_value_t = 0.2)]
+    max_height_m: f64,
+    /// Obstacle clusters.
+    #[arg(long, default_value_t = 6)]
+    clusters: usize,
+    /// Rough terrain amplitude.
+    #[arg(long, default_value_t = 0.05)]
+    amplitude_m: f64,
+    /// Slope angle.
+    #[arg(long, default_value_t = 10.0)]
+    angle_deg: f64,
+}
+
+impl TerrainParams {
+    fn generator_params(&self) -> Result<hexapod_terrain::GeneratorParams> {
+        for (name, v) in [
+            ("--length-m", self.length_m),
+            ("--width-m", self.width_m),
+            ("--cell-m", self.cell_m),
+            ("--tread-m", self.tread_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                anyhow::bail!("{name} must be positive, got {v}");
+            }
+        }
+        if self.min_height_m > self.max_height_m {
+            anyhow::bail!("--min-height-m exceeds --max-height-m");
+        }
+        let cells = (self.length_m / self.cell_m) * (self.width_m / self.cell_m);
+        if cells > 5e7 {
+            anyhow::bail!("{cells:.0} cells is too many: use a larger --cell-m");
+        }
+        Ok(hexapod_terrain::GeneratorParams {
+            length_m: self.length_m,
+            width_m: self.width_m,
+            cell_m: self.cell_m,
+            seed: self.seed,
+            start_m: self.start_m,
+            rise_m: self.rise_m,
+            tread_m: self.tread_m,
+            steps: self.steps,
+            landing_m: self.landing_m,
+            min_height_m: self.min_height_m,
+            max_height_m: self.max_height_m,
+            clusters: self.clusters,
+            amplitude_m: self.amplitude_m,
+            angle_deg: self.angle_deg,
+        })
+    }
+}
+
+/// Read an .asc terrain file, naming the file and line of any problem.
+fn read_terrain(path: &std::path::Path) -> Result<hexapod_terrain::HeightField> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    hexapod_terrain::HeightField::from_asc(&text)
+        .map_err(|e| anyhow::anyhow!("{}:{e}", path.display()))
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -132,6 +240,52 @@ fn run(cli: Cli) -> Result<()> {
             zenoh.zenoh_config(&set.dir)?;
             println!("ok");
         }
+        Command::Terrain { command } => match command {
+            TerrainCommand::Gen { kind, out, params } => {
+                let generator =
+                    hexapod_terrain::Generator::from_name(&kind).with_context(|| {
+                        format!(
+                            "unknown terrain `{kind}`: use one of {}",
+                            hexapod_terrain::Generator::NAMES.join(", ")
+                        )
+                    })?;
+                let terrain = params.generator_params()?.generate(generator)?;
+                std::fs::write(&out, terrain.to_asc())
+                    .with_context(|| format!("cannot write {}", out.display()))?;
+                eprintln!(
+                    "wrote {} ({} x {} cells)",
+                    out.display(),
+                    terrain.cols(),
+                    terrain.rows()
+                );
+            }
+            TerrainCommand::Info { file } => {
+                let t = read_terrain(&file)?;
+                let (x0, x1, y0, y1) = t.extent_m();
+                let known: Vec<f64> = t
+                    .heights_m()
+                    .iter()
+                    .copied()
+                    .filter(|h| !h.is_nan())
+                    .collect();
+                let (lo, hi) = t.height_range_m().unwrap_or((f64::NAN, f64::NAN));
+                let mean = known.iter().sum::<f64>() / known.len().max(1) as f64;
+                println!(
+                    "{}",
+                    json!({
+                        "ncols": t.cols(),
+                        "nrows": t.rows(),
+                        "cell_m": t.cell_m(),
+                        "x_m": [x0, x1],
+                        "y_m": [y0, y1],
+                        "z_min_m": lo,
+                        "z_max_m": hi,
+                        "z_mean_m": mean,
+                        "nodata_cells": t.heights_m().len() - known.len(),
+                    })
+                );
+            }
+        },
         Command::Kin { config, command } => {
             let model = load_model(&config)?;
             let output = match command {

@@ -128,3 +128,43 @@ fn a_foot_out_of_reach_is_reported_out_of_bounds() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("legs are 1-6"));
 }
+
+#[test]
+fn terrain_gen_writes_a_file_that_info_reads_back() {
+    let dir = std::env::temp_dir().join(format!("hexapod-cli-terrain-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("stairs.asc");
+    let out = hexapod(&[
+        "terrain",
+        "gen",
+        "stairs",
+        "--cell-m",
+        "0.05",
+        "-o",
+        file.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let info = json(&hexapod(&["terrain", "info", file.to_str().unwrap()]));
+    assert_eq!(info["ncols"], 161);
+    assert_eq!(info["nrows"], 61);
+    assert!((info["z_max_m"].as_f64().unwrap() - 0.6).abs() < 1e-9);
+    assert_eq!(info["z_min_m"], 0.0);
+    // A malformed file is reported with its path and line.
+    let text = std::fs::read_to_string(&file).unwrap();
+    let broken: String = text.lines().take(8).collect::<Vec<_>>().join("\n") + "\n1 2\n";
+    std::fs::write(&file, broken).unwrap();
+    let out = hexapod(&["terrain", "info", file.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("stairs.asc:line 9") && err.contains("expected 161 values"),
+        "{err}"
+    );
+    let out = hexapod(&["terrain", "gen", "moon", "-o", file.to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown terrain `moon`"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

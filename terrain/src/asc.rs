@@ -1,0 +1,250 @@
+//! ESRI ASCII grid files (`.asc`): a header (`ncols`, `nrows`, `xllcorner` or `xllcenter`,
+//! `yllcorner` or `yllcenter`, `cellsize`, optional `NODATA_value`) then `nrows` rows of values
+//! from north (largest y) to south. Each value is the height of its cell's centre.
+
+use std::fmt::Write as _;
+
+use thiserror::Error;
+
+use crate::{HeightField, TerrainError};
+
+/// A malformed `.asc` file, with the 1-based line of the problem.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("line {line}: {message}")]
+pub struct AscError {
+    pub line: usize,
+    pub message: String,
+}
+
+fn err(line: usize, message: impl Into<String>) -> AscError {
+    AscError {
+        line,
+        message: message.into(),
+    }
+}
+
+impl HeightField {
+    /// Parse an ESRI ASCII grid.
+    pub fn from_asc(text: &str) -> Result<Self, AscError> {
+        let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l)).peekable();
+        let mut header: Vec<(String, f64, usize)> = Vec::new();
+        // Header lines start with a letter; data starts at the first line that does not.
+        while let Some(&(number, line)) = lines.peek() {
+            let trimmed = line.trim();
+            if trimmed.is_empty() {
+                lines.next();
+                continue;
+            }
+            if !trimmed.starts_with(|c: char| c.is_ascii_alphabetic()) {
+                break;
+            }
+            let mut parts = trimmed.split_whitespace();
+            let key = parts.next().unwrap_or_default().to_ascii_lowercase();
+            let value = parts
+                .next()
+                .ok_or_else(|| err(number, format!("header `{key}` has no value")))?;
+            let value: f64 = value
+                .parse()
+                .map_err(|_| err(number, format!("header `{key}`: `{value}` is not a number")))?;
+            if parts.next().is_some() {
+                return Err(err(
+                    number,
+                    format!("header `{key}` has more than one value"),
+                ));
+            }
+            if header.iter().any(|(k, _, _)| *k == key) {
+                return Err(err(number, format!("header `{key}` given twice")));
+            }
+            header.push((key, value, number));
+            lines.next();
+        }
+        let last_header_line = header.last().map(|h| h.2).unwrap_or(1);
+        let get = |key: &str| header.iter().find(|(k, _, _)| k == key).map(|h| (h.1, h.2));
+        let count = |key: &str| -> Result<usize, AscError> {
+            let (v, line) =
+                get(key).ok_or_else(|| err(last_header_line, format!("header `{key}` missing")))?;
+            if v < 2.0 || v.fract() != 0.0 || v > 1e8 {
+                return Err(err(
+                    line,
+                    format!("`{key}` must be a whole number >= 2, got {v}"),
+                ));
+            }
+            Ok(v as usize)
+        };
+        for (key, _, line) in &header {
+            const KNOWN: [&str; 8] = [
+                "ncols",
+                "nrows",
+                "xllcorner",
+                "yllcorner",
+                "xllcenter",
+                "yllcenter",
+                "cellsize",
+                "nodata_value",
+            ];
+            if !KNOWN.contains(&key.as_str()) {
+                return Err(err(*line, format!("unknown header `{key}`")));
+            }
+        }
+        let cols = count("ncols")?;
+        let rows = count("nrows")?;
+        let (cell, cell_line) =
+            get("cellsize").ok_or_else(|| err(last_header_line, "header `cellsize` missing"))?;
+        if !(cell.is_finite() && cell > 0.0) {
+            return Err(err(
+                cell_line,
+                format!("`cellsize` must be positive, got {cell}"),
+            ));
+        }
+        let origin = |corner: &str, center: &str| -> Result<f64, AscError> {
+            match (get(corner), get(center)) {
+                (Some((v, _)), None) => Ok(v + cell / 2.0),
+                (None, Some((v, _))) => Ok(v),
+                (Some(_), Some((_, line))) => {
+                    Err(err(line, format!("both `{corner}` and `{center}` given")))
+                }
+                (None, None) => Err(err(
+                    last_header_line,
+                    format!("header `{corner}` (or `{center}`) missing"),
+                )),
+            }
+        };
+        let x0 = origin("xllcorner", "xllcenter")?;
+        let y0 = origin("yllcorner", "yllcenter")?;
+        let nodata = get("nodata_value").map(|h| h.0);
+
+        // Values: exactly `cols` per row line, `rows` row lines.
+        let mut heights = vec![f64::NAN; cols * rows];
+        let mut row_lines = 0usize;
+        let mut last_line = last_header_line;
+        for (number, line) in lines {
+            last_line = number;
+            if line.trim().is_empty() {
+                continue;
+            }
+            if row_lines == rows {
+                return Err(err(number, format!("more than the {rows} rows of `nrows`")));
+            }
+            let values: Vec<&str> = line.split_whitespace().collect();
+            if values.len() != cols {
+                return Err(err(
+                    number,
+                    format!("expected {cols} values (ncols), found {}", values.len()),
+                ));
+            }
+            // File rows run north to south; our row 0 is the south row.
+            let row = rows - 1 - row_lines;
+            for (col, token) in values.iter().enumerate() {
+                let v: f64 = token
+                    .parse()
+                    .map_err(|_| err(number, format!("`{token}` is not a number")))?;
+                if !v.is_finite() {
+                    return Err(err(number, format!("`{token}` is not a finite height")));
+                }
+                heights[row * cols + col] = if Some(v) == nodata { f64::NAN } else { v };
+            }
+            row_lines += 1;
+        }
+        if row_lines != rows {
+            return Err(err(
+                last_line,
+                format!("expected {rows} rows (nrows), found {row_lines}"),
+            ));
+        }
+        HeightField::new(x0, y0, cell, cols, rows, heights)
+            .map_err(|e: TerrainError| err(last_header_line, e.to_string()))
+    }
+
+    /// Write as an ESRI ASCII grid (NaN cells as `NODATA_value -9999`).
+    pub fn to_asc(&self) -> String {
+        let mut out = String::with_capacity(self.cols * self.rows * 8 + 200);
+        let _ = writeln!(out, "ncols {}", self.cols);
+        let _ = writeln!(out, "nrows {}", self.rows);
+        let _ = writeln!(out, "xllcorner {}", self.x0_m - self.cell_m / 2.0);
+        let _ = writeln!(out, "yllcorner {}", self.y0_m - self.cell_m / 2.0);
+        let _ = writeln!(out, "cellsize {}", self.cell_m);
+        let _ = writeln!(out, "NODATA_value -9999");
+        for row in (0..self.rows).rev() {
+            for col in 0..self.cols {
+                if col > 0 {
+                    out.push(' ');
+                }
+                let h = self.cell_height_m(col, row);
+                if h.is_nan() {
+                    out.push_str("-9999");
+                } else {
+                    let _ = write!(out, "{}", (h * 1e6).round() / 1e6);
+                }
+            }
+            out.push('\n');
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SMALL: &str = "ncols 3\nnrows 2\nxllcorner 10.0\nyllcorner -1.0\ncellsize 0.5\nNODATA_value -9999\n1 2 3\n4 -9999 6\n";
+
+    #[test]
+    fn rows_run_north_to_south_and_corners_are_half_a_cell_out() {
+        let t = HeightField::from_asc(SMALL).unwrap();
+        assert_eq!((t.cols(), t.rows()), (3, 2));
+        assert_eq!(t.origin_m(), (10.25, -0.75));
+        // The last file line is the south row (row 0).
+        assert_eq!(t.cell_height_m(0, 0), 4.0);
+        assert!(t.cell_height_m(1, 0).is_nan());
+        assert_eq!(t.cell_height_m(2, 1), 3.0);
+    }
+
+    #[test]
+    fn writing_then_reading_gives_the_same_field() {
+        let t = HeightField::from_asc(SMALL).unwrap();
+        let back = HeightField::from_asc(&t.to_asc()).unwrap();
+        assert_eq!(back.origin_m(), t.origin_m());
+        for (a, b) in t.heights_m().iter().zip(back.heights_m()) {
+            assert!((a.is_nan() && b.is_nan()) || a == b);
+        }
+    }
+
+    #[test]
+    fn centre_headers_are_accepted() {
+        let text = SMALL
+            .replace("xllcorner 10.0", "xllcenter 10.25")
+            .replace("yllcorner", "yllcenter");
+        let t = HeightField::from_asc(&text).unwrap();
+        assert_eq!(t.origin_m(), (10.25, -1.0));
+    }
+
+    #[test]
+    fn malformed_files_name_their_line() {
+        let cases = [
+            (SMALL.replace("4 -9999 6", "4 5"), 8, "expected 3 values"),
+            (
+                SMALL.replace("4 -9999 6", "4 x 6"),
+                8,
+                "`x` is not a number",
+            ),
+            (
+                SMALL.replace("cellsize 0.5", "cellsize -0.5"),
+                5,
+                "positive",
+            ),
+            (SMALL.replace("nrows 2", "nrows 3"), 8, "expected 3 rows"),
+            (SMALL.replace("ncols 3\n", ""), 5, "`ncols` missing"),
+            (
+                SMALL.replace("cellsize 0.5", "cellsize 0.5\nfoo 1"),
+                6,
+                "unknown header `foo`",
+            ),
+            (format!("{SMALL}7 8 9\n"), 9, "more than the 2 rows"),
+        ];
+        for (text, line, message) in cases {
+            let e = HeightField::from_asc(&text).unwrap_err();
+            assert_eq!(e.line, line, "{e} for {message}");
+            assert!(e.message.contains(message), "{e} lacks {message}");
+        }
+    }
+}

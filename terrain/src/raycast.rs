@@ -1,0 +1,236 @@
+//! Exact ray casting against the bilinear surface of a height field.
+//!
+//! The ray's ground track is walked patch by patch (a patch spans four neighbouring cell
+//! centres), Amanatides-Woo style. Within a patch the bilinear height is
+//! `h = h00 + a fu + b fv + d fu fv` and the ray is linear in t, so `ray_z(t) - h(t)` is a
+//! quadratic whose smallest root in the patch's t-interval is the hit.
+
+use nalgebra::Vector3;
+
+use crate::HeightField;
+
+/// A ray hit: distance along the (unit or not) direction, and the point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    /// Ray parameter: `point = origin + t * direction`.
+    pub t: f64,
+    pub point: Vector3<f64>,
+}
+
+/// Smallest root of `a t^2 + b t + c` in `[lo, hi]`.
+fn smallest_root(a: f64, b: f64, c: f64, lo: f64, hi: f64) -> Option<f64> {
+    const EPS: f64 = 1e-12;
+    let in_range = |t: f64| (t >= lo - EPS && t <= hi + EPS).then_some(t.clamp(lo, hi));
+    let scale = a.abs().max(b.abs()).max(c.abs()).max(1.0);
+    if a.abs() <= 1e-14 * scale {
+        if b.abs() <= 1e-300 {
+            return None;
+        }
+        return in_range(-c / b);
+    }
+    let disc = b * b - 4.0 * a * c;
+    if disc < 0.0 {
+        return None;
+    }
+    // Numerically stable pair of roots.
+    let q = -0.5 * (b + b.signum() * disc.sqrt());
+    let (r1, r2) = if q == 0.0 { (0.0, 0.0) } else { (q / a, c / q) };
+    let (first, second) = if r1 <= r2 { (r1, r2) } else { (r2, r1) };
+    in_range(first).or_else(|| in_range(second))
+}
+
+impl HeightField {
+    /// The first intersection of the ray `origin + t * direction`, `0 <= t <= max_t`, with the
+    /// terrain surface, or `None` (no hit, outside the grid, or only cells without data).
+    pub fn raycast(
+        &self,
+        origin: &Vector3<f64>,
+        direction: &Vector3<f64>,
+        max_t: f64,
+    ) -> Option<Hit> {
+        let cell = self.cell_m;
+        let (u0, v0) = self.grid_coords(origin.x, origin.y);
+        let (du, dv) = (direction.x / cell, direction.y / cell);
+        let (max_u, max_v) = ((self.cols - 1) as f64, (self.rows - 1) as f64);
+
+        // Clip the ray's track to the grid's rectangle [0, max_u] x [0, max_v].
+        let (mut t_enter, mut t_exit) = (0.0f64, max_t);
+        for (p, d, hi) in [(u0, du, max_u), (v0, dv, max_v)] {
+            if d.abs() < 1e-300 {
+                if p < 0.0 || p > hi {
+                    return None;
+                }
+            } else {
+                let (ta, tb) = ((0.0 - p) / d, (hi - p) / d);
+                t_enter = t_enter.max(ta.min(tb));
+                t_exit = t_exit.min(ta.max(tb));
+            }
+        }
+        if t_enter > t_exit {
+            return None;
+        }
+
+        // Walk the patches.
+        let start_u = u0 + du * t_enter;
+        let start_v = v0 + dv * t_enter;
+        let (mut c, mut r) = self.patch(start_u.clamp(0.0, max_u), start_v.clamp(0.0, max_v))?;
+        let step_c: i64 = if du > 0.0 { 1 } else { -1 };
+        let step_r: i64 = if dv > 0.0 { 1 } else { -1 };
+        let next_boundary = |index: usize, step: i64, p: f64, d: f64| -> f64 {
+            if d.abs() < 1e-300 {
+                return f64::INFINITY;
+            }
+            let boundary = if step > 0 {
+                index as f64 + 1.0
+            } else {
+                index as f64
+            };
+            (boundary - p) / d
+        };
+        let mut t = t_enter;
+        loop {
+            let t_next_c = next_boundary(c, step_c, u0, du);
+            let t_next_r = next_boundary(r, step_r, v0, dv);
+            let t_leave = t_next_c.min(t_next_r).min(t_exit);
+            if let Some(hit) =
+                self.intersect_patch(c, r, origin, direction, u0, v0, du, dv, t, t_leave)
+            {
+                return Some(hit);
+            }
+            if t_leave >= t_exit {
+                return None;
+            }
+            t = t_leave;
+            if t_next_c <= t_next_r {
+                let next = c as i64 + step_c;
+                if next < 0 || next > self.cols as i64 - 2 {
+                    return None;
+                }
+                c = next as usize;
+            } else {
+                let next = r as i64 + step_r;
+                if next < 0 || next > self.rows as i64 - 2 {
+                    return None;
+                }
+                r = next as usize;
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn intersect_patch(
+        &self,
+        c: usize,
+        r: usize,
+        origin: &Vector3<f64>,
+        direction: &Vector3<f64>,
+        u0: f64,
+        v0: f64,
+        du: f64,
+        dv: f64,
+        t_lo: f64,
+        t_hi: f64,
+    ) -> Option<Hit> {
+        let [h00, h10, h01, h11] = self.corners(c, r);
+        if [h00, h10, h01, h11].iter().any(|h| h.is_nan()) {
+            return None;
+        }
+        // Quick reject: the ray stays above the patch's highest corner.
+        let z_lo = origin.z + direction.z * t_lo;
+        let z_hi = origin.z + direction.z * t_hi;
+        if z_lo.min(z_hi) > h00.max(h10).max(h01).max(h11) {
+            return None;
+        }
+        let (a, b, d) = (h10 - h00, h01 - h00, h00 - h10 - h01 + h11);
+        let (pu, pv) = (u0 - c as f64, v0 - r as f64);
+        // f(t) = ray_z(t) - h(fu(t), fv(t)), fu = pu + du t, fv = pv + dv t.
+        let qa = -d * du * dv;
+        let qb = direction.z - a * du - b * dv - d * (pu * dv + pv * du);
+        let qc = origin.z - h00 - a * pu - b * pv - d * pu * pv;
+        let t = smallest_root(qa, qb, qc, t_lo, t_hi)?;
+        Some(Hit {
+            t,
+            point: origin + direction * t,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_vertical_ray_lands_on_the_bilinear_height() {
+        let t = HeightField::new(0.0, 0.0, 1.0, 2, 2, vec![0.0, 1.0, 1.0, 0.0]).unwrap();
+        let hit = t
+            .raycast(
+                &Vector3::new(0.25, 0.25, 5.0),
+                &Vector3::new(0.0, 0.0, -1.0),
+                10.0,
+            )
+            .unwrap();
+        assert!((hit.point.z - 0.375).abs() < 1e-12);
+        assert!((hit.t - (5.0 - 0.375)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_oblique_ray_hits_a_step_face_at_the_computed_point() {
+        // Flat at 0 for x < 1, 0.2 beyond, on a 0.1 m grid: the riser is the patch x in [0.9, 1.0].
+        let t = HeightField::from_fn(
+            0.0,
+            -1.0,
+            0.1,
+            31,
+            21,
+            |x, _| {
+                if x < 0.95 {
+                    0.0
+                } else {
+                    0.2
+                }
+            },
+        )
+        .unwrap();
+        // A horizontal ray at z = 0.1 towards +x meets the riser where 0.2 * (x - 0.9) / 0.1 = 0.1.
+        let hit = t
+            .raycast(
+                &Vector3::new(0.2, 0.0, 0.1),
+                &Vector3::new(1.0, 0.0, 0.0),
+                5.0,
+            )
+            .unwrap();
+        assert!((hit.point.x - 0.95).abs() < 1e-12, "{hit:?}");
+        // Above the step top nothing is hit.
+        assert!(t
+            .raycast(
+                &Vector3::new(0.2, 0.0, 0.25),
+                &Vector3::new(1.0, 0.0, 0.0),
+                5.0
+            )
+            .is_none());
+    }
+
+    #[test]
+    fn rays_outside_the_grid_or_too_short_miss() {
+        let t = HeightField::from_fn(0.0, 0.0, 0.1, 11, 11, |_, _| 0.0).unwrap();
+        let down = Vector3::new(0.0, 0.0, -1.0);
+        assert!(t
+            .raycast(&Vector3::new(2.0, 0.5, 1.0), &down, 5.0)
+            .is_none());
+        assert!(t
+            .raycast(&Vector3::new(0.5, 0.5, 1.0), &down, 0.5)
+            .is_none());
+        assert!(t
+            .raycast(&Vector3::new(0.5, 0.5, 1.0), &down, 1.5)
+            .is_some());
+        // Entering the grid from outside.
+        let hit = t
+            .raycast(
+                &Vector3::new(-1.0, 0.5, 1.0),
+                &Vector3::new(1.0, 0.0, -0.5),
+                10.0,
+            )
+            .unwrap();
+        assert!((hit.point.x - 1.0).abs() < 1e-12 && hit.point.z.abs() < 1e-12);
+    }
+}
