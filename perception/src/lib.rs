@@ -1,1 +1,10 @@
-//! Perception: point clouds and body poses into the robot-centric elevation map (issue 3).
+//! Perception: depth clouds and body poses into the robot-centric rolling elevation map that the
+//! planner reads (paper, section 2.1). Pure logic; the `node` module does the Zenoh I/O.
+
+pub mod ingest;
+pub mod map;
+pub mod pose_history;
+
+pub use ingest::{CloudRejection, Counters, Mapper, NoiseModel, CLOUD_FRAME};
+pub use map::{ElevationMap, FuseOutcome, MapSettings};
+pub use pose_history::PoseHistory;

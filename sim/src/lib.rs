@@ -1,1 +1,6 @@
-//! Sim: the simulated world, depth camera, IMU and drives (issues 3 and 6).
+//! Sim: the robot's hardware in simulation. The depth camera is usable on its own; the terrain
+//! world, IMU and drives arrive with the simulated walk.
+
+pub mod camera;
+
+pub use camera::DepthCamera;

@@ -42,6 +42,8 @@ pub struct HeightField {
     cols: usize,
     rows: usize,
     heights_m: Vec<f64>,
+    /// Highest known height (NEG_INFINITY without data), for ray culling.
+    max_height_m: f64,
 }
 
 impl HeightField {
@@ -79,6 +81,10 @@ impl HeightField {
                 value: heights_m[i],
             });
         }
+        let max_height_m = heights_m
+            .iter()
+            .filter(|h| !h.is_nan())
+            .fold(f64::NEG_INFINITY, |a, &b| a.max(b));
         Ok(Self {
             x0_m,
             y0_m,
@@ -86,6 +92,7 @@ impl HeightField {
             cols,
             rows,
             heights_m,
+            max_height_m,
         })
     }
 

@@ -66,6 +66,13 @@ impl HeightField {
                 t_exit = t_exit.min(ta.max(tb));
             }
         }
+        // Nothing can be hit above the highest cell: start where the ray comes down to it.
+        if origin.z > self.max_height_m {
+            if direction.z >= 0.0 {
+                return None;
+            }
+            t_enter = t_enter.max((self.max_height_m - origin.z) / direction.z);
+        }
         if t_enter > t_exit {
             return None;
         }

@@ -1,0 +1,313 @@
+//! The robot-centric rolling elevation map.
+//!
+//! A square window of `n x n` cells of edge `cell_m` over the ground plane. A cell is addressed by
+//! its world index `(i, j) = (floor(x / cell), floor(y / cell))` and stored at
+//! `(i mod n, j mod n)`, so moving the window with the robot only clears the rows and columns that
+//! leave it: no cell is copied, and terrain seen ahead stays mapped under the rear legs.
+//!
+//! Each cell holds a height, its variance and the time of its last update. Points are fused by a
+//! one-dimensional Kalman update. A point outside the Mahalanobis gate is either below the cell
+//! (a surface occluded by the higher one already mapped, or an outlier: rejected, keeping the
+//! conservative higher surface) or above it (something higher than mapped: the cell's variance is
+//! inflated by the squared difference, so consistent higher points take over quickly while a lone
+//! outlier barely moves the height). Cells never observed stay NaN.
+
+/// What happened to one fused point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FuseOutcome {
+    /// First observation of the cell.
+    Initialised,
+    /// Kalman update inside the gate.
+    Updated,
+    /// Above the gate: the variance was inflated.
+    Inflated,
+    /// Below the gate: occluded or an outlier, ignored.
+    Rejected,
+    /// Outside the map window.
+    OutsideMap,
+}
+
+/// Settings of the map and its fusion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MapSettings {
+    pub cell_m: f64,
+    /// Cells along each side of the window.
+    pub cells_per_side: usize,
+    pub mahalanobis_gate: f64,
+    pub min_variance_m2: f32,
+}
+
+/// The rolling elevation map.
+#[derive(Debug, Clone)]
+pub struct ElevationMap {
+    settings: MapSettings,
+    /// World index of the window's lower-left cell.
+    origin: (i64, i64),
+    height_m: Vec<f32>,
+    variance_m2: Vec<f32>,
+    updated_ns: Vec<u64>,
+}
+
+impl ElevationMap {
+    /// An empty map centred on `(x, y)`.
+    pub fn new(settings: MapSettings, centre_x_m: f64, centre_y_m: f64) -> Self {
+        let n = settings.cells_per_side;
+        let mut map = Self {
+            settings,
+            origin: (0, 0),
+            height_m: vec![f32::NAN; n * n],
+            variance_m2: vec![f32::NAN; n * n],
+            updated_ns: vec![0; n * n],
+        };
+        map.origin = map.window_origin_for(centre_x_m, centre_y_m);
+        map
+    }
+
+    pub fn settings(&self) -> &MapSettings {
+        &self.settings
+    }
+
+    pub fn cells_per_side(&self) -> usize {
+        self.settings.cells_per_side
+    }
+
+    /// World index of the window's lower-left cell.
+    pub fn origin_index(&self) -> (i64, i64) {
+        self.origin
+    }
+
+    /// Ground-frame corner of the window's lower-left cell.
+    pub fn origin_m(&self) -> (f64, f64) {
+        let c = self.settings.cell_m;
+        (self.origin.0 as f64 * c, self.origin.1 as f64 * c)
+    }
+
+    fn window_origin_for(&self, x: f64, y: f64) -> (i64, i64) {
+        let c = self.settings.cell_m;
+        let half = (self.settings.cells_per_side / 2) as i64;
+        ((x / c).floor() as i64 - half, (y / c).floor() as i64 - half)
+    }
+
+    /// World index of the cell holding `(x, y)`.
+    pub fn world_index(&self, x: f64, y: f64) -> (i64, i64) {
+        let c = self.settings.cell_m;
+        ((x / c).floor() as i64, (y / c).floor() as i64)
+    }
+
+    #[inline]
+    fn slot(&self, i: i64, j: i64) -> Option<usize> {
+        let n = self.settings.cells_per_side as i64;
+        let (di, dj) = (i - self.origin.0, j - self.origin.1);
+        if di < 0 || dj < 0 || di >= n || dj >= n {
+            return None;
+        }
+        Some((i.rem_euclid(n) + n * j.rem_euclid(n)) as usize)
+    }
+
+    /// Move the window to be centred on `(x, y)`, clearing only the cells that leave it.
+    pub fn recentre(&mut self, x: f64, y: f64) {
+        let new_origin = self.window_origin_for(x, y);
+        let n = self.settings.cells_per_side as i64;
+        let (old_i, old_j) = self.origin;
+        let (new_i, new_j) = new_origin;
+        if (new_i - old_i).abs() >= n || (new_j - old_j).abs() >= n {
+            self.height_m.fill(f32::NAN);
+            self.variance_m2.fill(f32::NAN);
+            self.updated_ns.fill(0);
+            self.origin = new_origin;
+            return;
+        }
+        // Columns (world i) in the old window but not the new one share storage with the new
+        // columns entering: clear them.
+        let leaving_i: Vec<i64> = if new_i > old_i {
+            (old_i..new_i).collect()
+        } else {
+            (new_i + n..old_i + n).collect()
+        };
+        let leaving_j: Vec<i64> = if new_j > old_j {
+            (old_j..new_j).collect()
+        } else {
+            (new_j + n..old_j + n).collect()
+        };
+        let nu = n as usize;
+        for i in leaving_i {
+            let col = i.rem_euclid(n) as usize;
+            for row in 0..nu {
+                self.clear(col + nu * row);
+            }
+        }
+        for j in leaving_j {
+            let row = j.rem_euclid(n) as usize;
+            for col in 0..nu {
+                self.clear(col + nu * row);
+            }
+        }
+        self.origin = new_origin;
+    }
+
+    fn clear(&mut self, slot: usize) {
+        self.height_m[slot] = f32::NAN;
+        self.variance_m2[slot] = f32::NAN;
+        self.updated_ns[slot] = 0;
+    }
+
+    /// Fuse one ground-frame point with measurement variance `variance_m2`.
+    #[inline]
+    pub fn fuse(&mut self, x: f64, y: f64, z: f64, variance_m2: f32, stamp_ns: u64) -> FuseOutcome {
+        let (i, j) = self.world_index(x, y);
+        let Some(slot) = self.slot(i, j) else {
+            return FuseOutcome::OutsideMap;
+        };
+        let z = z as f32;
+        let h = self.height_m[slot];
+        if h.is_nan() {
+            self.height_m[slot] = z;
+            self.variance_m2[slot] = variance_m2.max(self.settings.min_variance_m2);
+            self.updated_ns[slot] = stamp_ns;
+            return FuseOutcome::Initialised;
+        }
+        let var = self.variance_m2[slot];
+        let innovation = z - h;
+        let total = var + variance_m2;
+        let gate = self.settings.mahalanobis_gate as f32;
+        if innovation * innovation > gate * gate * total {
+            if innovation < 0.0 {
+                return FuseOutcome::Rejected;
+            }
+            self.variance_m2[slot] = var + innovation * innovation;
+            self.updated_ns[slot] = stamp_ns;
+            return FuseOutcome::Inflated;
+        }
+        let gain = var / total;
+        self.height_m[slot] = h + gain * innovation;
+        self.variance_m2[slot] = ((1.0 - gain) * var).max(self.settings.min_variance_m2);
+        self.updated_ns[slot] = stamp_ns;
+        FuseOutcome::Updated
+    }
+
+    /// Height and variance of the cell holding `(x, y)`; `None` outside the window or unseen.
+    pub fn cell_at(&self, x: f64, y: f64) -> Option<(f32, f32)> {
+        let (i, j) = self.world_index(x, y);
+        self.cell(i, j)
+    }
+
+    /// Height and variance of world cell `(i, j)`; `None` outside the window or unseen.
+    pub fn cell(&self, i: i64, j: i64) -> Option<(f32, f32)> {
+        let slot = self.slot(i, j)?;
+        let h = self.height_m[slot];
+        (!h.is_nan()).then(|| (h, self.variance_m2[slot]))
+    }
+
+    /// Time of the last update of world cell `(i, j)`.
+    pub fn updated_ns(&self, i: i64, j: i64) -> Option<u64> {
+        let slot = self.slot(i, j)?;
+        (!self.height_m[slot].is_nan()).then(|| self.updated_ns[slot])
+    }
+
+    /// Ground-frame centre of world cell `(i, j)`.
+    pub fn cell_centre_m(&self, i: i64, j: i64) -> (f64, f64) {
+        let c = self.settings.cell_m;
+        ((i as f64 + 0.5) * c, (j as f64 + 0.5) * c)
+    }
+
+    /// Every cell of the window in row-major order from the lower-left (`row` along y), as
+    /// `(height, variance)` (NaN where unseen): the layout of the published grid.
+    pub fn window_layers(&self) -> impl Iterator<Item = (f32, f32)> + '_ {
+        let n = self.settings.cells_per_side as i64;
+        (0..n).flat_map(move |dj| {
+            (0..n).map(move |di| {
+                let slot = self
+                    .slot(self.origin.0 + di, self.origin.1 + dj)
+                    .expect("window cell");
+                (self.height_m[slot], self.variance_m2[slot])
+            })
+        })
+    }
+
+    /// Number of observed cells in the window.
+    pub fn observed_cells(&self) -> usize {
+        self.height_m.iter().filter(|h| !h.is_nan()).count()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings() -> MapSettings {
+        MapSettings {
+            cell_m: 0.1,
+            cells_per_side: 10,
+            mahalanobis_gate: 3.0,
+            min_variance_m2: 1e-8,
+        }
+    }
+
+    #[test]
+    fn kalman_update_matches_the_hand_computation() {
+        let mut m = ElevationMap::new(settings(), 0.0, 0.0);
+        assert_eq!(m.fuse(0.05, 0.05, 1.0, 0.04, 1), FuseOutcome::Initialised);
+        // Second reading 1.2 with variance 0.04: gain 0.5, height 1.1, variance 0.02.
+        assert_eq!(m.fuse(0.05, 0.05, 1.2, 0.04, 2), FuseOutcome::Updated);
+        let (h, v) = m.cell_at(0.05, 0.05).unwrap();
+        assert!((h - 1.1).abs() < 1e-6 && (v - 0.02).abs() < 1e-7);
+        assert_eq!(m.updated_ns(0, 0), Some(2));
+    }
+
+    #[test]
+    fn the_gate_rejects_lower_points_and_inflates_for_higher_ones() {
+        let mut m = ElevationMap::new(settings(), 0.0, 0.0);
+        m.fuse(0.0, 0.0, 0.0, 1e-4, 1);
+        // sigma_total = sqrt(2e-4) ~ 0.014; 3 sigma ~ 0.042.
+        assert_eq!(m.fuse(0.0, 0.0, -0.2, 1e-4, 2), FuseOutcome::Rejected);
+        assert_eq!(m.cell_at(0.0, 0.0).unwrap().0, 0.0);
+        assert_eq!(m.fuse(0.0, 0.0, 0.2, 1e-4, 3), FuseOutcome::Inflated);
+        let (h, v) = m.cell_at(0.0, 0.0).unwrap();
+        assert_eq!(h, 0.0);
+        assert!((v - (1e-4 + 0.04)).abs() < 1e-6);
+        // Consistent higher readings now take the cell over.
+        for t in 4..20 {
+            m.fuse(0.0, 0.0, 0.2, 1e-4, t);
+        }
+        assert!((m.cell_at(0.0, 0.0).unwrap().0 - 0.2).abs() < 0.01);
+    }
+
+    #[test]
+    fn unseen_cells_stay_nan_and_outside_points_are_refused() {
+        let mut m = ElevationMap::new(settings(), 0.0, 0.0);
+        assert_eq!(m.cell_at(0.25, -0.25), None);
+        assert_eq!(m.fuse(5.0, 0.0, 0.0, 1e-4, 1), FuseOutcome::OutsideMap);
+        assert_eq!(m.observed_cells(), 0);
+        assert!(m.window_layers().all(|(h, v)| h.is_nan() && v.is_nan()));
+    }
+
+    #[test]
+    fn moving_keeps_overlapping_cells_and_clears_the_rest() {
+        let mut m = ElevationMap::new(settings(), 0.0, 0.0);
+        // Window x cells -5..5: fill every cell with its world i.
+        for i in -5..5 {
+            for j in -5..5 {
+                let (x, y) = m.cell_centre_m(i, j);
+                m.fuse(x, y, i as f64, 1e-4, 1);
+            }
+        }
+        m.recentre(0.35, 0.0); // origin i from -5 to -2
+        assert_eq!(m.origin_index(), (-2, -5));
+        for i in -2..5 {
+            for j in -5..5 {
+                assert_eq!(m.cell(i, j).unwrap().0, i as f32, "cell {i},{j} lost");
+            }
+        }
+        for i in 5..8 {
+            assert_eq!(m.cell(i, 0), None, "new cell {i} not cleared");
+        }
+        assert_eq!(m.cell(-3, 0), None);
+        // Back again: the cells that left are gone, not resurrected.
+        m.recentre(0.0, -0.25);
+        assert_eq!(m.cell(-5, 0), None);
+        assert_eq!(m.cell(0, 0).unwrap().0, 0.0);
+        // A jump beyond the window clears everything.
+        m.recentre(100.0, 100.0);
+        assert_eq!(m.observed_cells(), 0);
+    }
+}
