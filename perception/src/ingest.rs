@@ -50,8 +50,8 @@ pub struct Counters {
     pub points_fused: u64,
     /// NaN or infinite points (invalid pixels).
     pub points_invalid: u64,
-    /// Below the gate: occluded or outliers.
-    pub points_rejected: u64,
+    /// Outside the gate: evidence for another surface (occluded, riser faces, outliers).
+    pub points_deferred: u64,
     pub points_outside_map: u64,
 }
 
@@ -159,14 +159,14 @@ impl Mapper {
                 variance,
                 stamp_ns,
             ) {
-                FuseOutcome::Initialised | FuseOutcome::Updated | FuseOutcome::Inflated => {
+                FuseOutcome::Initialised | FuseOutcome::Updated | FuseOutcome::Switched => {
                     fused += 1
                 }
-                FuseOutcome::Rejected => counters.points_rejected += 1,
+                FuseOutcome::Deferred => counters.points_deferred += 1,
                 FuseOutcome::OutsideMap => counters.points_outside_map += 1,
             }
         }
-        if fused == 0 && counters.points_rejected == self.counters.points_rejected {
+        if fused == 0 && counters.points_deferred == self.counters.points_deferred {
             counters.clouds_empty += 1;
             self.counters = counters;
             return Err(CloudRejection::Empty { seq });

@@ -1,6 +1,7 @@
 //! Perception: depth clouds and body poses into the robot-centric rolling elevation map that the
 //! planner reads (paper, section 2.1). Pure logic; the `node` module does the Zenoh I/O.
 
+pub mod evaluate;
 pub mod ingest;
 pub mod map;
 pub mod pose_history;

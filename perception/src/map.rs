@@ -6,11 +6,14 @@
 //! leave it: no cell is copied, and terrain seen ahead stays mapped under the rear legs.
 //!
 //! Each cell holds a height, its variance and the time of its last update. Points are fused by a
-//! one-dimensional Kalman update. A point outside the Mahalanobis gate is either below the cell
-//! (a surface occluded by the higher one already mapped, or an outlier: rejected, keeping the
-//! conservative higher surface) or above it (something higher than mapped: the cell's variance is
-//! inflated by the squared difference, so consistent higher points take over quickly while a lone
-//! outlier barely moves the height). Cells never observed stay NaN.
+//! one-dimensional Kalman update. A point outside the Mahalanobis gate never moves the estimate:
+//! it is evidence for another surface in the cell, accumulated as a running mean. Points far below
+//! the estimate come from a surface partly hidden behind the higher one already mapped (seen past
+//! an edge, or mixed pixels at a depth discontinuity) or are outliers; points far above are an
+//! obstacle that appeared, a riser's face, or outliers. The cell switches to the other surface only
+//! when that surface's points outnumber the estimate's, so a lone outlier or a thin riser cannot
+//! drag the height while a real change takes over within a few frames. Cells never observed stay
+//! NaN.
 
 /// What happened to one fused point.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -19,10 +22,10 @@ pub enum FuseOutcome {
     Initialised,
     /// Kalman update inside the gate.
     Updated,
-    /// Above the gate: the variance was inflated.
-    Inflated,
-    /// Below the gate: occluded or an outlier, ignored.
-    Rejected,
+    /// Outside the gate: counted as evidence for another surface.
+    Deferred,
+    /// Outside the gate, and that other surface now has the majority: the cell switched to it.
+    Switched,
     /// Outside the map window.
     OutsideMap,
 }
@@ -46,6 +49,10 @@ pub struct ElevationMap {
     height_m: Vec<f32>,
     variance_m2: Vec<f32>,
     updated_ns: Vec<u64>,
+    /// Points supporting the estimate, and the other surface's running mean and count.
+    support: Vec<u16>,
+    other_m: Vec<f32>,
+    other_count: Vec<u16>,
 }
 
 impl ElevationMap {
@@ -58,6 +65,9 @@ impl ElevationMap {
             height_m: vec![f32::NAN; n * n],
             variance_m2: vec![f32::NAN; n * n],
             updated_ns: vec![0; n * n],
+            support: vec![0; n * n],
+            other_m: vec![f32::NAN; n * n],
+            other_count: vec![0; n * n],
         };
         map.origin = map.window_origin_for(centre_x_m, centre_y_m);
         map
@@ -111,9 +121,9 @@ impl ElevationMap {
         let (old_i, old_j) = self.origin;
         let (new_i, new_j) = new_origin;
         if (new_i - old_i).abs() >= n || (new_j - old_j).abs() >= n {
-            self.height_m.fill(f32::NAN);
-            self.variance_m2.fill(f32::NAN);
-            self.updated_ns.fill(0);
+            for slot in 0..self.height_m.len() {
+                self.clear(slot);
+            }
             self.origin = new_origin;
             return;
         }
@@ -149,6 +159,9 @@ impl ElevationMap {
         self.height_m[slot] = f32::NAN;
         self.variance_m2[slot] = f32::NAN;
         self.updated_ns[slot] = 0;
+        self.support[slot] = 0;
+        self.other_m[slot] = f32::NAN;
+        self.other_count[slot] = 0;
     }
 
     /// Fuse one ground-frame point with measurement variance `variance_m2`.
@@ -160,28 +173,44 @@ impl ElevationMap {
         };
         let z = z as f32;
         let h = self.height_m[slot];
+        let variance_m2 = variance_m2.max(self.settings.min_variance_m2);
+        self.updated_ns[slot] = stamp_ns;
         if h.is_nan() {
             self.height_m[slot] = z;
-            self.variance_m2[slot] = variance_m2.max(self.settings.min_variance_m2);
-            self.updated_ns[slot] = stamp_ns;
+            self.variance_m2[slot] = variance_m2;
+            self.support[slot] = 1;
             return FuseOutcome::Initialised;
         }
         let var = self.variance_m2[slot];
         let innovation = z - h;
-        let total = var + variance_m2;
         let gate = self.settings.mahalanobis_gate as f32;
-        if innovation * innovation > gate * gate * total {
-            if innovation < 0.0 {
-                return FuseOutcome::Rejected;
+        if innovation * innovation > gate * gate * (var + variance_m2) {
+            // Evidence for another surface: its running mean restarts when the point does not
+            // belong to it either.
+            let (other, count) = (self.other_m[slot], self.other_count[slot]);
+            let belongs = count > 0 && (z - other).powi(2) <= gate * gate * 2.0 * variance_m2;
+            let (other, count) = if belongs {
+                let count = count.saturating_add(1);
+                (other + (z - other) / f32::from(count), count)
+            } else {
+                (z, 1)
+            };
+            if count > self.support[slot] {
+                self.height_m[slot] = other;
+                self.variance_m2[slot] = variance_m2 / f32::from(count);
+                self.support[slot] = count;
+                self.other_m[slot] = f32::NAN;
+                self.other_count[slot] = 0;
+                return FuseOutcome::Switched;
             }
-            self.variance_m2[slot] = var + innovation * innovation;
-            self.updated_ns[slot] = stamp_ns;
-            return FuseOutcome::Inflated;
+            self.other_m[slot] = other;
+            self.other_count[slot] = count;
+            return FuseOutcome::Deferred;
         }
-        let gain = var / total;
+        let gain = var / (var + variance_m2);
         self.height_m[slot] = h + gain * innovation;
         self.variance_m2[slot] = ((1.0 - gain) * var).max(self.settings.min_variance_m2);
-        self.updated_ns[slot] = stamp_ns;
+        self.support[slot] = self.support[slot].saturating_add(1);
         FuseOutcome::Updated
     }
 
@@ -255,21 +284,24 @@ mod tests {
     }
 
     #[test]
-    fn the_gate_rejects_lower_points_and_inflates_for_higher_ones() {
+    fn outliers_never_move_the_cell_but_a_new_surface_takes_over() {
         let mut m = ElevationMap::new(settings(), 0.0, 0.0);
-        m.fuse(0.0, 0.0, 0.0, 1e-4, 1);
-        // sigma_total = sqrt(2e-4) ~ 0.014; 3 sigma ~ 0.042.
-        assert_eq!(m.fuse(0.0, 0.0, -0.2, 1e-4, 2), FuseOutcome::Rejected);
-        assert_eq!(m.cell_at(0.0, 0.0).unwrap().0, 0.0);
-        assert_eq!(m.fuse(0.0, 0.0, 0.2, 1e-4, 3), FuseOutcome::Inflated);
-        let (h, v) = m.cell_at(0.0, 0.0).unwrap();
-        assert_eq!(h, 0.0);
-        assert!((v - (1e-4 + 0.04)).abs() < 1e-6);
-        // Consistent higher readings now take the cell over.
-        for t in 4..20 {
-            m.fuse(0.0, 0.0, 0.2, 1e-4, t);
+        for t in 0..5 {
+            m.fuse(0.0, 0.0, 0.0, 1e-4, t);
         }
-        assert!((m.cell_at(0.0, 0.0).unwrap().0 - 0.2).abs() < 0.01);
+        // Far below and far above the gate: deferred, the height unchanged.
+        assert_eq!(m.fuse(0.0, 0.0, -0.2, 1e-4, 6), FuseOutcome::Deferred);
+        assert_eq!(m.fuse(0.0, 0.0, 0.2, 1e-4, 7), FuseOutcome::Deferred);
+        assert_eq!(m.cell_at(0.0, 0.0).unwrap().0, 0.0);
+        // A block appears: with the point above, four more block points are still outnumbered by
+        // the five ground points; the sixth block point wins.
+        for t in 0..4 {
+            assert_eq!(m.fuse(0.0, 0.0, 0.2, 1e-4, 8 + t), FuseOutcome::Deferred);
+        }
+        assert_eq!(m.fuse(0.0, 0.0, 0.2, 1e-4, 20), FuseOutcome::Switched);
+        let (h, v) = m.cell_at(0.0, 0.0).unwrap();
+        assert!((h - 0.2).abs() < 1e-6 && (v - 1e-4 / 6.0).abs() < 1e-9);
+        assert_eq!(m.updated_ns(0, 0), Some(20));
     }
 
     #[test]
