@@ -1,1 +1,61 @@
-fn main() {}
+//! Map update from one 640 x 480 cloud (target: at most 2 ms median on one core), beside a plain
+//! pass over the same cloud's memory in the same run (the physical floor).
+
+use std::hint::black_box;
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use hexapod_model::config::{load_file, SimConfig};
+use hexapod_model::{BodyPose, YawPitchRoll};
+use hexapod_perception::{ElevationMap, MapSettings, Mapper, NoiseModel, PoseHistory};
+use hexapod_sim::DepthCamera;
+use hexapod_terrain::{Generator, GeneratorParams};
+use nalgebra::Vector3;
+
+fn map_update(c: &mut Criterion) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
+    let sim: SimConfig = load_file(&path).unwrap();
+    let mut camera = DepthCamera::from_config(&sim.camera, 1);
+    camera.width_px = 640;
+    camera.height_px = 480;
+    let terrain = GeneratorParams {
+        start_m: 1.0,
+        ..GeneratorParams::default()
+    }
+    .generate(Generator::Stairs)
+    .unwrap();
+    let body = BodyPose::new(Vector3::new(1.0, 0.0, 0.69), YawPitchRoll::default());
+    let cloud = camera.render(&terrain, &body, 1_000, 1);
+    let settings = MapSettings {
+        cell_m: 0.025,
+        cells_per_side: 120,
+        mahalanobis_gate: 3.0,
+        min_variance_m2: 1e-6,
+    };
+    let mut mapper = Mapper::new(
+        ElevationMap::new(settings, 1.0, 0.0),
+        PoseHistory::new(1_000_000_000),
+        NoiseModel {
+            sigma_at_1m_m: 0.01,
+        },
+    );
+    mapper.poses.push(0, body);
+    mapper.poses.push(2_000, body);
+
+    let mut g = c.benchmark_group("map_update_640x480");
+    g.throughput(Throughput::Elements(u64::from(cloud.width * cloud.height)));
+    g.bench_function("baseline_memory_pass", |b| {
+        b.iter(|| {
+            let data = black_box(&cloud.data.0);
+            data.chunks_exact(4)
+                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .fold(0u32, u32::wrapping_add)
+        })
+    });
+    g.bench_function("fuse_cloud", |b| {
+        b.iter(|| mapper.fuse_cloud(black_box(&cloud)).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, map_update);
+criterion_main!(benches);

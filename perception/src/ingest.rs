@@ -18,10 +18,11 @@ pub struct NoiseModel {
 }
 
 impl NoiseModel {
-    /// Variance of a point at `range_m` from the sensor.
+    /// Variance of a point at squared range `range2_m2` from the sensor (sigma never below its
+    /// 1 m value).
     #[inline]
-    pub fn variance_m2(&self, range_m: f32) -> f32 {
-        let sigma = self.sigma_at_1m_m as f32 * (range_m * range_m).max(1.0);
+    pub fn variance_m2(&self, range2_m2: f32) -> f32 {
+        let sigma = self.sigma_at_1m_m as f32 * range2_m2.max(1.0);
         sigma * sigma
     }
 }
@@ -130,10 +131,19 @@ impl Mapper {
             cloud.pose.position.z,
         );
         let body_rotation = body.orientation.rotation();
-        let m: Matrix3<f32> = (body_rotation * sensor_rotation).cast();
-        let t: Vector3<f32> = (body_rotation * sensor_origin + body.position()).cast();
         let body_position = body.position();
         self.map.recentre(body_position.x, body_position.y);
+        // Sensor -> ground, then into window grid units relative to the window's lower-left
+        // corner (kept small, so f32 stays exact to well under a cell): u = A p + b.
+        let cell = self.map.settings().cell_m;
+        let (ox, oy) = self.map.origin_m();
+        let rotation = body_rotation * sensor_rotation;
+        let translation = body_rotation * sensor_origin + body_position - Vector3::new(ox, oy, 0.0);
+        let scale = Matrix3::from_diagonal(&Vector3::new(1.0 / cell, 1.0 / cell, 1.0));
+        let a: Matrix3<f32> = (scale * rotation).cast();
+        let b: Vector3<f32> = (scale * translation).cast();
+        let wrap = self.map.window_wrap();
+        let n = wrap.n as f32;
 
         let stride = cloud.point_stride as usize;
         let data = &cloud.data.0;
@@ -149,16 +159,16 @@ impl Mapper {
                 counters.points_invalid += 1;
                 continue;
             }
-            let range2 = p.norm_squared();
-            let g = m * p + t;
-            let variance = self.noise.variance_m2(range2.sqrt());
-            match self.map.fuse(
-                f64::from(g.x),
-                f64::from(g.y),
-                f64::from(g.z),
-                variance,
-                stamp_ns,
-            ) {
+            let g = a * p + b;
+            if !(g.x >= 0.0 && g.x < n && g.y >= 0.0 && g.y < n) {
+                counters.points_outside_map += 1;
+                continue;
+            }
+            let variance = self.noise.variance_m2(p.norm_squared());
+            match self
+                .map
+                .fuse_window(&wrap, g.x as u32, g.y as u32, g.z, variance, stamp_ns)
+            {
                 FuseOutcome::Initialised | FuseOutcome::Updated | FuseOutcome::Switched => {
                     fused += 1
                 }

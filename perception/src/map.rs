@@ -40,19 +40,61 @@ pub struct MapSettings {
     pub min_variance_m2: f32,
 }
 
+/// Storage addressing of the current window (see [`ElevationMap::window_wrap`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowWrap {
+    pub n: u32,
+    offset_i: u32,
+    offset_j: u32,
+}
+
+impl WindowWrap {
+    #[inline]
+    fn slot(&self, di: u32, dj: u32) -> usize {
+        let wrap = |d: u32, offset: u32| {
+            let v = d + offset;
+            if v >= self.n {
+                v - self.n
+            } else {
+                v
+            }
+        };
+        (wrap(di, self.offset_i) + self.n * wrap(dj, self.offset_j)) as usize
+    }
+}
+
 /// The rolling elevation map.
 #[derive(Debug, Clone)]
 pub struct ElevationMap {
     settings: MapSettings,
     /// World index of the window's lower-left cell.
     origin: (i64, i64),
-    height_m: Vec<f32>,
-    variance_m2: Vec<f32>,
-    updated_ns: Vec<u64>,
-    /// Points supporting the estimate, and the other surface's running mean and count.
-    support: Vec<u16>,
-    other_m: Vec<f32>,
-    other_count: Vec<u16>,
+    /// One struct per cell, so a fused point touches one cache line.
+    cells: Vec<Cell>,
+}
+
+/// The state of one cell.
+#[derive(Debug, Clone, Copy)]
+struct Cell {
+    height_m: f32,
+    variance_m2: f32,
+    /// Running mean of the points outside the gate (another surface).
+    other_m: f32,
+    /// Points supporting the estimate, and the other surface's.
+    support: u16,
+    other_count: u16,
+    updated_ns: u64,
+}
+
+impl Cell {
+    const UNSEEN: Cell = Cell {
+        height_m: f32::NAN,
+        variance_m2: f32::NAN,
+        other_m: f32::NAN,
+        support: 0,
+        other_count: 0,
+        updated_ns: 0,
+    };
 }
 
 impl ElevationMap {
@@ -62,12 +104,7 @@ impl ElevationMap {
         let mut map = Self {
             settings,
             origin: (0, 0),
-            height_m: vec![f32::NAN; n * n],
-            variance_m2: vec![f32::NAN; n * n],
-            updated_ns: vec![0; n * n],
-            support: vec![0; n * n],
-            other_m: vec![f32::NAN; n * n],
-            other_count: vec![0; n * n],
+            cells: vec![Cell::UNSEEN; n * n],
         };
         map.origin = map.window_origin_for(centre_x_m, centre_y_m);
         map
@@ -121,9 +158,7 @@ impl ElevationMap {
         let (old_i, old_j) = self.origin;
         let (new_i, new_j) = new_origin;
         if (new_i - old_i).abs() >= n || (new_j - old_j).abs() >= n {
-            for slot in 0..self.height_m.len() {
-                self.clear(slot);
-            }
+            self.cells.fill(Cell::UNSEEN);
             self.origin = new_origin;
             return;
         }
@@ -156,38 +191,65 @@ impl ElevationMap {
     }
 
     fn clear(&mut self, slot: usize) {
-        self.height_m[slot] = f32::NAN;
-        self.variance_m2[slot] = f32::NAN;
-        self.updated_ns[slot] = 0;
-        self.support[slot] = 0;
-        self.other_m[slot] = f32::NAN;
-        self.other_count[slot] = 0;
+        self.cells[slot] = Cell::UNSEEN;
     }
 
     /// Fuse one ground-frame point with measurement variance `variance_m2`.
     #[inline]
     pub fn fuse(&mut self, x: f64, y: f64, z: f64, variance_m2: f32, stamp_ns: u64) -> FuseOutcome {
         let (i, j) = self.world_index(x, y);
-        let Some(slot) = self.slot(i, j) else {
-            return FuseOutcome::OutsideMap;
-        };
-        let z = z as f32;
-        let h = self.height_m[slot];
-        let variance_m2 = variance_m2.max(self.settings.min_variance_m2);
-        self.updated_ns[slot] = stamp_ns;
+        match self.slot(i, j) {
+            Some(slot) => self.fuse_slot(slot, z as f32, variance_m2, stamp_ns),
+            None => FuseOutcome::OutsideMap,
+        }
+    }
+
+    /// What the hot loop needs to address window cells without divisions: the storage offsets
+    /// of the window's lower-left cell.
+    pub fn window_wrap(&self) -> WindowWrap {
+        let n = self.settings.cells_per_side as i64;
+        WindowWrap {
+            n: n as u32,
+            offset_i: self.origin.0.rem_euclid(n) as u32,
+            offset_j: self.origin.1.rem_euclid(n) as u32,
+        }
+    }
+
+    /// Fuse a point at window cell `(di, dj)` (from the lower-left cell) addressed through `wrap`.
+    #[inline]
+    pub fn fuse_window(
+        &mut self,
+        wrap: &WindowWrap,
+        di: u32,
+        dj: u32,
+        z: f32,
+        variance_m2: f32,
+        stamp_ns: u64,
+    ) -> FuseOutcome {
+        let slot = wrap.slot(di, dj);
+        self.fuse_slot(slot, z, variance_m2, stamp_ns)
+    }
+
+    #[inline]
+    fn fuse_slot(&mut self, slot: usize, z: f32, variance_m2: f32, stamp_ns: u64) -> FuseOutcome {
+        let min_variance = self.settings.min_variance_m2;
+        let gate = self.settings.mahalanobis_gate as f32;
+        let cell = &mut self.cells[slot];
+        let variance_m2 = variance_m2.max(min_variance);
+        cell.updated_ns = stamp_ns;
+        let h = cell.height_m;
         if h.is_nan() {
-            self.height_m[slot] = z;
-            self.variance_m2[slot] = variance_m2;
-            self.support[slot] = 1;
+            cell.height_m = z;
+            cell.variance_m2 = variance_m2;
+            cell.support = 1;
             return FuseOutcome::Initialised;
         }
-        let var = self.variance_m2[slot];
+        let var = cell.variance_m2;
         let innovation = z - h;
-        let gate = self.settings.mahalanobis_gate as f32;
         if innovation * innovation > gate * gate * (var + variance_m2) {
             // Evidence for another surface: its running mean restarts when the point does not
             // belong to it either.
-            let (other, count) = (self.other_m[slot], self.other_count[slot]);
+            let (other, count) = (cell.other_m, cell.other_count);
             let belongs = count > 0 && (z - other).powi(2) <= gate * gate * 2.0 * variance_m2;
             let (other, count) = if belongs {
                 let count = count.saturating_add(1);
@@ -195,22 +257,22 @@ impl ElevationMap {
             } else {
                 (z, 1)
             };
-            if count > self.support[slot] {
-                self.height_m[slot] = other;
-                self.variance_m2[slot] = variance_m2 / f32::from(count);
-                self.support[slot] = count;
-                self.other_m[slot] = f32::NAN;
-                self.other_count[slot] = 0;
+            if count > cell.support {
+                cell.height_m = other;
+                cell.variance_m2 = variance_m2 / f32::from(count);
+                cell.support = count;
+                cell.other_m = f32::NAN;
+                cell.other_count = 0;
                 return FuseOutcome::Switched;
             }
-            self.other_m[slot] = other;
-            self.other_count[slot] = count;
+            cell.other_m = other;
+            cell.other_count = count;
             return FuseOutcome::Deferred;
         }
         let gain = var / (var + variance_m2);
-        self.height_m[slot] = h + gain * innovation;
-        self.variance_m2[slot] = ((1.0 - gain) * var).max(self.settings.min_variance_m2);
-        self.support[slot] = self.support[slot].saturating_add(1);
+        cell.height_m = h + gain * innovation;
+        cell.variance_m2 = ((1.0 - gain) * var).max(min_variance);
+        cell.support = cell.support.saturating_add(1);
         FuseOutcome::Updated
     }
 
@@ -222,15 +284,14 @@ impl ElevationMap {
 
     /// Height and variance of world cell `(i, j)`; `None` outside the window or unseen.
     pub fn cell(&self, i: i64, j: i64) -> Option<(f32, f32)> {
-        let slot = self.slot(i, j)?;
-        let h = self.height_m[slot];
-        (!h.is_nan()).then(|| (h, self.variance_m2[slot]))
+        let cell = &self.cells[self.slot(i, j)?];
+        (!cell.height_m.is_nan()).then_some((cell.height_m, cell.variance_m2))
     }
 
     /// Time of the last update of world cell `(i, j)`.
     pub fn updated_ns(&self, i: i64, j: i64) -> Option<u64> {
-        let slot = self.slot(i, j)?;
-        (!self.height_m[slot].is_nan()).then(|| self.updated_ns[slot])
+        let cell = &self.cells[self.slot(i, j)?];
+        (!cell.height_m.is_nan()).then_some(cell.updated_ns)
     }
 
     /// Ground-frame centre of world cell `(i, j)`.
@@ -248,14 +309,14 @@ impl ElevationMap {
                 let slot = self
                     .slot(self.origin.0 + di, self.origin.1 + dj)
                     .expect("window cell");
-                (self.height_m[slot], self.variance_m2[slot])
+                (self.cells[slot].height_m, self.cells[slot].variance_m2)
             })
         })
     }
 
     /// Number of observed cells in the window.
     pub fn observed_cells(&self) -> usize {
-        self.height_m.iter().filter(|h| !h.is_nan()).count()
+        self.cells.iter().filter(|c| !c.height_m.is_nan()).count()
     }
 }
 
