@@ -1,6 +1,8 @@
 //! The `hexapod` command: configuration checks and kinematics tools (more tools arrive with the
 //! stack: sim, record, replay, monitor, plot, bench).
 
+mod mapping;
+
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
@@ -32,6 +34,14 @@ enum Command {
     Terrain {
         #[command(subcommand)]
         command: TerrainCommand,
+    },
+    /// Offline mapping: run the simulated depth camera along a path over a terrain, build the
+    /// elevation map, write it, and print its errors against the true terrain as JSON.
+    Map {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: mapping::MapArgs,
     },
     /// Leg kinematics of the configured robot.
     ///
@@ -150,7 +160,7 @@ impl TerrainParams {
 }
 
 /// Read an .asc terrain file, naming the file and line of any problem.
-fn read_terrain(path: &std::path::Path) -> Result<hexapod_terrain::HeightField> {
+pub(crate) fn read_terrain(path: &std::path::Path) -> Result<hexapod_terrain::HeightField> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     hexapod_terrain::HeightField::from_asc(&text)
@@ -286,6 +296,12 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         },
+        Command::Map { config, args } => {
+            let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
+            let terrain = read_terrain(&args.terrain)?;
+            let report = mapping::run(&set, &terrain, &args)?;
+            println!("{report}");
+        }
         Command::Kin { config, command } => {
             let model = load_model(&config)?;
             let output = match command {

@@ -168,3 +168,44 @@ fn terrain_gen_writes_a_file_that_info_reads_back() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown terrain `moon`"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn map_over_generated_stairs_reports_its_errors() {
+    let dir = std::env::temp_dir().join(format!("hexapod-cli-map-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let terrain = dir.join("stairs.asc");
+    let out = hexapod(&[
+        "terrain",
+        "gen",
+        "stairs",
+        "--length-m",
+        "5",
+        "--start-m",
+        "1.5",
+        "-o",
+        terrain.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let map = dir.join("map.json");
+    let report = json(&hexapod(&[
+        "map",
+        "--terrain",
+        terrain.to_str().unwrap(),
+        "--path",
+        "0.5,0:2.0,0",
+        "--frames",
+        "8",
+        "--noise-m",
+        "0.01",
+        "--out",
+        map.to_str().unwrap(),
+    ]));
+    assert!(report["rms_error_m"].as_f64().unwrap() < 0.02, "{report}");
+    assert!(report["coverage"].as_f64().unwrap() > 0.1, "{report}");
+    assert!(report["update_ms"]["p50"].as_f64().unwrap() > 0.0);
+    let text = std::fs::read(&map).unwrap();
+    let message: hexapod_model::messages::ElevationMap =
+        hexapod_model::messages::decode(&text, None).unwrap();
+    assert_eq!(message.0.column_count, 120);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

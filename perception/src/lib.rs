@@ -4,6 +4,7 @@
 pub mod evaluate;
 pub mod ingest;
 pub mod map;
+pub mod message;
 pub mod pose_history;
 
 pub use ingest::{CloudRejection, Counters, Mapper, NoiseModel, CLOUD_FRAME};
