@@ -1,10 +1,12 @@
 //! Perception: depth clouds and body poses into the robot-centric rolling elevation map that the
-//! planner reads (paper, section 2.1). Pure logic; the `node` module does the Zenoh I/O.
+//! planner reads (paper, section 2.1). Every module but `node` is pure logic; `node` does the
+//! Zenoh I/O of the `hexapod-perception` process.
 
 pub mod evaluate;
 pub mod ingest;
 pub mod map;
 pub mod message;
+pub mod node;
 pub mod pose_history;
 
 pub use ingest::{CloudRejection, Counters, Mapper, NoiseModel, CLOUD_FRAME};

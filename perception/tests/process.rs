@@ -1,0 +1,158 @@
+//! Cross-process: the `hexapod-perception` binary turns a cloud published over Zenoh into a map
+//! on the map key.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hexapod_model::config::{load_file, SimConfig};
+use hexapod_model::keys::{Keys, Topic};
+use hexapod_model::messages::{ElevationMap, PointCloud, RobotState, StepPhase, Time};
+use hexapod_model::{BodyPose, YawPitchRoll};
+use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+use hexapod_sim::DepthCamera;
+use hexapod_terrain::{Generator, GeneratorParams};
+use nalgebra::Vector3;
+
+fn config_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+}
+
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
+    RobotState {
+        timestamp: Time::from_nanos(stamp_ns),
+        seq: stamp_ns,
+        frame_id: "ground".into(),
+        screws_m: [[0.9, 0.9, 0.9]; 6],
+        feet_body_m: [[0.0, 0.0, -0.69]; 6],
+        contacts: [true; 6],
+        body_pose: body,
+        step_index: 0,
+        phase: StepPhase::Holding,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let robot_id = format!("xp{}", std::process::id());
+    let session = SessionArgs {
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    }
+    .open(&config_dir())
+    .await
+    .unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_hexapod-perception"))
+        .args(["--config-dir", config_dir().to_str().unwrap()])
+        .args([
+            "--connect",
+            &endpoint,
+            "--listen",
+            "tcp/127.0.0.1:0",
+            "--robot-id",
+            &robot_id,
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let _child = KillOnDrop(child);
+
+    let keys = Keys::new(&robot_id).unwrap();
+    let maps = session
+        .declare_subscriber(keys.topic(Topic::ElevationMap))
+        .await
+        .unwrap();
+    let clouds = JsonPublisher::<PointCloud>::declare(&session, keys.topic(Topic::DepthPoints))
+        .await
+        .unwrap();
+    let states = JsonPublisher::<RobotState>::declare(&session, keys.topic(Topic::RobotState))
+        .await
+        .unwrap();
+
+    let sim: SimConfig = load_file(&config_dir().join("sim.toml")).unwrap();
+    let camera = DepthCamera::from_config(&sim.camera, 1);
+    let terrain = GeneratorParams {
+        length_m: 5.0,
+        start_m: 1.5,
+        ..GeneratorParams::default()
+    }
+    .generate(Generator::Stairs)
+    .unwrap();
+    let body = BodyPose::new(Vector3::new(1.0, 0.0, 0.69), YawPitchRoll::default());
+
+    let started = Instant::now();
+    let mut k = 0u64;
+    let map = loop {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no map with data within 30 s"
+        );
+        // Two poses around the cloud's timestamp, then the cloud.
+        let t0 = 1_000_000_000 + k * 200_000_000;
+        states.put(&state(t0, body)).await.unwrap();
+        states.put(&state(t0 + 100_000_000, body)).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        clouds
+            .put(&camera.render(&terrain, &body, t0 + 50_000_000, k))
+            .await
+            .unwrap();
+        k += 1;
+        if let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(300), maps.recv_async()).await
+        {
+            let map: ElevationMap = decode_sample(&sample).unwrap();
+            let observed = map
+                .0
+                .data
+                .0
+                .chunks_exact(8)
+                .filter(|c| !f32::from_le_bytes(c[0..4].try_into().unwrap()).is_nan())
+                .count();
+            if observed > 300 {
+                break map;
+            }
+        }
+    };
+    assert_eq!(map.0.frame_id, "ground");
+    assert_eq!(map.0.column_count, 120);
+    // Observed cells carry the true stair heights (to within the map's accuracy).
+    let (ox, oy) = (map.0.pose.position.x, map.0.pose.position.y);
+    let cell = map.0.cell_size.x;
+    let (mut good, mut observed) = (0, 0);
+    for (k, c) in map.0.data.0.chunks_exact(8).enumerate() {
+        let h = f32::from_le_bytes(c[0..4].try_into().unwrap());
+        if h.is_nan() {
+            continue;
+        }
+        observed += 1;
+        let (col, row) = (k % 120, k / 120);
+        let (x, y) = (
+            ox + (col as f64 + 0.5) * cell,
+            oy + (row as f64 + 0.5) * cell,
+        );
+        if (f64::from(h) - terrain.height_at(x, y).unwrap()).abs() < 0.03 {
+            good += 1;
+        }
+    }
+    assert!(
+        good as f64 > 0.9 * observed as f64,
+        "{good} of {observed} cells right"
+    );
+    session.close().await.unwrap();
+}
