@@ -167,7 +167,7 @@ impl Mapper {
             let variance = self.noise.variance_m2(p.norm_squared());
             match self
                 .map
-                .fuse_window(&wrap, g.x as u32, g.y as u32, g.z, variance, stamp_ns)
+                .accumulate_window(&wrap, g.x as u32, g.y as u32, g.z, variance, stamp_ns)
             {
                 FuseOutcome::Initialised | FuseOutcome::Updated | FuseOutcome::Switched => {
                     fused += 1
@@ -176,6 +176,7 @@ impl Mapper {
                 FuseOutcome::OutsideMap => counters.points_outside_map += 1,
             }
         }
+        self.map.commit_batch();
         if fused == 0 && counters.points_deferred == self.counters.points_deferred {
             counters.clouds_empty += 1;
             self.counters = counters;

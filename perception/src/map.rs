@@ -71,6 +71,20 @@ pub struct ElevationMap {
     origin: (i64, i64),
     /// One struct per cell, so a fused point touches one cache line.
     cells: Vec<Cell>,
+    /// In-gate points of the cloud being fused, per cell (information form), and which cells
+    /// have some: one Kalman update per cell per cloud instead of one per point.
+    pending: Vec<Pending>,
+    touched: Vec<u32>,
+}
+
+/// Sums of the in-gate points of one cell within one cloud.
+#[derive(Debug, Clone, Copy, Default)]
+struct Pending {
+    /// Sum of 1 / variance.
+    information: f32,
+    /// Sum of z / variance.
+    weighted_height: f32,
+    count: u16,
 }
 
 /// The state of one cell.
@@ -105,6 +119,8 @@ impl ElevationMap {
             settings,
             origin: (0, 0),
             cells: vec![Cell::UNSEEN; n * n],
+            pending: vec![Pending::default(); n * n],
+            touched: Vec::new(),
         };
         map.origin = map.window_origin_for(centre_x_m, centre_y_m);
         map
@@ -162,6 +178,8 @@ impl ElevationMap {
             self.origin = new_origin;
             return;
         }
+        // Pending sums never outlive a cloud, so moving cannot strand any.
+        debug_assert!(self.touched.is_empty());
         // Columns (world i) in the old window but not the new one share storage with the new
         // columns entering: clear them.
         let leaving_i: Vec<i64> = if new_i > old_i {
@@ -230,6 +248,100 @@ impl ElevationMap {
         self.fuse_slot(slot, z, variance_m2, stamp_ns)
     }
 
+    /// Fuse a point like [`Self::fuse_window`], except that a point inside the gate is only
+    /// accumulated: [`Self::commit_batch`] applies the accumulated points of each cell as one
+    /// Kalman update (equal to the sequential updates, since all are gated against the estimate
+    /// held before the batch). Out-of-gate points and first observations act at once.
+    #[inline]
+    pub fn accumulate_window(
+        &mut self,
+        wrap: &WindowWrap,
+        di: u32,
+        dj: u32,
+        z: f32,
+        variance_m2: f32,
+        stamp_ns: u64,
+    ) -> FuseOutcome {
+        let slot = wrap.slot(di, dj);
+        let min_variance = self.settings.min_variance_m2;
+        let gate = self.settings.mahalanobis_gate as f32;
+        let variance_m2 = variance_m2.max(min_variance);
+        let cell = &mut self.cells[slot];
+        cell.updated_ns = stamp_ns;
+        if cell.height_m.is_nan() {
+            cell.height_m = z;
+            cell.variance_m2 = variance_m2;
+            cell.support = 1;
+            return FuseOutcome::Initialised;
+        }
+        let innovation = z - cell.height_m;
+        let pending = &mut self.pending[slot];
+        if innovation * innovation <= gate * gate * (cell.variance_m2 + variance_m2) {
+            if pending.count == 0 {
+                self.touched.push(slot as u32);
+            }
+            let w = 1.0 / variance_m2;
+            pending.information += w;
+            pending.weighted_height += w * z;
+            pending.count = pending.count.saturating_add(1);
+            return FuseOutcome::Updated;
+        }
+        let support = cell.support.saturating_add(pending.count);
+        let outcome = Self::defer(cell, z, variance_m2, gate, support);
+        if outcome == FuseOutcome::Switched {
+            // The accumulated points belonged to the surface just replaced.
+            *pending = Pending::default();
+        }
+        outcome
+    }
+
+    /// Apply every cell's accumulated points (see [`Self::accumulate_window`]).
+    pub fn commit_batch(&mut self) {
+        let min_variance = self.settings.min_variance_m2;
+        let mut touched = std::mem::take(&mut self.touched);
+        for &slot in &touched {
+            let slot = slot as usize;
+            let p = std::mem::take(&mut self.pending[slot]);
+            if p.count == 0 {
+                continue;
+            }
+            let cell = &mut self.cells[slot];
+            let prior = 1.0 / cell.variance_m2;
+            let variance = 1.0 / (prior + p.information);
+            cell.height_m = variance * (cell.height_m * prior + p.weighted_height);
+            cell.variance_m2 = variance.max(min_variance);
+            cell.support = cell.support.saturating_add(p.count);
+        }
+        touched.clear();
+        self.touched = touched;
+    }
+
+    /// A point outside the gate: evidence for another surface, which takes the cell over once
+    /// its points outnumber the `support` of the estimate.
+    #[inline]
+    fn defer(cell: &mut Cell, z: f32, variance_m2: f32, gate: f32, support: u16) -> FuseOutcome {
+        let (other, count) = (cell.other_m, cell.other_count);
+        // Its running mean restarts when the point does not belong to it either.
+        let belongs = count > 0 && (z - other).powi(2) <= gate * gate * 2.0 * variance_m2;
+        let (other, count) = if belongs {
+            let count = count.saturating_add(1);
+            (other + (z - other) / f32::from(count), count)
+        } else {
+            (z, 1)
+        };
+        if count > support {
+            cell.height_m = other;
+            cell.variance_m2 = variance_m2 / f32::from(count);
+            cell.support = count;
+            cell.other_m = f32::NAN;
+            cell.other_count = 0;
+            return FuseOutcome::Switched;
+        }
+        cell.other_m = other;
+        cell.other_count = count;
+        FuseOutcome::Deferred
+    }
+
     #[inline]
     fn fuse_slot(&mut self, slot: usize, z: f32, variance_m2: f32, stamp_ns: u64) -> FuseOutcome {
         let min_variance = self.settings.min_variance_m2;
@@ -247,27 +359,8 @@ impl ElevationMap {
         let var = cell.variance_m2;
         let innovation = z - h;
         if innovation * innovation > gate * gate * (var + variance_m2) {
-            // Evidence for another surface: its running mean restarts when the point does not
-            // belong to it either.
-            let (other, count) = (cell.other_m, cell.other_count);
-            let belongs = count > 0 && (z - other).powi(2) <= gate * gate * 2.0 * variance_m2;
-            let (other, count) = if belongs {
-                let count = count.saturating_add(1);
-                (other + (z - other) / f32::from(count), count)
-            } else {
-                (z, 1)
-            };
-            if count > cell.support {
-                cell.height_m = other;
-                cell.variance_m2 = variance_m2 / f32::from(count);
-                cell.support = count;
-                cell.other_m = f32::NAN;
-                cell.other_count = 0;
-                return FuseOutcome::Switched;
-            }
-            cell.other_m = other;
-            cell.other_count = count;
-            return FuseOutcome::Deferred;
+            let support = cell.support;
+            return Self::defer(cell, z, variance_m2, gate, support);
         }
         let gain = var / (var + variance_m2);
         cell.height_m = h + gain * innovation;
@@ -363,6 +456,33 @@ mod tests {
         let (h, v) = m.cell_at(0.0, 0.0).unwrap();
         assert!((h - 0.2).abs() < 1e-6 && (v - 1e-4 / 6.0).abs() < 1e-9);
         assert_eq!(m.updated_ns(0, 0), Some(20));
+    }
+
+    #[test]
+    fn a_batch_equals_the_sequential_updates_gated_against_the_prior() {
+        let mut sequential = ElevationMap::new(settings(), 0.0, 0.0);
+        let mut batched = sequential.clone();
+        let wrap = batched.window_wrap();
+        let (di, dj) = (5, 5); // world cell (0, 0)
+        sequential.fuse(0.05, 0.05, 0.10, 4e-4, 1);
+        batched.accumulate_window(&wrap, di, dj, 0.10, 4e-4, 1);
+        // Inside the gate of the first estimate: a few points, then one far outlier.
+        let points = [(0.12, 4e-4), (0.09, 1e-4), (0.11, 2e-4), (0.5, 1e-4)];
+        for (z, r) in points {
+            sequential.fuse(0.05, 0.05, z, r, 2);
+            batched.accumulate_window(&wrap, di, dj, z as f32, r, 2);
+        }
+        batched.commit_batch();
+        let (hs, vs) = sequential.cell(0, 0).unwrap();
+        let (hb, vb) = batched.cell(0, 0).unwrap();
+        // By hand (information form): 1/v = 1/4e-4 + 1/4e-4 + 1/1e-4 + 1/2e-4 = 2e4.
+        assert!((vb - 5e-5).abs() < 1e-9, "{vb}");
+        let expected = 5e-5 * (0.10 / 4e-4 + 0.12 / 4e-4 + 0.09 / 1e-4 + 0.11 / 2e-4);
+        assert!((hb - expected).abs() < 1e-6, "{hb} vs {expected}");
+        assert!(
+            (hb - hs).abs() < 1e-6 && (vb - vs).abs() < 1e-9,
+            "{hb} {vb} vs {hs} {vs}"
+        );
     }
 
     #[test]
