@@ -233,22 +233,8 @@ impl ElevationMap {
         }
     }
 
-    /// Fuse a point at window cell `(di, dj)` (from the lower-left cell) addressed through `wrap`.
-    #[inline]
-    pub fn fuse_window(
-        &mut self,
-        wrap: &WindowWrap,
-        di: u32,
-        dj: u32,
-        z: f32,
-        variance_m2: f32,
-        stamp_ns: u64,
-    ) -> FuseOutcome {
-        let slot = wrap.slot(di, dj);
-        self.fuse_slot(slot, z, variance_m2, stamp_ns)
-    }
-
-    /// Fuse a point like [`Self::fuse_window`], except that a point inside the gate is only
+    /// Fuse a point at window cell `(di, dj)` (from the lower-left cell, addressed through
+    /// `wrap`) like [`Self::fuse`], except that a point inside the gate is only
     /// accumulated: [`Self::commit_batch`] applies the accumulated points of each cell as one
     /// Kalman update (equal to the sequential updates, since all are gated against the estimate
     /// held before the batch). Out-of-gate points and first observations act at once.
