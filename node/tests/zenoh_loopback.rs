@@ -90,11 +90,21 @@ async fn a_message_crosses_loopback_with_its_schema_and_bad_ones_are_refused() {
         decode_sample::<hexapod_model::messages::RobotState>(&sample),
         Err(MessageError::UnknownSchema { .. })
     ));
-    a.put(&key, "{}").await.unwrap();
-    let raw = tokio::time::timeout(Duration::from_secs(5), subscriber.recv_async())
-        .await
-        .unwrap()
-        .unwrap();
+    // Puts are best-effort (congestion control drops under load): retry, and skip any Imu
+    // samples still queued from the loop above.
+    let mut raw = None;
+    for _ in 0..50 {
+        a.put(&key, "{}").await.unwrap();
+        if let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(100), subscriber.recv_async()).await
+        {
+            if sample.payload().to_bytes().as_ref() == b"{}" {
+                raw = Some(sample);
+                break;
+            }
+        }
+    }
+    let raw = raw.expect("no raw sample within 5 s");
     assert!(decode_sample::<Imu>(&raw).is_err());
     assert_eq!(Imu::SCHEMA, "hexapod.Imu");
     a.close().await.unwrap();
