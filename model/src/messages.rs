@@ -134,6 +134,24 @@ pub struct PackedElementField {
 }
 
 impl PackedElementField {
+    /// A little-endian float32 field at `offset` bytes into each element.
+    pub fn float32(name: &str, offset: u32) -> Self {
+        Self {
+            name: name.to_owned(),
+            offset,
+            numeric_type: FLOAT32,
+        }
+    }
+
+    /// Consecutive float32 fields from offset 0 (e.g. `x, y, z` or `height, variance`).
+    pub fn float32_fields(names: &[&str]) -> Vec<Self> {
+        names
+            .iter()
+            .enumerate()
+            .map(|(i, name)| Self::float32(name, 4 * i as u32))
+            .collect()
+    }
+
     fn size(&self) -> Result<u32, String> {
         match self.numeric_type {
             FLOAT32 => Ok(4),

@@ -2,7 +2,7 @@
 
 use hexapod_model::config::PerceptionConfig;
 use hexapod_model::messages::{
-    self, pack_f32, Grid, PackedElementField, Pose, Time, Vector2Msg, Vector3Msg, FLOAT32,
+    self, pack_f32, Grid, PackedElementField, Pose, Time, Vector2Msg, Vector3Msg,
 };
 
 use crate::ingest::{Mapper, NoiseModel};
@@ -51,18 +51,7 @@ impl ElevationMap {
             cell_size: Vector2Msg { x: cell, y: cell },
             row_stride: n * 8,
             cell_stride: 8,
-            fields: vec![
-                PackedElementField {
-                    name: "height".into(),
-                    offset: 0,
-                    numeric_type: FLOAT32,
-                },
-                PackedElementField {
-                    name: "variance".into(),
-                    offset: 4,
-                    numeric_type: FLOAT32,
-                },
-            ],
+            fields: PackedElementField::float32_fields(&["height", "variance"]),
             data: pack_f32(self.window_layers().flat_map(|(h, v)| [h, v])),
         })
     }

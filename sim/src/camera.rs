@@ -9,7 +9,7 @@
 
 use hexapod_model::config::CameraConfig;
 use hexapod_model::messages::{
-    pack_f32, PackedElementField, PointCloud, Pose, QuaternionMsg, Time, Vector3Msg, FLOAT32,
+    pack_f32, PackedElementField, PointCloud, Pose, QuaternionMsg, Time, Vector3Msg,
 };
 use hexapod_model::BodyPose;
 use hexapod_terrain::HeightField;
@@ -122,15 +122,7 @@ impl DepthCamera {
             width: self.width_px,
             height: self.height_px,
             point_stride: 12,
-            fields: ["x", "y", "z"]
-                .iter()
-                .enumerate()
-                .map(|(i, name)| PackedElementField {
-                    name: (*name).into(),
-                    offset: 4 * i as u32,
-                    numeric_type: FLOAT32,
-                })
-                .collect(),
+            fields: PackedElementField::float32_fields(&["x", "y", "z"]),
             data: pack_f32(values),
         }
     }

@@ -14,15 +14,7 @@ fn cloud(width: u32, height: u32) -> PointCloud {
         width,
         height,
         point_stride: 12,
-        fields: ["x", "y", "z"]
-            .iter()
-            .enumerate()
-            .map(|(i, n)| PackedElementField {
-                name: (*n).into(),
-                offset: 4 * i as u32,
-                numeric_type: FLOAT32,
-            })
-            .collect(),
+        fields: PackedElementField::float32_fields(&["x", "y", "z"]),
         data: pack_f32(values),
     }
 }
@@ -38,18 +30,7 @@ fn map(columns: u32, rows: u32) -> ElevationMap {
         cell_size: Vector2Msg { x: 0.025, y: 0.025 },
         row_stride: columns * 8,
         cell_stride: 8,
-        fields: vec![
-            PackedElementField {
-                name: "height".into(),
-                offset: 0,
-                numeric_type: FLOAT32,
-            },
-            PackedElementField {
-                name: "variance".into(),
-                offset: 4,
-                numeric_type: FLOAT32,
-            },
-        ],
+        fields: PackedElementField::float32_fields(&["height", "variance"]),
         data: pack_f32((0..cells).flat_map(|i| [i as f32, f32::NAN])),
     })
 }
