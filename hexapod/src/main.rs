@@ -79,7 +79,8 @@ enum TerrainCommand {
     Info { file: std::path::PathBuf },
 }
 
-/// Generator parameters (defaults: 8 m x 3 m at 0.01 m, feature from x = 2 m).
+/// Generator parameters; the defaults are `GeneratorParams::default()`'s (a test holds them
+/// equal): 8 m x 3 m at 0.01 m, the feature from x = 2 m.
 #[derive(Debug, clap::Args)]
 struct TerrainParams {
     #[arg(long, default_value_t = 8.0)]
@@ -122,25 +123,9 @@ struct TerrainParams {
 }
 
 impl TerrainParams {
-    fn generator_params(&self) -> Result<hexapod_terrain::GeneratorParams> {
-        for (name, v) in [
-            ("--length-m", self.length_m),
-            ("--width-m", self.width_m),
-            ("--cell-m", self.cell_m),
-            ("--tread-m", self.tread_m),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                anyhow::bail!("{name} must be positive, got {v}");
-            }
-        }
-        if self.min_height_m > self.max_height_m {
-            anyhow::bail!("--min-height-m exceeds --max-height-m");
-        }
-        let cells = (self.length_m / self.cell_m) * (self.width_m / self.cell_m);
-        if cells > 5e7 {
-            anyhow::bail!("{cells:.0} cells is too many: use a larger --cell-m");
-        }
-        Ok(hexapod_terrain::GeneratorParams {
+    /// The library's parameters; the library validates them.
+    fn generator_params(&self) -> hexapod_terrain::GeneratorParams {
+        hexapod_terrain::GeneratorParams {
             length_m: self.length_m,
             width_m: self.width_m,
             cell_m: self.cell_m,
@@ -155,7 +140,7 @@ impl TerrainParams {
             clusters: self.clusters,
             amplitude_m: self.amplitude_m,
             angle_deg: self.angle_deg,
-        })
+        }
     }
 }
 
@@ -259,7 +244,7 @@ fn run(cli: Cli) -> Result<()> {
                             hexapod_terrain::Generator::NAMES.join(", ")
                         )
                     })?;
-                let terrain = params.generator_params()?.generate(generator)?;
+                let terrain = params.generator_params().generate(generator)?;
                 std::fs::write(&out, terrain.to_asc())
                     .with_context(|| format!("cannot write {}", out.display()))?;
                 eprintln!(
@@ -364,5 +349,25 @@ fn main() -> ExitCode {
             }
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn terrain_gen_defaults_are_the_generators_defaults() {
+        let cli = Cli::parse_from(["hexapod", "terrain", "gen", "flat", "-o", "x.asc"]);
+        let Command::Terrain {
+            command: TerrainCommand::Gen { params, .. },
+        } = cli.command
+        else {
+            panic!("parsed as {cli:?}");
+        };
+        assert_eq!(
+            params.generator_params(),
+            hexapod_terrain::GeneratorParams::default()
+        );
     }
 }

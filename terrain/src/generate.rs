@@ -181,8 +181,59 @@ impl GeneratorParams {
         self.amplitude_m * fade * sum / total
     }
 
+    /// Checks every parameter before any grid is allocated.
+    pub fn validate(&self) -> Result<(), TerrainError> {
+        let bad =
+            |name: &'static str, reason: String| Err(TerrainError::BadParameter { name, reason });
+        for (name, v) in [
+            ("length_m", self.length_m),
+            ("width_m", self.width_m),
+            ("cell_m", self.cell_m),
+            ("tread_m", self.tread_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(name, format!("must be positive, got {v}"));
+            }
+        }
+        for (name, v) in [
+            ("start_m", self.start_m),
+            ("rise_m", self.rise_m),
+            ("landing_m", self.landing_m),
+            ("amplitude_m", self.amplitude_m),
+            ("angle_deg", self.angle_deg),
+        ] {
+            if !v.is_finite() {
+                return bad(name, format!("must be finite, got {v}"));
+            }
+        }
+        if !(self.min_height_m.is_finite() && self.min_height_m <= self.max_height_m) {
+            return bad(
+                "min_height_m",
+                format!(
+                    "must not exceed max_height_m ({} > {})",
+                    self.min_height_m, self.max_height_m
+                ),
+            );
+        }
+        if self.angle_deg.abs() >= 80.0 {
+            return bad(
+                "angle_deg",
+                format!("must be under 80 degrees, got {}", self.angle_deg),
+            );
+        }
+        let cells = (self.length_m / self.cell_m) * (self.width_m / self.cell_m);
+        if cells > 5e7 {
+            return bad(
+                "cell_m",
+                format!("{cells:.0} cells is too many: use a larger cell"),
+            );
+        }
+        Ok(())
+    }
+
     /// Generate a terrain.
     pub fn generate(&self, kind: Generator) -> Result<HeightField, TerrainError> {
+        self.validate()?;
         let cols = (self.length_m / self.cell_m).round() as usize + 1;
         let rows = (self.width_m / self.cell_m).round() as usize + 1;
         let (x0, y0) = (0.0, -((rows - 1) as f64) * self.cell_m / 2.0);
@@ -285,6 +336,52 @@ mod tests {
         let t = p.generate(Generator::Slope).unwrap();
         let rise = t.height_at(4.0, 0.0).unwrap() - t.height_at(3.0, 0.0).unwrap();
         assert!((rise - 15f64.to_radians().tan()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_parameters_are_refused_before_any_grid_is_built() {
+        for (params, name) in [
+            (
+                GeneratorParams {
+                    cell_m: 0.0,
+                    ..params()
+                },
+                "cell_m",
+            ),
+            (
+                GeneratorParams {
+                    length_m: -1.0,
+                    ..params()
+                },
+                "length_m",
+            ),
+            (
+                GeneratorParams {
+                    min_height_m: 0.3,
+                    ..params()
+                },
+                "min_height_m",
+            ),
+            (
+                GeneratorParams {
+                    cell_m: 1e-5,
+                    ..params()
+                },
+                "cell_m",
+            ),
+            (
+                GeneratorParams {
+                    rise_m: f64::NAN,
+                    ..params()
+                },
+                "rise_m",
+            ),
+        ] {
+            match params.generate(Generator::Flat) {
+                Err(TerrainError::BadParameter { name: got, .. }) => assert_eq!(got, name),
+                other => panic!("{name}: {other:?}"),
+            }
+        }
     }
 
     #[test]

@@ -16,6 +16,8 @@ use thiserror::Error;
 /// Why a height field could not be built.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum TerrainError {
+    #[error("generator parameter `{name}`: {reason}")]
+    BadParameter { name: &'static str, reason: String },
     #[error("a terrain needs at least 2 x 2 cells, got {cols} x {rows}")]
     TooSmall { cols: usize, rows: usize },
     #[error("cell size must be positive and finite, got {0}")]
