@@ -2,10 +2,10 @@
 //! model, and counters of everything refused.
 
 use hexapod_model::messages::{Message, PointCloud, FLOAT32};
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 use thiserror::Error;
 
-use crate::map::{ElevationMap, FuseOutcome};
+use crate::map::{ElevationMap, BLOCK_POINTS};
 use crate::pose_history::PoseHistory;
 
 /// The frame clouds must be expressed in (with `pose` the sensor's pose in it).
@@ -79,12 +79,52 @@ fn xyz_offsets(cloud: &PointCloud) -> Option<[usize; 3]> {
 
 #[inline]
 fn read_f32(data: &[u8], offset: usize) -> f32 {
-    f32::from_le_bytes([
-        data[offset],
-        data[offset + 1],
-        data[offset + 2],
-        data[offset + 3],
-    ])
+    f32::from_le_bytes(data[offset..offset + 4].try_into().expect("four bytes"))
+}
+
+/// One block of a cloud's points, as columns (so the per-point arithmetic vectorizes).
+struct PointBlock {
+    x: [f32; BLOCK_POINTS],
+    y: [f32; BLOCK_POINTS],
+    z: [f32; BLOCK_POINTS],
+    variance: [f32; BLOCK_POINTS],
+}
+
+impl Default for PointBlock {
+    fn default() -> Self {
+        Self {
+            x: [0.0; BLOCK_POINTS],
+            y: [0.0; BLOCK_POINTS],
+            z: [0.0; BLOCK_POINTS],
+            variance: [0.0; BLOCK_POINTS],
+        }
+    }
+}
+
+impl PointBlock {
+    /// Points with x, y, z at offsets 0, 4, 8 and a constant stride; returns how many.
+    fn read_xyz<const STRIDE: usize>(&mut self, chunk: &[u8]) -> usize {
+        let mut len = 0;
+        for (k, point) in chunk.chunks_exact(STRIDE).take(BLOCK_POINTS).enumerate() {
+            let point: &[u8; STRIDE] = point.try_into().expect("exact chunk");
+            self.x[k] = f32::from_le_bytes([point[0], point[1], point[2], point[3]]);
+            self.y[k] = f32::from_le_bytes([point[4], point[5], point[6], point[7]]);
+            self.z[k] = f32::from_le_bytes([point[8], point[9], point[10], point[11]]);
+            len = k + 1;
+        }
+        len
+    }
+
+    fn read_with_offsets(&mut self, chunk: &[u8], stride: usize, offsets: [usize; 3]) -> usize {
+        let mut len = 0;
+        for (k, point) in chunk.chunks_exact(stride).take(BLOCK_POINTS).enumerate() {
+            self.x[k] = read_f32(point, offsets[0]);
+            self.y[k] = read_f32(point, offsets[1]);
+            self.z[k] = read_f32(point, offsets[2]);
+            len = k + 1;
+        }
+        len
+    }
 }
 
 impl Mapper {
@@ -133,48 +173,42 @@ impl Mapper {
         let body_rotation = body.orientation.rotation();
         let body_position = body.position();
         self.map.recentre(body_position.x, body_position.y);
-        // Sensor -> ground, then into window grid units relative to the window's lower-left
-        // corner (kept small, so f32 stays exact to well under a cell): u = A p + b.
-        let cell = self.map.settings().cell_m;
-        let (ox, oy) = self.map.origin_m();
-        let rotation = body_rotation * sensor_rotation;
-        let translation = body_rotation * sensor_origin + body_position - Vector3::new(ox, oy, 0.0);
-        let scale = Matrix3::from_diagonal(&Vector3::new(1.0 / cell, 1.0 / cell, 1.0));
-        let a: Matrix3<f32> = (scale * rotation).cast();
-        let b: Vector3<f32> = (scale * translation).cast();
-        let wrap = self.map.window_wrap();
-        let n = wrap.n as f32;
+        // Sensor -> body (the cloud's pose) -> ground (the body pose).
+        let transform = self.map.grid_transform(
+            &(body_rotation * sensor_rotation),
+            &(body_rotation * sensor_origin + body_position),
+        );
 
         let stride = cloud.point_stride as usize;
         let data = &cloud.data.0;
         let mut fused = 0u64;
         let mut counters = self.counters;
-        for point in data.chunks_exact(stride) {
-            let p = Vector3::new(
-                read_f32(point, offsets[0]),
-                read_f32(point, offsets[1]),
-                read_f32(point, offsets[2]),
+        let mut block = PointBlock::default();
+        // The usual layout (x, y, z first) is read with constant offsets, so without bounds
+        // checks; any other layout through its field offsets.
+        let packed_xyz = offsets == [0, 4, 8];
+        for chunk in data.chunks(stride * BLOCK_POINTS) {
+            let len = match (packed_xyz, stride) {
+                (true, 12) => block.read_xyz::<12>(chunk),
+                (true, 16) => block.read_xyz::<16>(chunk),
+                _ => block.read_with_offsets(chunk, stride, offsets),
+            };
+            for k in 0..len {
+                let (x, y, z) = (block.x[k], block.y[k], block.z[k]);
+                block.variance[k] = self.noise.variance_m2(x * x + y * y + z * z);
+            }
+            let outcome = self.map.fuse_block(
+                &transform,
+                &block.x[..len],
+                &block.y[..len],
+                &block.z[..len],
+                &block.variance[..len],
+                stamp_ns,
             );
-            if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
-                counters.points_invalid += 1;
-                continue;
-            }
-            let g = a * p + b;
-            if !(g.x >= 0.0 && g.x < n && g.y >= 0.0 && g.y < n) {
-                counters.points_outside_map += 1;
-                continue;
-            }
-            let variance = self.noise.variance_m2(p.norm_squared());
-            match self
-                .map
-                .accumulate_window(&wrap, g.x as u32, g.y as u32, g.z, variance, stamp_ns)
-            {
-                FuseOutcome::Initialised | FuseOutcome::Updated | FuseOutcome::Switched => {
-                    fused += 1
-                }
-                FuseOutcome::Deferred => counters.points_deferred += 1,
-                FuseOutcome::OutsideMap => counters.points_outside_map += 1,
-            }
+            fused += outcome.fused;
+            counters.points_deferred += outcome.deferred;
+            counters.points_outside_map += outcome.outside_map;
+            counters.points_invalid += outcome.invalid;
         }
         self.map.commit_batch();
         if fused == 0 && counters.points_deferred == self.counters.points_deferred {

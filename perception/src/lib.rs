@@ -10,5 +10,5 @@ pub mod node;
 pub mod pose_history;
 
 pub use ingest::{CloudRejection, Counters, Mapper, NoiseModel, CLOUD_FRAME};
-pub use map::{ElevationMap, FuseOutcome, MapSettings};
+pub use map::{BlockOutcome, ElevationMap, FuseOutcome, GridTransform, MapSettings, BLOCK_POINTS};
 pub use pose_history::PoseHistory;

@@ -40,28 +40,62 @@ pub struct MapSettings {
     pub min_variance_m2: f32,
 }
 
-/// Storage addressing of the current window (see [`ElevationMap::window_wrap`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct WindowWrap {
-    pub n: u32,
+/// Sensor-frame points to window grid units: `(u, v, z) = A p + b`, with `u`, `v` in cells
+/// from the window's lower-left corner (small numbers, so f32 stays exact to well under a cell)
+/// and `z` in metres. Valid until the window moves (see [`ElevationMap::grid_transform`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridTransform {
+    a: [[f32; 3]; 3],
+    b: [f32; 3],
+    n: u32,
     offset_i: u32,
     offset_j: u32,
 }
 
-impl WindowWrap {
-    #[inline]
-    fn slot(&self, di: u32, dj: u32) -> usize {
-        let wrap = |d: u32, offset: u32| {
-            let v = d + offset;
-            if v >= self.n {
-                v - self.n
-            } else {
-                v
-            }
-        };
-        (wrap(di, self.offset_i) + self.n * wrap(dj, self.offset_j)) as usize
+/// What became of the points of one block (see [`ElevationMap::fuse_block`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BlockOutcome {
+    /// Initialised, updated or switched a cell.
+    pub fused: u64,
+    /// Outside the gate: evidence for another surface.
+    pub deferred: u64,
+    pub outside_map: u64,
+    /// NaN or infinite coordinates.
+    pub invalid: u64,
+}
+
+/// In-gate points of consecutive pixels in one cell, summed in information form.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    slot: u32,
+    information: f32,
+    weighted_height: f32,
+    count: u16,
+}
+
+impl Default for Run {
+    fn default() -> Self {
+        Self {
+            slot: u32::MAX,
+            information: 0.0,
+            weighted_height: 0.0,
+            count: 0,
+        }
     }
 }
+
+impl Run {
+    #[inline]
+    fn add(&mut self, z: f32, variance_m2: f32) {
+        let w = 1.0 / variance_m2;
+        self.information += w;
+        self.weighted_height += w * z;
+        self.count = self.count.saturating_add(1);
+    }
+}
+
+/// Most points fused per block: the staging arrays stay in L1.
+pub const BLOCK_POINTS: usize = 256;
 
 /// The rolling elevation map.
 #[derive(Debug, Clone)]
@@ -69,35 +103,34 @@ pub struct ElevationMap {
     settings: MapSettings,
     /// World index of the window's lower-left cell.
     origin: (i64, i64),
-    /// One struct per cell, so a fused point touches one cache line.
+    /// One 32-byte struct per cell, aligned, so a fused point touches one cache line.
     cells: Vec<Cell>,
-    /// In-gate points of the cloud being fused, per cell (information form), and which cells
-    /// have some: one Kalman update per cell per cloud instead of one per point.
-    pending: Vec<Pending>,
+    /// Time of each cell's last update (kept apart: written once per cell per cloud).
+    updated_ns: Vec<u64>,
+    /// Cells touched by the cloud being fused, and its stamp.
     touched: Vec<u32>,
+    batch_stamp_ns: u64,
 }
 
-/// Sums of the in-gate points of one cell within one cloud.
-#[derive(Debug, Clone, Copy, Default)]
-struct Pending {
-    /// Sum of 1 / variance.
-    information: f32,
-    /// Sum of z / variance.
-    weighted_height: f32,
-    count: u16,
-}
-
-/// The state of one cell.
+/// The state of one cell, with the in-gate points of the cloud being fused in information form:
+/// one Kalman update per cell per cloud instead of one per point.
 #[derive(Debug, Clone, Copy)]
+#[repr(C, align(32))]
 struct Cell {
     height_m: f32,
     variance_m2: f32,
     /// Running mean of the points outside the gate (another surface).
     other_m: f32,
+    /// Sum of 1 / variance of the pending points.
+    pending_information: f32,
+    /// Sum of z / variance of the pending points.
+    pending_weighted_height: f32,
     /// Points supporting the estimate, and the other surface's.
     support: u16,
     other_count: u16,
-    updated_ns: u64,
+    pending_count: u16,
+    /// Listed in `touched` for the cloud being fused.
+    touched: bool,
 }
 
 impl Cell {
@@ -105,9 +138,12 @@ impl Cell {
         height_m: f32::NAN,
         variance_m2: f32::NAN,
         other_m: f32::NAN,
+        pending_information: 0.0,
+        pending_weighted_height: 0.0,
         support: 0,
         other_count: 0,
-        updated_ns: 0,
+        pending_count: 0,
+        touched: false,
     };
 }
 
@@ -119,8 +155,9 @@ impl ElevationMap {
             settings,
             origin: (0, 0),
             cells: vec![Cell::UNSEEN; n * n],
-            pending: vec![Pending::default(); n * n],
+            updated_ns: vec![0; n * n],
             touched: Vec::new(),
+            batch_stamp_ns: 0,
         };
         map.origin = map.window_origin_for(centre_x_m, centre_y_m);
         map
@@ -160,7 +197,11 @@ impl ElevationMap {
     #[inline]
     fn slot(&self, i: i64, j: i64) -> Option<usize> {
         let n = self.settings.cells_per_side as i64;
-        let (di, dj) = (i - self.origin.0, j - self.origin.1);
+        // Checked: non-finite coordinates saturate the world index.
+        let (Some(di), Some(dj)) = (i.checked_sub(self.origin.0), j.checked_sub(self.origin.1))
+        else {
+            return None;
+        };
         if di < 0 || dj < 0 || di >= n || dj >= n {
             return None;
         }
@@ -212,48 +253,188 @@ impl ElevationMap {
         self.cells[slot] = Cell::UNSEEN;
     }
 
-    /// Fuse one ground-frame point with measurement variance `variance_m2`.
-    #[inline]
+    /// Fuse one ground-frame point with measurement variance `variance_m2` at once (a Kalman
+    /// update inside the gate).
     pub fn fuse(&mut self, x: f64, y: f64, z: f64, variance_m2: f32, stamp_ns: u64) -> FuseOutcome {
+        debug_assert!(self.touched.is_empty(), "a batch is pending");
         let (i, j) = self.world_index(x, y);
         match self.slot(i, j) {
-            Some(slot) => self.fuse_slot(slot, z as f32, variance_m2, stamp_ns),
+            Some(slot) => {
+                self.updated_ns[slot] = stamp_ns;
+                self.fuse_slot(slot, z as f32, variance_m2)
+            }
             None => FuseOutcome::OutsideMap,
         }
     }
 
-    /// What the hot loop needs to address window cells without divisions: the storage offsets
-    /// of the window's lower-left cell.
-    pub fn window_wrap(&self) -> WindowWrap {
+    /// The transform of sensor-frame points (`p_ground = rotation p + translation`) into this
+    /// window's grid units, for [`Self::fuse_block`].
+    pub fn grid_transform(
+        &self,
+        rotation: &nalgebra::Matrix3<f64>,
+        translation: &nalgebra::Vector3<f64>,
+    ) -> GridTransform {
+        let cell = self.settings.cell_m;
+        let (ox, oy) = self.origin_m();
+        let scale = [1.0 / cell, 1.0 / cell, 1.0];
+        let corner = [ox, oy, 0.0];
+        let mut a = [[0.0f32; 3]; 3];
+        let mut b = [0.0f32; 3];
+        for r in 0..3 {
+            for c in 0..3 {
+                a[r][c] = (scale[r] * rotation[(r, c)]) as f32;
+            }
+            b[r] = (scale[r] * (translation[r] - corner[r])) as f32;
+        }
         let n = self.settings.cells_per_side as i64;
-        WindowWrap {
+        GridTransform {
+            a,
+            b,
             n: n as u32,
             offset_i: self.origin.0.rem_euclid(n) as u32,
             offset_j: self.origin.1.rem_euclid(n) as u32,
         }
     }
 
-    /// Fuse a point at window cell `(di, dj)` (from the lower-left cell, addressed through
-    /// `wrap`) like [`Self::fuse`], except that a point inside the gate is only
-    /// accumulated: [`Self::commit_batch`] applies the accumulated points of each cell as one
-    /// Kalman update (equal to the sequential updates, since all are gated against the estimate
-    /// held before the batch). Out-of-gate points and first observations act at once.
+    /// Fuse a block of at most [`BLOCK_POINTS`] sensor-frame points (`x`, `y`, `z` and each
+    /// point's measurement variance, all of one length) placed by `transform`, as one cloud's
+    /// batch: points inside the gate are only accumulated until [`Self::commit_batch`], which
+    /// applies each cell's points as one Kalman update (equal to the sequential updates, since all
+    /// are gated against the estimate held before the batch). Out-of-gate points and first
+    /// observations act at once.
+    ///
+    /// Two passes: a branch-free one placing every point in its cell (vectorized by the
+    /// compiler), then the cell updates.
+    pub fn fuse_block(
+        &mut self,
+        transform: &GridTransform,
+        x: &[f32],
+        y: &[f32],
+        z: &[f32],
+        variance_m2: &[f32],
+        stamp_ns: u64,
+    ) -> BlockOutcome {
+        let len = x.len().min(BLOCK_POINTS);
+        assert!(y.len() >= len && z.len() >= len && variance_m2.len() >= len);
+        let (x, y, z, variance_m2) = (&x[..len], &y[..len], &z[..len], &variance_m2[..len]);
+        let mut slots = [0u32; BLOCK_POINTS];
+        let mut heights = [0f32; BLOCK_POINTS];
+        let mut invalid = 0u32;
+        let mut inside = 0u32;
+        let [a0, a1, a2] = transform.a;
+        let [b0, b1, b2] = transform.b;
+        let n_i = transform.n as i32;
+        let nf = transform.n as f32;
+        let (offset_i, offset_j) = (transform.offset_i as i32, transform.offset_j as i32);
+        for k in 0..len {
+            let (px, py, pz) = (x[k], y[k], z[k]);
+            let finite = px.is_finite() & py.is_finite() & pz.is_finite();
+            let u = a0[0] * px + a0[1] * py + a0[2] * pz + b0;
+            let v = a1[0] * px + a1[1] * py + a1[2] * pz + b1;
+            heights[k] = a2[0] * px + a2[1] * py + a2[2] * pz + b2;
+            // NaN fails every comparison, so invalid points are never inside.
+            let within = (u >= 0.0) & (u < nf) & (v >= 0.0) & (v < nf);
+            // Integer work in i32 and the row product in f32 (exact below 2^24): both
+            // vectorize on baseline x86-64, where u32 conversions and 32-bit products do not.
+            let index = |d: f32, offset: i32| {
+                // SAFETY: `d` is replaced by 0 unless it is within [0, n), so it is finite and
+                // its truncation fits an i32: the unchecked (vectorizable) conversion is exact.
+                let d: i32 = unsafe { (if within { d } else { 0.0 }).to_int_unchecked() };
+                let s = d + offset;
+                s - if s >= n_i { n_i } else { 0 }
+            };
+            let column = index(u, offset_i);
+            let row = index(v, offset_j);
+            // SAFETY: row and column are in [0, n), so the slot is below n^2 < 2^24: exact in
+            // f32 and within i32.
+            let slot: i32 = unsafe { (row as f32 * nf + column as f32).to_int_unchecked() };
+            let slot = slot as u32;
+            slots[k] = if within { slot } else { u32::MAX };
+            invalid += u32::from(!finite);
+            inside += u32::from(within);
+        }
+        self.batch_stamp_ns = stamp_ns;
+        let mut outcome = BlockOutcome {
+            invalid: u64::from(invalid),
+            outside_map: (len as u64) - u64::from(invalid) - u64::from(inside),
+            ..BlockOutcome::default()
+        };
+        let min_variance = self.settings.min_variance_m2;
+        let gate = self.settings.mahalanobis_gate as f32;
+        let gate2 = gate * gate;
+        let mut run = Run::default();
+        for k in 0..len {
+            let slot = slots[k];
+            if slot == u32::MAX {
+                continue;
+            }
+            let (z, variance_m2) = (heights[k], variance_m2[k].max(min_variance));
+            // Neighbouring pixels mostly fall in the same cell: their in-gate points are summed
+            // in registers (the cell's estimate does not change within a batch) and added to
+            // the cell when the run ends.
+            if slot == run.slot {
+                let cell = &self.cells[slot as usize];
+                let innovation = z - cell.height_m;
+                if innovation * innovation <= gate2 * (cell.variance_m2 + variance_m2) {
+                    run.add(z, variance_m2);
+                    outcome.fused += 1;
+                    continue;
+                }
+            }
+            self.end_run(&mut run);
+            run.slot = slot;
+            match self.accumulate(slot as usize, z, variance_m2) {
+                FuseOutcome::Deferred => outcome.deferred += 1,
+                _ => outcome.fused += 1,
+            }
+        }
+        self.end_run(&mut run);
+        outcome
+    }
+
+    /// Add a run's in-gate points to its cell's pending sums.
     #[inline]
+    fn end_run(&mut self, run: &mut Run) {
+        if run.count > 0 {
+            let cell = &mut self.cells[run.slot as usize];
+            cell.pending_information += run.information;
+            cell.pending_weighted_height += run.weighted_height;
+            cell.pending_count = cell.pending_count.saturating_add(run.count);
+        }
+        *run = Run::default();
+    }
+
+    /// Fuse one point at window cell `(di, dj)` (from the lower-left corner) into the batch of
+    /// the cloud stamped `stamp_ns`, like [`Self::fuse_block`].
     pub fn accumulate_window(
         &mut self,
-        wrap: &WindowWrap,
         di: u32,
         dj: u32,
         z: f32,
         variance_m2: f32,
         stamp_ns: u64,
     ) -> FuseOutcome {
-        let slot = wrap.slot(di, dj);
+        let n = self.settings.cells_per_side as i64;
+        if i64::from(di) >= n || i64::from(dj) >= n {
+            return FuseOutcome::OutsideMap;
+        }
+        let slot = self
+            .slot(self.origin.0 + i64::from(di), self.origin.1 + i64::from(dj))
+            .expect("inside the window");
+        self.batch_stamp_ns = stamp_ns;
+        self.accumulate(slot, z, variance_m2)
+    }
+
+    #[inline(always)]
+    fn accumulate(&mut self, slot: usize, z: f32, variance_m2: f32) -> FuseOutcome {
         let min_variance = self.settings.min_variance_m2;
         let gate = self.settings.mahalanobis_gate as f32;
         let variance_m2 = variance_m2.max(min_variance);
         let cell = &mut self.cells[slot];
-        cell.updated_ns = stamp_ns;
+        if !cell.touched {
+            cell.touched = true;
+            self.touched.push(slot as u32);
+        }
         if cell.height_m.is_nan() {
             cell.height_m = z;
             cell.variance_m2 = variance_m2;
@@ -261,45 +442,48 @@ impl ElevationMap {
             return FuseOutcome::Initialised;
         }
         let innovation = z - cell.height_m;
-        let pending = &mut self.pending[slot];
         if innovation * innovation <= gate * gate * (cell.variance_m2 + variance_m2) {
-            if pending.count == 0 {
-                self.touched.push(slot as u32);
-            }
             let w = 1.0 / variance_m2;
-            pending.information += w;
-            pending.weighted_height += w * z;
-            pending.count = pending.count.saturating_add(1);
+            cell.pending_information += w;
+            cell.pending_weighted_height += w * z;
+            cell.pending_count = cell.pending_count.saturating_add(1);
             return FuseOutcome::Updated;
         }
-        let support = cell.support.saturating_add(pending.count);
+        let support = cell.support.saturating_add(cell.pending_count);
         let outcome = Self::defer(cell, z, variance_m2, gate, support);
         if outcome == FuseOutcome::Switched {
             // The accumulated points belonged to the surface just replaced.
-            *pending = Pending::default();
+            Self::clear_pending(cell);
         }
         outcome
     }
 
-    /// Apply every cell's accumulated points (see [`Self::accumulate_window`]).
+    fn clear_pending(cell: &mut Cell) {
+        cell.pending_information = 0.0;
+        cell.pending_weighted_height = 0.0;
+        cell.pending_count = 0;
+    }
+
+    /// Apply every cell's accumulated points (see [`Self::fuse_block`]) and stamp the cells the
+    /// batch touched.
     pub fn commit_batch(&mut self) {
         let min_variance = self.settings.min_variance_m2;
-        let mut touched = std::mem::take(&mut self.touched);
-        for &slot in &touched {
+        let stamp_ns = self.batch_stamp_ns;
+        for &slot in &self.touched {
             let slot = slot as usize;
-            let p = std::mem::take(&mut self.pending[slot]);
-            if p.count == 0 {
-                continue;
-            }
+            self.updated_ns[slot] = stamp_ns;
             let cell = &mut self.cells[slot];
-            let prior = 1.0 / cell.variance_m2;
-            let variance = 1.0 / (prior + p.information);
-            cell.height_m = variance * (cell.height_m * prior + p.weighted_height);
-            cell.variance_m2 = variance.max(min_variance);
-            cell.support = cell.support.saturating_add(p.count);
+            cell.touched = false;
+            if cell.pending_count > 0 {
+                let prior = 1.0 / cell.variance_m2;
+                let variance = 1.0 / (prior + cell.pending_information);
+                cell.height_m = variance * (cell.height_m * prior + cell.pending_weighted_height);
+                cell.variance_m2 = variance.max(min_variance);
+                cell.support = cell.support.saturating_add(cell.pending_count);
+                Self::clear_pending(cell);
+            }
         }
-        touched.clear();
-        self.touched = touched;
+        self.touched.clear();
     }
 
     /// A point outside the gate: evidence for another surface, which takes the cell over once
@@ -329,12 +513,11 @@ impl ElevationMap {
     }
 
     #[inline]
-    fn fuse_slot(&mut self, slot: usize, z: f32, variance_m2: f32, stamp_ns: u64) -> FuseOutcome {
+    fn fuse_slot(&mut self, slot: usize, z: f32, variance_m2: f32) -> FuseOutcome {
         let min_variance = self.settings.min_variance_m2;
         let gate = self.settings.mahalanobis_gate as f32;
         let cell = &mut self.cells[slot];
         let variance_m2 = variance_m2.max(min_variance);
-        cell.updated_ns = stamp_ns;
         let h = cell.height_m;
         if h.is_nan() {
             cell.height_m = z;
@@ -369,8 +552,8 @@ impl ElevationMap {
 
     /// Time of the last update of world cell `(i, j)`.
     pub fn updated_ns(&self, i: i64, j: i64) -> Option<u64> {
-        let cell = &self.cells[self.slot(i, j)?];
-        (!cell.height_m.is_nan()).then_some(cell.updated_ns)
+        let slot = self.slot(i, j)?;
+        (!self.cells[slot].height_m.is_nan()).then_some(self.updated_ns[slot])
     }
 
     /// Ground-frame centre of world cell `(i, j)`.
@@ -448,15 +631,14 @@ mod tests {
     fn a_batch_equals_the_sequential_updates_gated_against_the_prior() {
         let mut sequential = ElevationMap::new(settings(), 0.0, 0.0);
         let mut batched = sequential.clone();
-        let wrap = batched.window_wrap();
         let (di, dj) = (5, 5); // world cell (0, 0)
         sequential.fuse(0.05, 0.05, 0.10, 4e-4, 1);
-        batched.accumulate_window(&wrap, di, dj, 0.10, 4e-4, 1);
+        batched.accumulate_window(di, dj, 0.10, 4e-4, 1);
         // Inside the gate of the first estimate: a few points, then one far outlier.
         let points = [(0.12, 4e-4), (0.09, 1e-4), (0.11, 2e-4), (0.5, 1e-4)];
         for (z, r) in points {
             sequential.fuse(0.05, 0.05, z, r, 2);
-            batched.accumulate_window(&wrap, di, dj, z as f32, r, 2);
+            batched.accumulate_window(di, dj, z as f32, r, 2);
         }
         batched.commit_batch();
         let (hs, vs) = sequential.cell(0, 0).unwrap();
@@ -469,6 +651,61 @@ mod tests {
             (hb - hs).abs() < 1e-6 && (vb - vs).abs() < 1e-9,
             "{hb} {vb} vs {hs} {vs}"
         );
+    }
+
+    #[test]
+    fn a_block_places_points_like_single_fusion_and_counts_the_rest() {
+        let mut single = ElevationMap::new(settings(), 0.3, -0.2);
+        single.recentre(0.31, -0.19);
+        let mut block = single.clone();
+        // Sensor 0.5 m up and shifted; identity rotation, so ground = sensor + t.
+        let t = nalgebra::Vector3::new(0.02, -0.01, 0.5);
+        let transform = block.grid_transform(&nalgebra::Matrix3::identity(), &t);
+        let points = [
+            (0.0, 0.0, -0.5),
+            (0.011, -0.03, -0.49),
+            (0.41, -0.37, -0.45),
+            (-0.2, 0.3, -0.6),
+            (f32::NAN, 0.0, 0.0),
+            (0.0, f32::INFINITY, 0.0),
+            (3.0, 0.0, -0.5),
+            (0.0, -0.9, -0.5),
+        ];
+        let variance = 1e-4;
+        let (mut x, mut y, mut z) = (vec![], vec![], vec![]);
+        for &(px, py, pz) in &points {
+            x.push(px);
+            y.push(py);
+            z.push(pz);
+            single.fuse(
+                f64::from(px) + t.x,
+                f64::from(py) + t.y,
+                f64::from(pz) + t.z,
+                variance,
+                7,
+            );
+        }
+        let outcome = block.fuse_block(&transform, &x, &y, &z, &[variance; 8], 7);
+        block.commit_batch();
+        assert_eq!(
+            outcome,
+            BlockOutcome {
+                fused: 4,
+                deferred: 0,
+                outside_map: 2,
+                invalid: 2
+            }
+        );
+        assert_eq!(block.observed_cells(), 3);
+        for (i, j) in [(0, -1), (4, -4), (-2, 2)] {
+            let (hs, vs) = single.cell(i, j).expect("single fusion saw it");
+            let (hb, vb) = block.cell(i, j).expect("the block saw it");
+            assert!(
+                (hs - hb).abs() < 1e-6 && (vs - vb).abs() < 1e-9,
+                "cell {i},{j}"
+            );
+            assert_eq!(block.updated_ns(i, j), Some(7));
+        }
     }
 
     #[test]
