@@ -1,0 +1,215 @@
+//! Latency from a depth cloud published to its map published, over Zenoh on loopback, with the
+//! `hexapod-perception` process in between; beside it, in the same run, the baseline of the same
+//! cloud published to a second session and decoded there (one hop, no mapping).
+//!
+//! `cargo bench -p hexapod-perception --bench cloud_to_map [-- --clouds N --width W --height H]`
+//! prints the medians and percentiles.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hexapod_model::config::{load_file, SimConfig};
+use hexapod_model::keys::{Keys, Topic};
+use hexapod_model::messages::{ElevationMap, PointCloud, RobotState, StepPhase, Time};
+use hexapod_model::{BodyPose, YawPitchRoll};
+use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+use hexapod_sim::DepthCamera;
+use hexapod_terrain::{Generator, GeneratorParams};
+use nalgebra::Vector3;
+
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn config_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+}
+
+fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
+    RobotState {
+        timestamp: Time::from_nanos(stamp_ns),
+        seq: stamp_ns,
+        frame_id: "ground".into(),
+        screws_m: [[0.9, 0.9, 0.9]; 6],
+        feet_body_m: [[0.0, 0.0, -0.69]; 6],
+        contacts: [true; 6],
+        body_pose: body,
+        step_index: 0,
+        phase: StepPhase::Holding,
+    }
+}
+
+fn free_endpoint() -> String {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port();
+    format!("tcp/127.0.0.1:{port}")
+}
+
+fn percentile_ms(sorted: &[Duration], q: f64) -> f64 {
+    let k = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[k].as_secs_f64() * 1e3
+}
+
+fn report(name: &str, mut samples: Vec<Duration>) -> f64 {
+    samples.sort();
+    let p50 = percentile_ms(&samples, 0.5);
+    println!(
+        "{name:<28} n={:<4} p50 {p50:7.2} ms  p90 {:7.2} ms  p99 {:7.2} ms  max {:7.2} ms",
+        samples.len(),
+        percentile_ms(&samples, 0.9),
+        percentile_ms(&samples, 0.99),
+        percentile_ms(&samples, 1.0),
+    );
+    p50
+}
+
+fn arg(name: &str, default: u32) -> u32 {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|k| args.get(k + 1))
+        .map(|v| v.parse().expect("a number"))
+        .unwrap_or(default)
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() {
+    // `cargo bench` passes `--bench`; `cargo test --benches` runs it once, quickly.
+    let quick = !std::env::args().any(|a| a == "--bench");
+    let clouds_n = if quick { 3 } else { arg("--clouds", 100) };
+    let endpoint = free_endpoint();
+    let robot_id = format!("lat{}", std::process::id());
+    let session = SessionArgs {
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    }
+    .open(&config_dir())
+    .await
+    .expect("zenoh session");
+    let peer = SessionArgs {
+        connect: vec![endpoint.clone()],
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        ..Default::default()
+    }
+    .open(&config_dir())
+    .await
+    .expect("second zenoh session");
+    let _perception = KillOnDrop(
+        Command::new(env!("CARGO_BIN_EXE_hexapod-perception"))
+            .args(["--config-dir", config_dir().to_str().unwrap()])
+            .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
+            .args(["--robot-id", &robot_id])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("hexapod-perception starts"),
+    );
+    let keys = Keys::new(&robot_id).unwrap();
+    let maps = session
+        .declare_subscriber(keys.topic(Topic::ElevationMap))
+        .await
+        .unwrap();
+    let clouds = JsonPublisher::<PointCloud>::declare(&session, keys.topic(Topic::DepthPoints))
+        .await
+        .unwrap();
+    let states = JsonPublisher::<RobotState>::declare(&session, keys.topic(Topic::RobotState))
+        .await
+        .unwrap();
+    let baseline_key = format!("{}/bench/baseline", keys.topic(Topic::DepthPoints));
+    let baseline_out = JsonPublisher::<PointCloud>::declare(&session, baseline_key.clone())
+        .await
+        .unwrap();
+    let baseline_in = peer.declare_subscriber(&baseline_key).await.unwrap();
+
+    let sim: SimConfig = load_file(&config_dir().join("sim.toml")).unwrap();
+    let mut camera = DepthCamera::from_config(&sim.camera, 1);
+    camera.width_px = arg("--width", camera.width_px);
+    camera.height_px = arg("--height", camera.height_px);
+    let terrain = GeneratorParams {
+        length_m: 5.0,
+        start_m: 1.5,
+        ..GeneratorParams::default()
+    }
+    .generate(Generator::Stairs)
+    .unwrap();
+    let body = BodyPose::new(Vector3::new(1.0, 0.0, 0.69), YawPitchRoll::default());
+    // Poses covering every cloud's stamp, published first (the history spans seconds).
+    let t0 = 1_000_000_000u64;
+    let period_ns = 100_000_000u64;
+    let rendered: Vec<PointCloud> = (0..u64::from(clouds_n) + 20)
+        .map(|k| camera.render(&terrain, &body, t0 + k * period_ns, k))
+        .collect();
+    println!(
+        "cloud {}x{} ({} bytes of points), {} clouds at 10 Hz",
+        camera.width_px,
+        camera.height_px,
+        rendered[0].data.0.len(),
+        clouds_n
+    );
+
+    let mut latencies = Vec::new();
+    let mut baseline = Vec::new();
+    let mut lost = 0;
+    let started = Instant::now();
+    for (k, cloud) in rendered.iter().enumerate() {
+        let stamp = t0 + k as u64 * period_ns;
+        states.put(&state(stamp, body)).await.unwrap();
+        states.put(&state(stamp + period_ns, body)).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        // Before the process is up, clouds are lost: warm up until a map comes back, then
+        // measure.
+        let warm = !latencies.is_empty() || k >= 20;
+        let sent = Instant::now();
+        clouds.put(cloud).await.unwrap();
+        let deadline = tokio::time::Instant::now() + Duration::from_millis(1000);
+        let mut got = None;
+        while let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, maps.recv_async()).await {
+            let map: ElevationMap = decode_sample(&sample).expect("a valid map");
+            if map.0.timestamp.as_nanos() == cloud.timestamp.as_nanos() {
+                got = Some(sent.elapsed());
+                break;
+            }
+        }
+        match got {
+            Some(latency) => latencies.push(latency),
+            None if warm => lost += 1,
+            None => {}
+        }
+        // The baseline: the same cloud, one hop to a second session, decoded.
+        let sent = Instant::now();
+        baseline_out.put(cloud).await.unwrap();
+        if let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(1000), baseline_in.recv_async()).await
+        {
+            let _: PointCloud = decode_sample(&sample).expect("a valid cloud");
+            baseline.push(sent.elapsed());
+        }
+        if latencies.len() >= clouds_n as usize {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(60)).await;
+        if started.elapsed() > Duration::from_secs(120) {
+            break;
+        }
+    }
+    assert!(
+        !latencies.is_empty(),
+        "no map came back from the perception process"
+    );
+    let mapped = report("cloud -> map (perception)", latencies);
+    let hop = report("baseline: cloud, one hop", baseline);
+    println!(
+        "ratio {:.1}x the one-hop baseline; {lost} clouds without a map",
+        mapped / hop
+    );
+    session.close().await.unwrap();
+    peer.close().await.unwrap();
+}
