@@ -68,29 +68,24 @@ pub struct BlockOutcome {
 #[derive(Debug, Clone, Copy)]
 struct Run {
     slot: u32,
+    /// The cell's estimate, unchanged while the run lasts.
+    height_m: f32,
+    variance_m2: f32,
     information: f32,
     weighted_height: f32,
-    count: u16,
+    count: u32,
 }
 
 impl Default for Run {
     fn default() -> Self {
         Self {
             slot: u32::MAX,
+            height_m: f32::NAN,
+            variance_m2: f32::NAN,
             information: 0.0,
             weighted_height: 0.0,
             count: 0,
         }
-    }
-}
-
-impl Run {
-    #[inline]
-    fn add(&mut self, z: f32, variance_m2: f32) {
-        let w = 1.0 / variance_m2;
-        self.information += w;
-        self.weighted_height += w * z;
-        self.count = self.count.saturating_add(1);
     }
 }
 
@@ -319,6 +314,9 @@ impl ElevationMap {
         let (x, y, z, variance_m2) = (&x[..len], &y[..len], &z[..len], &variance_m2[..len]);
         let mut slots = [0u32; BLOCK_POINTS];
         let mut heights = [0f32; BLOCK_POINTS];
+        let mut variances = [0f32; BLOCK_POINTS];
+        let mut weights = [0f32; BLOCK_POINTS];
+        let min_variance = self.settings.min_variance_m2;
         let mut invalid = 0u32;
         let mut inside = 0u32;
         let [a0, a1, a2] = transform.a;
@@ -332,6 +330,8 @@ impl ElevationMap {
             let u = a0[0] * px + a0[1] * py + a0[2] * pz + b0;
             let v = a1[0] * px + a1[1] * py + a1[2] * pz + b1;
             heights[k] = a2[0] * px + a2[1] * py + a2[2] * pz + b2;
+            variances[k] = variance_m2[k].max(min_variance);
+            weights[k] = 1.0 / variances[k];
             // NaN fails every comparison, so invalid points are never inside.
             let within = (u >= 0.0) & (u < nf) & (v >= 0.0) & (v < nf);
             // Integer work in i32 and the row product in f32 (exact below 2^24): both
@@ -359,7 +359,6 @@ impl ElevationMap {
             outside_map: (len as u64) - u64::from(invalid) - u64::from(inside),
             ..BlockOutcome::default()
         };
-        let min_variance = self.settings.min_variance_m2;
         let gate = self.settings.mahalanobis_gate as f32;
         let gate2 = gate * gate;
         let mut run = Run::default();
@@ -368,25 +367,30 @@ impl ElevationMap {
             if slot == u32::MAX {
                 continue;
             }
-            let (z, variance_m2) = (heights[k], variance_m2[k].max(min_variance));
+            let (z, variance_m2) = (heights[k], variances[k]);
             // Neighbouring pixels mostly fall in the same cell: their in-gate points are summed
             // in registers (the cell's estimate does not change within a batch) and added to
             // the cell when the run ends.
-            if slot == run.slot {
-                let cell = &self.cells[slot as usize];
-                let innovation = z - cell.height_m;
-                if innovation * innovation <= gate2 * (cell.variance_m2 + variance_m2) {
-                    run.add(z, variance_m2);
-                    outcome.fused += 1;
-                    continue;
-                }
+            let innovation = z - run.height_m;
+            if slot == run.slot
+                && innovation * innovation <= gate2 * (run.variance_m2 + variance_m2)
+            {
+                let w = weights[k];
+                run.information += w;
+                run.weighted_height += w * z;
+                run.count += 1;
+                outcome.fused += 1;
+                continue;
             }
             self.end_run(&mut run);
-            run.slot = slot;
             match self.accumulate(slot as usize, z, variance_m2) {
                 FuseOutcome::Deferred => outcome.deferred += 1,
                 _ => outcome.fused += 1,
             }
+            let cell = &self.cells[slot as usize];
+            run.slot = slot;
+            run.height_m = cell.height_m;
+            run.variance_m2 = cell.variance_m2;
         }
         self.end_run(&mut run);
         outcome
@@ -399,7 +403,8 @@ impl ElevationMap {
             let cell = &mut self.cells[run.slot as usize];
             cell.pending_information += run.information;
             cell.pending_weighted_height += run.weighted_height;
-            cell.pending_count = cell.pending_count.saturating_add(run.count);
+            let count = u16::try_from(run.count).unwrap_or(u16::MAX);
+            cell.pending_count = cell.pending_count.saturating_add(count);
         }
         *run = Run::default();
     }
