@@ -126,6 +126,36 @@ impl LegGeometry {
         Ok(screws)
     }
 
+    /// The closed-form inverse kinematics of many leg-frame foot positions at once, as columns
+    /// (`x`, `y`, `z` in, `L1`, `L2`, `L3` out, all of one length). Branch-free, so the compiler
+    /// vectorizes it: where [`Self::inverse`] would fail (a non-finite or singular position) the
+    /// screws come out NaN or infinite, so a bounds check written to fail on NaN catches them.
+    pub fn inverse_columns(&self, x: &[f64], y: &[f64], z: &[f64], screws: [&mut [f64]; 3]) {
+        let n = x.len();
+        assert!(y.len() == n && z.len() == n && screws.iter().all(|s| s.len() == n));
+        let [l1, l2, l3] = screws;
+        let [e2, e3] = self.ups_shin_joints_m;
+        let [a2, a3] = self.ups_hip_joints_m;
+        let offset = self.up_screw_offset_m;
+        for k in 0..n {
+            let (px, py, pz) = (x[k], y[k], z[k]);
+            let rho = (py * py + pz * pz).sqrt();
+            let r = (px * px + rho * rho).sqrt();
+            let (sb, cb) = (-px / r, rho / r);
+            let (sa, ca) = (py / rho, -pz / rho);
+            // The rows of R_s = Rx(alpha) Ry(beta), as in `shin_rotation`.
+            let length = |e: &Vector3<f64>, a: &Vector3<f64>| {
+                let bx = px + cb * e.x + sb * e.z - a.x;
+                let by = py + sa * sb * e.x + ca * e.y - sa * cb * e.z - a.y;
+                let bz = pz - ca * sb * e.x + sa * e.y + ca * cb * e.z - a.z;
+                (bx * bx + by * by + bz * bz).sqrt()
+            };
+            l1[k] = r + offset;
+            l2[k] = length(&e2, &a2);
+            l3[k] = length(&e3, &a3);
+        }
+    }
+
     /// Screw lengths and their Jacobian `dL/dp` (rows L1, L2, L3).
     pub fn inverse_with_jacobian(
         &self,
@@ -266,6 +296,41 @@ mod tests {
         for k in 0..2 {
             let expected = (p + leg.ups_shin_joints_m[k] - leg.ups_hip_joints_m[k]).norm();
             assert!((s[k + 1] - expected).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn column_inverse_equals_the_single_inverse_and_flags_singular_points() {
+        let leg = leg();
+        let points = [
+            Vector3::new(0.1, 0.05, -0.7),
+            Vector3::new(-0.2, -0.1, -0.55),
+            Vector3::new(0.25, 0.2, -0.8),
+            Vector3::new(0.3, 0.0, 0.0), // singular: shin along leg x
+            Vector3::new(f64::NAN, 0.0, -0.7),
+        ];
+        let (x, y, z): (Vec<f64>, Vec<f64>, Vec<f64>) =
+            points.iter().map(|p| (p.x, p.y, p.z)).fold(
+                (vec![], vec![], vec![]),
+                |(mut a, mut b, mut c), (x, y, z)| {
+                    a.push(x);
+                    b.push(y);
+                    c.push(z);
+                    (a, b, c)
+                },
+            );
+        let mut out = [vec![0.0; 5], vec![0.0; 5], vec![0.0; 5]];
+        let [o1, o2, o3] = &mut out;
+        leg.inverse_columns(&x, &y, &z, [o1, o2, o3]);
+        for (k, p) in points.iter().enumerate() {
+            match leg.inverse(p) {
+                Ok(s) => {
+                    for axis in 0..3 {
+                        assert!((out[axis][k] - s[axis]).abs() < 1e-12, "{p} L{}", axis + 1);
+                    }
+                }
+                Err(_) => assert!((0..3).any(|axis| !out[axis][k].is_finite()), "{p}"),
+            }
         }
     }
 

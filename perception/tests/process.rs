@@ -136,7 +136,9 @@ async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
         }
     };
     assert_eq!(map.0.frame_id, "ground");
-    assert_eq!(map.0.column_count, 120);
+    // perception.toml: 4 m at 0.025 m.
+    assert_eq!(map.0.column_count, 160);
+    let n = map.0.column_count as usize;
     // Observed cells carry the true stair heights. Riser-facing edge cells can take the riser's
     // height, so the bound is on the bulk: median error under 1 cm, 80% within 3 cm.
     let (ox, oy) = (map.0.pose.position.x, map.0.pose.position.y);
@@ -147,7 +149,7 @@ async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
         if h.is_nan() {
             continue;
         }
-        let (col, row) = (k % 120, k / 120);
+        let (col, row) = (k % n, k / n);
         let (x, y) = (
             ox + (col as f64 + 0.5) * cell,
             oy + (row as f64 + 0.5) * cell,

@@ -1,0 +1,269 @@
+//! The planner's view of the terrain: an axis-aligned grid of heights and variances in the ground
+//! frame, NaN where unknown, built from the perception's map message (validated) or, for offline
+//! tools and tests, sampled from a true terrain.
+
+use hexapod_model::messages::{ElevationMap, Message};
+use hexapod_terrain::HeightField;
+use thiserror::Error;
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum MapError {
+    #[error("elevation map rejected: {0}")]
+    Invalid(String),
+    #[error("elevation map is not axis-aligned in the ground frame (orientation {0:?})")]
+    Rotated([f64; 4]),
+    #[error("elevation map has {0} cells, expected whole rows of {1}")]
+    Shape(usize, usize),
+}
+
+/// A height grid: cell `(col, row)` covers `[x0 + col c, x0 + (col + 1) c) x [y0 + row c, ...)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TerrainMap {
+    origin_m: (f64, f64),
+    cell_m: f64,
+    cols: usize,
+    rows: usize,
+    heights_m: Vec<f64>,
+    variances_m2: Vec<f64>,
+}
+
+impl TerrainMap {
+    /// A grid from row-major heights and variances (rows along y from the lower-left cell).
+    pub fn new(
+        origin_m: (f64, f64),
+        cell_m: f64,
+        cols: usize,
+        heights_m: Vec<f64>,
+        variances_m2: Vec<f64>,
+    ) -> Result<Self, MapError> {
+        if cols == 0 || heights_m.len() % cols != 0 || heights_m.len() != variances_m2.len() {
+            return Err(MapError::Shape(heights_m.len(), cols));
+        }
+        if !(cell_m.is_finite() && cell_m > 0.0 && origin_m.0.is_finite() && origin_m.1.is_finite())
+        {
+            return Err(MapError::Invalid(format!(
+                "cell {cell_m} m at origin {origin_m:?}"
+            )));
+        }
+        // Infinite heights are not measurements: treat them as unknown.
+        let clean = |v: Vec<f64>| -> Vec<f64> {
+            v.into_iter()
+                .map(|h| if h.is_finite() { h } else { f64::NAN })
+                .collect()
+        };
+        Ok(Self {
+            origin_m,
+            cell_m,
+            cols,
+            rows: heights_m.len() / cols,
+            heights_m: clean(heights_m),
+            variances_m2: clean(variances_m2),
+        })
+    }
+
+    /// The perception's map message, validated; it must be axis-aligned in the ground frame.
+    pub fn from_message(map: &ElevationMap) -> Result<Self, MapError> {
+        map.validate().map_err(MapError::Invalid)?;
+        let grid = &map.0;
+        if grid.frame_id != "ground" {
+            return Err(MapError::Invalid(format!(
+                "frame `{}`, expected `ground`",
+                grid.frame_id
+            )));
+        }
+        let q = &grid.pose.orientation;
+        if (q.w.abs() - 1.0).abs() > 1e-9 {
+            return Err(MapError::Rotated([q.x, q.y, q.z, q.w]));
+        }
+        if (grid.cell_size.x - grid.cell_size.y).abs() > 1e-12 {
+            return Err(MapError::Invalid(format!(
+                "cells {} x {} m are not square",
+                grid.cell_size.x, grid.cell_size.y
+            )));
+        }
+        let offset = |name: &str| {
+            grid.fields
+                .iter()
+                .find(|f| f.name == name)
+                .map(|f| f.offset as usize)
+                .expect("validated layers")
+        };
+        let (h_at, v_at) = (offset("height"), offset("variance"));
+        let stride = grid.cell_stride as usize;
+        let read = |cell: &[u8], at: usize| {
+            f64::from(f32::from_le_bytes(
+                cell[at..at + 4].try_into().expect("four bytes"),
+            ))
+        };
+        let (mut heights, mut variances) = (Vec::new(), Vec::new());
+        for cell in grid.data.0.chunks_exact(stride) {
+            heights.push(read(cell, h_at));
+            variances.push(read(cell, v_at));
+        }
+        Self::new(
+            (grid.pose.position.x, grid.pose.position.y),
+            grid.cell_size.x,
+            grid.column_count as usize,
+            heights,
+            variances,
+        )
+    }
+
+    /// The true terrain sampled at cell centres (variance zero) over the square of side
+    /// `size_m` centred on `(x, y)`; cells off the terrain are unknown.
+    pub fn from_height_field(
+        terrain: &HeightField,
+        centre_m: (f64, f64),
+        size_m: f64,
+        cell_m: f64,
+    ) -> Result<Self, MapError> {
+        let n = (size_m / cell_m).ceil().max(1.0) as usize;
+        let origin = (
+            ((centre_m.0 - size_m / 2.0) / cell_m).floor() * cell_m,
+            ((centre_m.1 - size_m / 2.0) / cell_m).floor() * cell_m,
+        );
+        let mut heights = Vec::with_capacity(n * n);
+        for row in 0..n {
+            for col in 0..n {
+                let x = origin.0 + (col as f64 + 0.5) * cell_m;
+                let y = origin.1 + (row as f64 + 0.5) * cell_m;
+                heights.push(terrain.height_at(x, y).unwrap_or(f64::NAN));
+            }
+        }
+        let variances = heights
+            .iter()
+            .map(|h| if h.is_nan() { f64::NAN } else { 0.0 })
+            .collect();
+        Self::new(origin, cell_m, n, heights, variances)
+    }
+
+    pub fn cell_m(&self) -> f64 {
+        self.cell_m
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn origin_m(&self) -> (f64, f64) {
+        self.origin_m
+    }
+
+    /// The cell holding `(x, y)` (possibly off the grid).
+    #[inline]
+    pub fn index_of(&self, x: f64, y: f64) -> (i64, i64) {
+        (
+            floor_i64((x - self.origin_m.0) / self.cell_m),
+            floor_i64((y - self.origin_m.1) / self.cell_m),
+        )
+    }
+
+    pub fn cell_centre_m(&self, col: i64, row: i64) -> (f64, f64) {
+        (
+            self.origin_m.0 + (col as f64 + 0.5) * self.cell_m,
+            self.origin_m.1 + (row as f64 + 0.5) * self.cell_m,
+        )
+    }
+
+    #[inline]
+    fn slot(&self, col: i64, row: i64) -> Option<usize> {
+        (col >= 0 && row >= 0 && (col as usize) < self.cols && (row as usize) < self.rows)
+            .then(|| row as usize * self.cols + col as usize)
+    }
+
+    /// Height of a cell; `None` off the grid or unknown.
+    #[inline]
+    pub fn height(&self, col: i64, row: i64) -> Option<f64> {
+        let h = self.heights_m[self.slot(col, row)?];
+        (!h.is_nan()).then_some(h)
+    }
+
+    /// Variance of a cell; `None` off the grid or unknown.
+    pub fn variance(&self, col: i64, row: i64) -> Option<f64> {
+        let s = self.slot(col, row)?;
+        (!self.heights_m[s].is_nan()).then_some(self.variances_m2[s])
+    }
+
+    /// Height of the cell holding `(x, y)`.
+    #[inline]
+    pub fn height_at(&self, x: f64, y: f64) -> Option<f64> {
+        let (c, r) = self.index_of(x, y);
+        self.height(c, r)
+    }
+
+    /// Highest cell whose centre lies within `radius_m` of `(x, y)` (the cell holding the point
+    /// always counts). `Err` with the first unknown cell's centre if any cell there is unknown.
+    pub fn max_height_in_disc(&self, x: f64, y: f64, radius_m: f64) -> Result<f64, (f64, f64)> {
+        let (c0, r0) = self.index_of(x, y);
+        let reach = (radius_m / self.cell_m).ceil() as i64 + 1;
+        let mut best = f64::NEG_INFINITY;
+        for row in r0 - reach..=r0 + reach {
+            for col in c0 - reach..=c0 + reach {
+                let (cx, cy) = self.cell_centre_m(col, row);
+                let inside = (cx - x).powi(2) + (cy - y).powi(2) <= radius_m * radius_m;
+                if !(inside || (col, row) == (c0, r0)) {
+                    continue;
+                }
+                match self.height(col, row) {
+                    Some(h) => best = best.max(h),
+                    None => return Err((cx, cy)),
+                }
+            }
+        }
+        Ok(best)
+    }
+}
+
+/// `v.floor() as i64` without a call into libm (baseline x86-64 has no rounding instruction;
+/// the validation looks cells up for every millisecond of a step).
+#[inline]
+fn floor_i64(v: f64) -> i64 {
+    let t = v as i64;
+    if (t as f64) > v {
+        t - 1
+    } else {
+        t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cells_are_addressed_from_the_lower_left_corner() {
+        let heights = (0..12).map(f64::from).collect();
+        let map = TerrainMap::new((-1.0, 2.0), 0.5, 4, heights, vec![0.0; 12]).unwrap();
+        assert_eq!(map.rows(), 3);
+        assert_eq!(map.index_of(-0.99, 2.01), (0, 0));
+        assert_eq!(map.height_at(0.74, 2.7), Some(7.0)); // col 3, row 1
+        assert_eq!(map.height_at(1.01, 2.0), None);
+        assert_eq!(map.cell_centre_m(1, 2), (-0.25, 3.25));
+        // The disc of radius 0.5 around cell (1, 1)'s centre holds (1, 1) and its 4 neighbours.
+        assert_eq!(map.max_height_in_disc(-0.25, 2.75, 0.5), Ok(9.0));
+    }
+
+    #[test]
+    fn the_fast_floor_is_floor() {
+        for v in [-2.5, -2.0, -1e-12, 0.0, 1e-12, 0.999, 1.0, 3.7, -1e15, 1e15] {
+            assert_eq!(floor_i64(v), v.floor() as i64, "{v}");
+        }
+    }
+
+    #[test]
+    fn unknown_and_infinite_cells_are_unknown() {
+        let heights = vec![0.0, f64::NAN, f64::INFINITY, 1.0];
+        let map = TerrainMap::new((0.0, 0.0), 1.0, 2, heights, vec![0.0; 4]).unwrap();
+        assert_eq!(map.height(1, 0), None);
+        assert_eq!(map.height(0, 1), None);
+        assert_eq!(map.variance(1, 1), Some(0.0));
+        // Off the grid counts as unknown: the first cell met is below row 0.
+        assert_eq!(map.max_height_in_disc(0.5, 0.5, 1.0), Err((0.5, -0.5)));
+        assert_eq!(map.max_height_in_disc(1.5, 1.5, 0.4), Ok(1.0));
+        assert!(TerrainMap::new((0.0, 0.0), 1.0, 3, vec![0.0; 4], vec![0.0; 4]).is_err());
+    }
+}

@@ -1,0 +1,586 @@
+//! One whole step, from the robot state and the map to a validated plan: foothold search with
+//! retries (shorter steps, next-best footholds), the goal orientation, the terrain references,
+//! the program, the trajectories and their validation. A failure says why and where; no plan is
+//! returned unless every check passed.
+
+use hexapod_model::config::PlannerConfig;
+use hexapod_model::messages::Message;
+use hexapod_model::messages::{
+    FeaturedConfiguration, LegFootholds, RobotState, StepPlan, Time, Trapezoid as TrapezoidMsg,
+};
+use hexapod_model::{BodyPose, LegId, RobotModel, YawPitchRoll};
+use nalgebra::Vector3;
+use thiserror::Error;
+
+use crate::cost::FootstepCost;
+use crate::map::TerrainMap;
+use crate::orientation::fit_rigid;
+use crate::profile::{ProfileError, TerrainProfile, Trapezoid};
+use crate::program::solver::{ProgramError, Solution, StepProgram};
+use crate::program::{ProgramInput, ProgramSettings, SwingReference};
+use crate::search::{estimated_end_pose, search_box, search_centre, ReferencePath, SearchResult};
+use crate::trajectory::{segment_durations, Configuration, StepTrajectory};
+use crate::validate::{validate, ValidationError, ValidationReport, ValidationSettings};
+
+/// The robot as the planner sees it at the start of a step: all six feet on the ground.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotSnapshot {
+    pub stamp_ns: u64,
+    pub body: BodyPose,
+    /// Ground-frame foot positions, legs 1-6.
+    pub feet_m: [Vector3<f64>; 6],
+    pub step_index: u64,
+}
+
+impl RobotSnapshot {
+    /// From a robot state message: validated, every foot in contact.
+    pub fn from_state(state: &RobotState) -> Result<Self, PlanError> {
+        state
+            .validate()
+            .map_err(|e| PlanError::BadState(format!("robot state rejected: {e}")))?;
+        if let Some(k) = state.contacts.iter().position(|c| !c) {
+            return Err(PlanError::BadState(format!(
+                "leg {} is not in contact: a step starts with all six feet down",
+                k + 1
+            )));
+        }
+        Ok(Self {
+            stamp_ns: state.timestamp.as_nanos(),
+            body: state.body_pose,
+            feet_m: std::array::from_fn(|i| {
+                state
+                    .body_pose
+                    .body_to_ground(&Vector3::from(state.feet_body_m[i]))
+            }),
+            step_index: state.step_index,
+        })
+    }
+
+    /// The robot standing at its RCMKM footprint at `(x, y)` facing `yaw`, its feet dropped onto
+    /// the mapped terrain and its body at the standstill height above their mean height.
+    pub fn standstill(
+        model: &RobotModel,
+        map: &TerrainMap,
+        x_m: f64,
+        y_m: f64,
+        yaw_rad: f64,
+        step_index: u64,
+    ) -> Result<Self, PlanError> {
+        let level = BodyPose::new(
+            Vector3::new(x_m, y_m, 0.0),
+            YawPitchRoll::new(yaw_rad, 0.0, 0.0),
+        );
+        let mut feet_m = [Vector3::zeros(); 6];
+        for leg in LegId::all() {
+            let mut foot = level.body_to_ground(&model.rcmkm_body_m(leg));
+            foot.z = map.height_at(foot.x, foot.y).ok_or_else(|| {
+                PlanError::BadState(format!(
+                    "leg {} would stand on unknown terrain at ({:.3}, {:.3})",
+                    leg.number(),
+                    foot.x,
+                    foot.y
+                ))
+            })?;
+            feet_m[leg.index()] = foot;
+        }
+        let mean_z = feet_m.iter().map(|f| f.z).sum::<f64>() / 6.0;
+        let body = BodyPose::new(
+            Vector3::new(x_m, y_m, mean_z + model.standstill_height_m()),
+            YawPitchRoll::new(yaw_rad, 0.0, 0.0),
+        );
+        Ok(Self {
+            stamp_ns: 0,
+            body,
+            feet_m,
+            step_index,
+        })
+    }
+
+    /// As a robot state message (feet in the body frame, screws from the inverse kinematics).
+    pub fn to_state(&self, model: &RobotModel) -> Result<RobotState, PlanError> {
+        let mut screws_m = [[0.0; 3]; 6];
+        let mut feet_body_m = [[0.0; 3]; 6];
+        for leg in LegId::all() {
+            let i = leg.index();
+            let body = self.body.ground_to_body(&self.feet_m[i]);
+            feet_body_m[i] = [body.x, body.y, body.z];
+            screws_m[i] = model
+                .screws_from_body(leg, &body)
+                .map_err(|e| PlanError::BadState(format!("leg {}: {e}", leg.number())))?;
+        }
+        Ok(RobotState {
+            timestamp: Time::from_nanos(self.stamp_ns),
+            seq: 0,
+            frame_id: "ground".into(),
+            screws_m,
+            feet_body_m,
+            contacts: [true; 6],
+            body_pose: self.body,
+            step_index: self.step_index,
+            phase: hexapod_model::messages::StepPhase::Holding,
+        })
+    }
+
+    /// The legs that swing in this step (tripods alternate with the step index).
+    pub fn swing_legs(&self) -> [LegId; 3] {
+        let tripod = (self.step_index % 2) as usize;
+        let legs: Vec<LegId> = LegId::all().filter(|l| l.tripod() == tripod).collect();
+        [legs[0], legs[1], legs[2]]
+    }
+
+    pub fn stance_legs(&self) -> [LegId; 3] {
+        let tripod = (self.step_index % 2) as usize;
+        let legs: Vec<LegId> = LegId::all().filter(|l| l.tripod() != tripod).collect();
+        [legs[0], legs[1], legs[2]]
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum PlanError {
+    #[error("{0}")]
+    BadState(String),
+    #[error("the reference path is already at its end")]
+    GoalReached,
+    #[error("no feasible foothold for leg {leg} around ({x_m:.3}, {y_m:.3}) even at the shortest step {length_m:.2} m")]
+    NoFoothold {
+        leg: u8,
+        x_m: f64,
+        y_m: f64,
+        length_m: f64,
+    },
+    #[error("no valid plan after {} attempts; last: {}", .0.len(), .0.last().map(|a| a.to_string()).unwrap_or_default())]
+    Exhausted(Vec<AttemptFailure>),
+}
+
+/// Why one attempt (a step length and a choice of footholds) failed.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("step {length_m:.2} m, {choice}: {reason}")]
+pub struct AttemptFailure {
+    pub length_m: f64,
+    pub choice: &'static str,
+    pub reason: AttemptReason,
+}
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum AttemptReason {
+    #[error("no feasible foothold for leg {leg} around ({x_m:.3}, {y_m:.3})")]
+    NoFoothold { leg: u8, x_m: f64, y_m: f64 },
+    #[error("the goal orientation fit is degenerate")]
+    Orientation,
+    #[error("leg {leg}: {error}")]
+    Terrain { leg: u8, error: ProfileError },
+    #[error("leg {leg}: unknown terrain around ({x_m:.3}, {y_m:.3}) near its shin")]
+    ShinTerrain { leg: u8, x_m: f64, y_m: f64 },
+    #[error(transparent)]
+    Program(#[from] ProgramError),
+    #[error("validation: {0}")]
+    Validation(#[from] ValidationError),
+}
+
+/// A validated step plan and everything that went into it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepOutcome {
+    pub swing: [LegId; 3],
+    pub length_m: f64,
+    pub searches: [SearchResult; 3],
+    pub footholds_m: [Vector3<f64>; 3],
+    pub profiles: [TerrainProfile; 3],
+    pub trapezoids: [Trapezoid; 3],
+    pub solution: Solution,
+    pub trajectory: StepTrajectory,
+    pub validation: ValidationReport,
+    /// Attempts that failed before this one.
+    pub failed_attempts: Vec<AttemptFailure>,
+}
+
+/// The planner: model, settings and the persistent program.
+pub struct Planner {
+    pub model: RobotModel,
+    pub config: PlannerConfig,
+    pub program_settings: ProgramSettings,
+    pub validation: ValidationSettings,
+    pub program: StepProgram,
+    /// The program input of the last attempt (for benchmarks and `--export-qp`).
+    pub last_input: Option<ProgramInput>,
+}
+
+/// The shortest segment of a step.
+const MIN_SEGMENT_S: f64 = 0.2;
+/// Segment durations keep the screw rates this far inside their limits.
+const RATE_SAFETY: f64 = 0.9;
+
+impl Planner {
+    pub fn new(model: RobotModel, config: PlannerConfig) -> Self {
+        let p = &config.program;
+        let shin_fraction = p.shin_point_height_m / model.rcmkm_leg_m.norm();
+        let program_settings = ProgramSettings {
+            stability_margin_m: p.stability_margin_m,
+            omega_leg: p.omega_leg,
+            omega_body: p.omega_leg * p.omega_body_ratio,
+            workspace_margin_m: p.workspace_margin_m,
+            shin_fraction,
+        };
+        let foot_radius_m = model.foot_tip_diameter_m / 2.0;
+        let h = p.shin_point_height_m;
+        let validation = ValidationSettings {
+            dt_s: 0.001,
+            stability_margin_m: p.stability_margin_m,
+            stability_tolerance_m: 0.002,
+            foot_radius_m,
+            // From clear of the foot tip up to the shin point.
+            shin_check_distances_m: vec![model.foot_tip_diameter_m.max(h / 3.0), 2.0 * h / 3.0, h],
+        };
+        Self {
+            model,
+            config,
+            program_settings,
+            validation,
+            program: StepProgram::new(),
+            last_input: None,
+        }
+    }
+
+    /// The footstep cost at a map's resolution.
+    pub fn footstep_cost(&self, map: &TerrainMap) -> FootstepCost {
+        let f = &self.config.foothold;
+        FootstepCost::new(
+            self.model.foot_tip_diameter_m,
+            f.concavity_dx_m,
+            f.concavity_dy_m,
+            f.flatness_threshold_m2,
+            f.max_cell_variance_m2,
+            map.cell_m(),
+        )
+    }
+
+    /// The step lengths tried, longest first.
+    pub fn step_lengths(&self) -> Vec<f64> {
+        let s = &self.config.step;
+        let mut lengths = Vec::new();
+        let mut l = s.length_m;
+        while l >= s.min_length_m - 1e-9 {
+            lengths.push(l);
+            l -= s.length_decrement_m;
+        }
+        if lengths
+            .last()
+            .is_none_or(|last| (last - s.min_length_m).abs() > 1e-9)
+        {
+            lengths.push(s.min_length_m);
+        }
+        lengths
+    }
+
+    /// Plan the next step.
+    pub fn plan_step(
+        &mut self,
+        robot: &RobotSnapshot,
+        map: &TerrainMap,
+        path: &ReferencePath,
+    ) -> Result<StepOutcome, PlanError> {
+        if !robot.body.is_finite()
+            || robot
+                .feet_m
+                .iter()
+                .any(|f| !f.iter().all(|v| v.is_finite()))
+        {
+            return Err(PlanError::BadState("robot state is not finite".into()));
+        }
+        let cost = self.footstep_cost(map);
+        let swing = robot.swing_legs();
+        let mut failures = Vec::new();
+        let mut last_no_foothold = None;
+        for length in self.step_lengths() {
+            let (end_pose, achieved) = estimated_end_pose(&robot.body, path, length);
+            if achieved < 1e-3 {
+                return Err(PlanError::GoalReached);
+            }
+            let searches: [SearchResult; 3] = swing.map(|leg| {
+                let centre = search_centre(&self.model, leg, &end_pose, achieved);
+                search_box(map, &cost, &centre)
+            });
+            if let Some(k) = (0..3).find(|&k| searches[k].candidates.is_empty()) {
+                let c = searches[k].centre_m;
+                last_no_foothold = Some((swing[k].number(), c.x, c.y, length));
+                failures.push(AttemptFailure {
+                    length_m: length,
+                    choice: "best footholds",
+                    reason: AttemptReason::NoFoothold {
+                        leg: swing[k].number(),
+                        x_m: c.x,
+                        y_m: c.y,
+                    },
+                });
+                continue;
+            }
+            for choice in [0usize, 1] {
+                let footholds: [Vector3<f64>; 3] = std::array::from_fn(|k| {
+                    let c = &searches[k].candidates;
+                    c[choice.min(c.len() - 1)].position_m
+                });
+                if choice == 1 && (0..3).all(|k| searches[k].candidates.len() < 2) {
+                    break;
+                }
+                let label = if choice == 0 {
+                    "best footholds"
+                } else {
+                    "next-best footholds"
+                };
+                match self.attempt(
+                    robot,
+                    map,
+                    path,
+                    swing,
+                    footholds,
+                    end_pose.orientation.yaw_rad,
+                ) {
+                    Ok(mut outcome) => {
+                        outcome.searches = searches;
+                        outcome.length_m = length;
+                        outcome.failed_attempts = failures;
+                        return Ok(outcome);
+                    }
+                    Err(reason) => failures.push(AttemptFailure {
+                        length_m: length,
+                        choice: label,
+                        reason,
+                    }),
+                }
+            }
+        }
+        if failures
+            .iter()
+            .all(|f| matches!(f.reason, AttemptReason::NoFoothold { .. }))
+        {
+            if let Some((leg, x_m, y_m, length_m)) = last_no_foothold {
+                return Err(PlanError::NoFoothold {
+                    leg,
+                    x_m,
+                    y_m,
+                    length_m,
+                });
+            }
+        }
+        Err(PlanError::Exhausted(failures))
+    }
+
+    /// One attempt with chosen footholds.
+    fn attempt(
+        &mut self,
+        robot: &RobotSnapshot,
+        map: &TerrainMap,
+        _path: &ReferencePath,
+        swing: [LegId; 3],
+        footholds: [Vector3<f64>; 3],
+        heading_rad: f64,
+    ) -> Result<StepOutcome, AttemptReason> {
+        let model = &self.model;
+        let stance = robot.stance_legs();
+        // Goal orientation (eqs. 25-27): RCMKM footprint onto the feet after the step.
+        let mut after = robot.feet_m;
+        for (k, leg) in swing.iter().enumerate() {
+            after[leg.index()] = footholds[k];
+        }
+        let body_points: Vec<Vector3<f64>> = LegId::all().map(|l| model.rcmkm_body_m(l)).collect();
+        let (rotation, _) =
+            fit_rigid(&body_points, &after, &[1.0; 6]).ok_or(AttemptReason::Orientation)?;
+        let end_orientation = YawPitchRoll::from_rotation(&rotation);
+        let start_orientation = robot.body.orientation;
+
+        // Terrain references of the swing legs (section 4.1).
+        let tr = &self.config.terrain_reference;
+        let foot_radius = model.foot_tip_diameter_m / 2.0;
+        let mut profiles = Vec::with_capacity(3);
+        let mut trapezoids = Vec::with_capacity(3);
+        let mut references = Vec::with_capacity(3);
+        for (k, leg) in swing.iter().enumerate() {
+            let profile = TerrainProfile::sample(
+                map,
+                &robot.feet_m[leg.index()],
+                &footholds[k],
+                tr.profile_step_m,
+                foot_radius + map.cell_m(),
+                foot_radius,
+                heading_rad,
+            )
+            .map_err(|error| AttemptReason::Terrain {
+                leg: leg.number(),
+                error,
+            })?;
+            let trapezoid = Trapezoid::envelope(&profile, tr.clearance_m);
+            references.push(SwingReference {
+                start_m: profile.start_m,
+                direction: profile.direction,
+                length_m: profile.length_m,
+                regions: trapezoid.swing_regions(tr.clearance_m),
+            });
+            profiles.push(profile);
+            trapezoids.push(trapezoid);
+        }
+        // Shin floors: the highest terrain the shin point can be over, plus the clearance. Its
+        // horizontal offset from the foot is the shin fraction of the hip-foot offset, which
+        // grows by at most the step.
+        let lambda = self.program_settings.shin_fraction;
+        let step = (0..3).map(|k| profiles[k].length_m).fold(0.0f64, f64::max);
+        let mut shin_floor_m = [0.0; 6];
+        for leg in LegId::all() {
+            let foot = robot.feet_m[leg.index()];
+            let hip = robot.body.body_to_ground(&model.hip(leg).position_m);
+            let reach = lambda * ((hip - foot).xy().norm() + step) + model.shin_radius_m;
+            let floor = match swing.iter().position(|l| *l == leg) {
+                // Over the swing: the strip from the old to the new foothold.
+                Some(k) => TerrainProfile::sample(
+                    map,
+                    &foot,
+                    &footholds[k],
+                    tr.profile_step_m,
+                    reach,
+                    0.0,
+                    heading_rad,
+                )
+                .map(|p| {
+                    p.samples
+                        .iter()
+                        .map(|s| s[1])
+                        .fold(f64::NEG_INFINITY, f64::max)
+                })
+                .map_err(|ProfileError::UnknownTerrain { x_m, y_m }| {
+                    AttemptReason::ShinTerrain {
+                        leg: leg.number(),
+                        x_m,
+                        y_m,
+                    }
+                })?,
+                None => map
+                    .max_height_in_disc(foot.x, foot.y, reach)
+                    .map_err(|(x_m, y_m)| AttemptReason::ShinTerrain {
+                        leg: leg.number(),
+                        x_m,
+                        y_m,
+                    })?,
+            };
+            shin_floor_m[leg.index()] = floor + tr.clearance_m;
+        }
+
+        let input = ProgramInput {
+            swing,
+            stance,
+            body_start_m: robot.body.position(),
+            feet_start_m: robot.feet_m,
+            footholds_m: footholds,
+            start_orientation,
+            end_orientation,
+            swing_references: [references[0], references[1], references[2]],
+            shin_floor_m,
+        };
+        let solution = self.program.solve(&input, model, &self.program_settings);
+        self.last_input = Some(input.clone());
+        let solution = solution?;
+        let configurations = input
+            .configurations(&solution.x)
+            .map(|(body_m, feet_m)| Configuration { body_m, feet_m });
+        let durations_s = segment_durations(
+            model,
+            &configurations,
+            &start_orientation,
+            &end_orientation,
+            self.config.step.period_s,
+            MIN_SEGMENT_S,
+            RATE_SAFETY,
+        );
+        let trajectory = StepTrajectory {
+            configurations,
+            start_orientation,
+            end_orientation,
+            durations_s,
+        };
+        let profiles: [TerrainProfile; 3] = [
+            profiles[0].clone(),
+            profiles[1].clone(),
+            profiles[2].clone(),
+        ];
+        let swing_profiles: Vec<(LegId, &TerrainProfile)> =
+            swing.iter().copied().zip(profiles.iter()).collect();
+        let validation = validate(&trajectory, &swing_profiles, model, map, &self.validation)?;
+        Ok(StepOutcome {
+            swing,
+            length_m: 0.0,
+            searches: std::array::from_fn(|k| SearchResult {
+                centre_m: footholds[k],
+                candidates: Vec::new(),
+            }),
+            footholds_m: footholds,
+            profiles,
+            trapezoids: [trapezoids[0], trapezoids[1], trapezoids[2]],
+            solution,
+            trajectory,
+            validation,
+            failed_attempts: Vec::new(),
+        })
+    }
+}
+
+impl StepOutcome {
+    /// The plan message.
+    pub fn step_plan(&self, stamp_ns: u64, seq: u64, step_index: u64) -> StepPlan {
+        let t = &self.trajectory;
+        let v = |p: &Vector3<f64>| [p.x, p.y, p.z];
+        StepPlan {
+            timestamp: Time::from_nanos(stamp_ns),
+            seq,
+            frame_id: "ground".into(),
+            step_index,
+            swing_legs: self.swing.map(|l| l.number()),
+            start_orientation: t.start_orientation,
+            end_orientation: t.end_orientation,
+            configurations: t.configurations.map(|c| FeaturedConfiguration {
+                body_m: v(&c.body_m),
+                feet_m: c.feet_m.map(|f| v(&f)),
+            }),
+            segment_durations_s: t.durations_s,
+            min_stability_margin_m: self.validation.min_stability_margin_m,
+        }
+    }
+
+    /// Search centres, feasible candidates and the chosen footholds, per swing leg.
+    pub fn foothold_report(&self) -> Vec<LegFootholds> {
+        (0..3)
+            .map(|k| {
+                let s = &self.searches[k];
+                LegFootholds {
+                    leg: self.swing[k].number(),
+                    search_centre_m: [s.centre_m.x, s.centre_m.y, s.centre_m.z],
+                    candidates_m: s
+                        .candidates
+                        .iter()
+                        .map(|c| [c.position_m.x, c.position_m.y, c.position_m.z])
+                        .collect(),
+                    candidate_costs: s.candidates.iter().map(|c| c.cost).collect(),
+                    chosen_m: [
+                        self.footholds_m[k].x,
+                        self.footholds_m[k].y,
+                        self.footholds_m[k].z,
+                    ],
+                }
+            })
+            .collect()
+    }
+
+    /// The Table II parameters and profiles, per swing leg.
+    pub fn trapezoid_report(&self) -> Vec<TrapezoidMsg> {
+        (0..3)
+            .map(|k| {
+                let t = &self.trapezoids[k];
+                TrapezoidMsg {
+                    leg: self.swing[k].number(),
+                    k1: t.k1,
+                    k2: t.k2,
+                    h1_m: t.h1_m,
+                    h2_m: t.h2_m,
+                    clearance_m: t.clearance_m,
+                    profile_m: self.profiles[k].samples.clone(),
+                }
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,200 @@
+//! The constraint families of Table III, each its own type.
+
+use hexapod_model::{LegId, RobotModel};
+use nalgebra::{Vector2, Vector3};
+
+use super::affine::{Affine, AffinePoint, Rows};
+use super::{ProgramInput, ProgramSettings};
+
+/// A family of constraints: adds its rows.
+pub trait ConstraintSet {
+    fn name(&self) -> &'static str;
+    fn add_rows(&self, input: &ProgramInput, rows: &mut Rows);
+}
+
+/// Inward unit normals and corners of a triangle's edges in the horizontal plane (any winding).
+pub fn triangle_edges(corners: &[Vector3<f64>; 3]) -> [(Vector2<f64>, Vector2<f64>); 3] {
+    let p = corners.map(|c| Vector2::new(c.x, c.y));
+    let ccw = (p[1] - p[0]).perp(&(p[2] - p[0])) >= 0.0;
+    std::array::from_fn(|k| {
+        let (a, b) = if ccw {
+            (p[k], p[(k + 1) % 3])
+        } else {
+            (p[(k + 1) % 3], p[k])
+        };
+        let d = b - a;
+        let n = Vector2::new(-d.y, d.x) / d.norm().max(1e-12);
+        (n, a)
+    })
+}
+
+/// The stability margin of a horizontal point in a triangle: the least signed distance to its
+/// edges (negative outside).
+pub fn triangle_margin_m(corners: &[Vector3<f64>; 3], point: &Vector3<f64>) -> f64 {
+    let q = Vector2::new(point.x, point.y);
+    triangle_edges(corners)
+        .iter()
+        .map(|(n, a)| n.dot(&(q - a)))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Eq. (16): the COG projection inside the stance triangle shrunk by D_stab at Cf1..Cf3 (Cf0 is
+/// given), and at Cf3 also inside the next stance triangle (the new footholds).
+pub struct Stability<'a> {
+    pub model: &'a RobotModel,
+    pub settings: &'a ProgramSettings,
+}
+
+impl Stability<'_> {
+    fn add_triangle(&self, corners: &[Vector3<f64>; 3], cog: &AffinePoint, rows: &mut Rows) {
+        for (n, a) in triangle_edges(corners) {
+            // n . (cog_xy - a) - D_stab >= 0
+            let row = cog.0[0]
+                .combine(n.x, &cog.0[1], n.y)
+                .plus(-n.dot(&a) - self.settings.stability_margin_m);
+            rows.nonneg.push(row);
+        }
+    }
+}
+
+impl ConstraintSet for Stability<'_> {
+    fn name(&self) -> &'static str {
+        "stability"
+    }
+
+    fn add_rows(&self, input: &ProgramInput, rows: &mut Rows) {
+        let stance = input.stance.map(|l| input.feet_start_m[l.index()]);
+        for j in 1..=3 {
+            for o in input.orientations(j) {
+                let cog = input
+                    .body(j)
+                    .add_constant(&(o.rotation() * self.model.body.cog_offset_m));
+                self.add_triangle(&stance, &cog, rows);
+                if j == 3 {
+                    self.add_triangle(&input.footholds_m, &cog, rows);
+                }
+            }
+        }
+    }
+}
+
+/// Eqs. (17)-(18): every foot of all six legs in WS_convex (less the margin) at Cf1..Cf3, through
+/// the affine leg-frame map at each fixed orientation: the ball as a second-order cone, the top
+/// plane and side faces as half-spaces.
+pub struct Workspace<'a> {
+    pub model: &'a RobotModel,
+    pub settings: &'a ProgramSettings,
+}
+
+impl ConstraintSet for Workspace<'_> {
+    fn name(&self) -> &'static str {
+        "workspace"
+    }
+
+    fn add_rows(&self, input: &ProgramInput, rows: &mut Rows) {
+        let ws = &self.model.workspace;
+        let margin = self.settings.workspace_margin_m;
+        for leg in input.legs_by_role() {
+            for j in 1..=3 {
+                for o in input.orientations(j) {
+                    let map = self.model.leg_frame_map(leg, &o);
+                    let q = input
+                        .foot(leg, j)
+                        .sub(&input.body(j))
+                        .transform(&map.matrix)
+                        .add_constant(&map.offset_m);
+                    for face in &ws.half_spaces {
+                        // offset - margin - n . q >= 0
+                        rows.nonneg.push(
+                            q.dot(&face.normal)
+                                .scaled(-1.0)
+                                .plus(face.offset_m - margin),
+                        );
+                    }
+                    let mut cone = vec![Affine::constant(ws.ball_radius_m - margin)];
+                    cone.extend(q.0.iter().cloned());
+                    rows.second_order.push(cone);
+                }
+            }
+        }
+    }
+}
+
+/// Eqs. (19)-(21), swing feet: each waypoint inside the collision regions of both segments it
+/// ends (C1 and C2 for p_f1, C2 and C3 for p_f2), in the advancing plane, advancing in order.
+pub struct SwingClearance;
+
+impl ConstraintSet for SwingClearance {
+    fn name(&self) -> &'static str {
+        "swing_clearance"
+    }
+
+    fn add_rows(&self, input: &ProgramInput, rows: &mut Rows) {
+        for (slot, leg) in input.swing.iter().enumerate() {
+            let r = &input.swing_references[slot];
+            let lateral = Vector3::new(-r.direction.y, r.direction.x, 0.0);
+            let along = |w: usize| {
+                input
+                    .foot(*leg, w)
+                    .add_constant(&-r.start_m)
+                    .dot(&r.direction)
+            };
+            for (w, regions) in [(1, [0, 1]), (2, [1, 2])] {
+                let foot = input.foot(*leg, w);
+                let s = along(w);
+                for k in regions {
+                    let bound = &r.regions[k];
+                    // z - (z0 + slope s) >= 0
+                    rows.nonneg
+                        .push(foot.z().combine(1.0, &s, -bound.slope).plus(-bound.z0_m));
+                }
+                rows.zero.push(foot.add_constant(&-r.start_m).dot(&lateral));
+            }
+            // 0 <= s1 <= s2 <= length
+            rows.nonneg.push(along(1));
+            rows.nonneg.push(along(2).combine(1.0, &along(1), -1.0));
+            rows.nonneg.push(along(2).scaled(-1.0).plus(r.length_m));
+        }
+    }
+}
+
+/// Eqs. (19)-(21), shins: the shin point of every leg (on the foot-to-hip axis, affine in the
+/// body and foot positions at fixed orientation) above its floor at Cf1..Cf3.
+pub struct ShinClearance<'a> {
+    pub model: &'a RobotModel,
+    pub settings: &'a ProgramSettings,
+}
+
+impl ConstraintSet for ShinClearance<'_> {
+    fn name(&self) -> &'static str {
+        "shin_clearance"
+    }
+
+    fn add_rows(&self, input: &ProgramInput, rows: &mut Rows) {
+        let lambda = self.settings.shin_fraction;
+        for leg in input.legs_by_role() {
+            for j in 1..=3 {
+                for o in input.orientations(j) {
+                    let hip_offset = o.rotation() * self.model.hip(leg).position_m;
+                    let hip_z = input.body(j).z().plus(hip_offset.z);
+                    // (1 - lambda) z_f + lambda z_hip - floor >= 0
+                    let z = input.foot(leg, j).z().combine(1.0 - lambda, &hip_z, lambda);
+                    rows.nonneg.push(z.plus(-input.shin_floor_m[leg.index()]));
+                }
+            }
+        }
+    }
+}
+
+/// The shin point of a leg (see [`ShinClearance`]), ground frame.
+pub fn shin_point_m(
+    model: &RobotModel,
+    leg: LegId,
+    foot: &Vector3<f64>,
+    body: &Vector3<f64>,
+    orientation: &hexapod_model::YawPitchRoll,
+    shin_fraction: f64,
+) -> Vector3<f64> {
+    let hip = body + orientation.rotation() * model.hip(leg).position_m;
+    foot + (hip - foot) * shin_fraction
+}

@@ -1,0 +1,235 @@
+//! Foothold search (section 3.2, Fig. 5, Table I): search centres from the RCMKM footprint moved
+//! along the reference path, and an exhaustive search of the box around each for the least
+//! footstep cost.
+
+use hexapod_model::{BodyPose, LegId, RobotModel, YawPitchRoll};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::cost::FootstepCost;
+use crate::map::TerrainMap;
+
+/// Where the robot is to go: a heading, or a polyline of waypoints (ground frame).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferencePath {
+    /// Straight on along this yaw.
+    Heading { yaw_rad: f64 },
+    /// Through these points in order; the robot stops at the last.
+    Waypoints { points_m: Vec<[f64; 2]> },
+}
+
+impl ReferencePath {
+    /// The point `distance_m` further along the path from the point of the path nearest to
+    /// `from`, and the path's heading there. A polyline ends at its last point, so the distance
+    /// achieved can be shorter (returned third).
+    pub fn advance(&self, from: [f64; 2], distance_m: f64) -> ([f64; 2], f64, f64) {
+        match self {
+            Self::Heading { yaw_rad } => {
+                let (s, c) = yaw_rad.sin_cos();
+                (
+                    [from[0] + distance_m * c, from[1] + distance_m * s],
+                    *yaw_rad,
+                    distance_m,
+                )
+            }
+            Self::Waypoints { points_m } => advance_polyline(points_m, from, distance_m),
+        }
+    }
+}
+
+fn advance_polyline(points: &[[f64; 2]], from: [f64; 2], distance_m: f64) -> ([f64; 2], f64, f64) {
+    let heading = |a: [f64; 2], b: [f64; 2]| (b[1] - a[1]).atan2(b[0] - a[0]);
+    match points.len() {
+        0 => return (from, 0.0, 0.0),
+        1 => {
+            let d = ((points[0][0] - from[0]).powi(2) + (points[0][1] - from[1]).powi(2)).sqrt();
+            let t = (distance_m / d.max(1e-12)).min(1.0);
+            let p = [
+                from[0] + t * (points[0][0] - from[0]),
+                from[1] + t * (points[0][1] - from[1]),
+            ];
+            return (p, heading(from, points[0]), t * d);
+        }
+        _ => {}
+    }
+    // The nearest point of the polyline: segment index and parameter.
+    let mut best = (f64::INFINITY, 0usize, 0.0f64);
+    for k in 0..points.len() - 1 {
+        let (a, b) = (points[k], points[k + 1]);
+        let d = [b[0] - a[0], b[1] - a[1]];
+        let len2 = d[0] * d[0] + d[1] * d[1];
+        let t = if len2 > 0.0 {
+            (((from[0] - a[0]) * d[0] + (from[1] - a[1]) * d[1]) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let p = [a[0] + t * d[0], a[1] + t * d[1]];
+        let dist2 = (p[0] - from[0]).powi(2) + (p[1] - from[1]).powi(2);
+        if dist2 < best.0 {
+            best = (dist2, k, t);
+        }
+    }
+    let (_, mut k, mut t) = best;
+    let mut left = distance_m;
+    loop {
+        let (a, b) = (points[k], points[k + 1]);
+        let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
+        let remaining = (1.0 - t) * len;
+        if left <= remaining || k + 2 == points.len() {
+            let step = left.min(remaining);
+            let t_end = if len > 0.0 { t + step / len } else { 1.0 };
+            let p = [a[0] + t_end * (b[0] - a[0]), a[1] + t_end * (b[1] - a[1])];
+            return (p, heading(a, b), distance_m - left + step);
+        }
+        left -= remaining;
+        k += 1;
+        t = 0.0;
+    }
+}
+
+/// The body pose expected at the end of a step of `length_m` along `path` from `body`: moved
+/// along the path, turned to its heading, height and tilt kept.
+pub fn estimated_end_pose(body: &BodyPose, path: &ReferencePath, length_m: f64) -> (BodyPose, f64) {
+    let p = body.position();
+    let ([x, y], yaw, achieved) = path.advance([p.x, p.y], length_m);
+    let o = body.orientation;
+    let pose = BodyPose::new(
+        Vector3::new(x, y, p.z),
+        YawPitchRoll::new(yaw, o.pitch_rad, o.roll_rad),
+    );
+    (pose, achieved)
+}
+
+/// The search centre of a swing leg (Fig. 5): its RCMKM foot position under the estimated
+/// end-of-step body pose, half a step further along the heading, so that over a gait cycle each
+/// foot ranges about +-L/2 around its RCMKM position relative to the body.
+pub fn search_centre(
+    model: &RobotModel,
+    leg: LegId,
+    end_pose: &BodyPose,
+    length_m: f64,
+) -> Vector3<f64> {
+    let yaw = end_pose.orientation.yaw_rad;
+    let ahead = Vector3::new(yaw.cos(), yaw.sin(), 0.0) * (length_m / 2.0);
+    end_pose.body_to_ground(&model.rcmkm_body_m(leg)) + ahead
+}
+
+/// A foothold candidate and its footstep cost.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Candidate {
+    pub col: i64,
+    pub row: i64,
+    /// Cell centre and its mapped height.
+    pub position_m: Vector3<f64>,
+    pub cost: f64,
+}
+
+/// The result of searching one box: the feasible candidates, best first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SearchResult {
+    pub centre_m: Vector3<f64>,
+    pub candidates: Vec<Candidate>,
+}
+
+impl SearchResult {
+    pub fn best(&self) -> Option<&Candidate> {
+        self.candidates.first()
+    }
+}
+
+/// Exhaustive search of the Table I box around `centre` (ground x-y): every cell's J; the
+/// infeasible ones (infinite J) are left out, the rest sorted by cost, ties broken by distance
+/// to the centre.
+pub fn search_box(map: &TerrainMap, cost: &FootstepCost, centre: &Vector3<f64>) -> SearchResult {
+    let (c0, r0) = map.index_of(centre.x, centre.y);
+    let mut candidates: Vec<(Candidate, f64)> = cost
+        .search_box
+        .offsets()
+        .filter_map(|(i, j)| {
+            let (col, row) = (c0 + i, r0 + j);
+            let j_cost = cost.cost(map, col, row);
+            if !j_cost.is_finite() {
+                return None;
+            }
+            let (x, y) = map.cell_centre_m(col, row);
+            let z = map.height(col, row)?;
+            let d2 = (x - centre.x).powi(2) + (y - centre.y).powi(2);
+            Some((
+                Candidate {
+                    col,
+                    row,
+                    position_m: Vector3::new(x, y, z),
+                    cost: j_cost,
+                },
+                d2,
+            ))
+        })
+        .collect();
+    candidates.sort_by(|a, b| a.0.cost.total_cmp(&b.0.cost).then(a.1.total_cmp(&b.1)));
+    SearchResult {
+        centre_m: *centre,
+        candidates: candidates.into_iter().map(|(c, _)| c).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_heading_moves_straight_on() {
+        let path = ReferencePath::Heading {
+            yaw_rad: std::f64::consts::FRAC_PI_2,
+        };
+        let (p, yaw, d) = path.advance([1.0, 2.0], 0.3);
+        assert!((p[0] - 1.0).abs() < 1e-12 && (p[1] - 2.3).abs() < 1e-12);
+        assert_eq!((yaw, d), (std::f64::consts::FRAC_PI_2, 0.3));
+    }
+
+    #[test]
+    fn a_polyline_is_followed_round_its_corners_and_ends_at_its_last_point() {
+        let path = ReferencePath::Waypoints {
+            points_m: vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]],
+        };
+        // From beside the first segment at x = 0.8: 0.2 to the corner, then 0.3 up.
+        let (p, yaw, d) = path.advance([0.8, -0.1], 0.5);
+        assert!(
+            (p[0] - 1.0).abs() < 1e-12 && (p[1] - 0.3).abs() < 1e-12,
+            "{p:?}"
+        );
+        assert!((yaw - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!((d - 0.5).abs() < 1e-12);
+        // Near the end only what is left is achieved.
+        let (p, _, d) = path.advance([1.0, 0.9], 0.5);
+        assert!(
+            (p[1] - 1.0).abs() < 1e-12 && (d - 0.1).abs() < 1e-12,
+            "{p:?} {d}"
+        );
+    }
+
+    #[test]
+    fn the_search_returns_only_feasible_cells_best_first() {
+        // Flat ground with a 0.1 m block at columns >= 12: cells near the block pay the
+        // concavity cost, cells on the block's edge are not flat.
+        let n = 30i64;
+        let heights = (0..n * n)
+            .map(|k| if k % n >= 12 { 0.1 } else { 0.0 })
+            .collect();
+        let map = TerrainMap::new((0.0, 0.0), 0.025, n as usize, heights, vec![1e-6; 900]).unwrap();
+        let cost = FootstepCost::new(0.05, 0.15, 0.05, 0.0025, 0.0009, 0.025);
+        let centre = Vector3::new(11.5 * 0.025, 15.5 * 0.025, 0.0);
+        let result = search_box(&map, &cost, &centre);
+        assert!(!result.candidates.is_empty());
+        for c in &result.candidates {
+            assert!(cost.cost(&map, c.col, c.row).is_finite());
+            assert_eq!(c.cost, cost.cost(&map, c.col, c.row));
+        }
+        assert!(result.candidates.windows(2).all(|w| w[0].cost <= w[1].cost));
+        // The best is on the block (no higher neighbour) and away from its edge.
+        let best = result.best().unwrap();
+        assert_eq!(best.cost, 0.0);
+        assert!(best.col >= 14, "{best:?}");
+        assert!((best.position_m.z - 0.1).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,211 @@
+//! Whole steps planned on generated terrains, checked against the robot model directly (not
+//! through the program's own rows).
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
+use hexapod_model::{LegId, RobotModel};
+use hexapod_planner::program::constraints::triangle_margin_m;
+use hexapod_planner::{PlanError, Planner, ReferencePath, RobotSnapshot, TerrainMap};
+use hexapod_terrain::{Generator, GeneratorParams, HeightField};
+
+fn config_dir() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../config"))
+}
+
+fn model() -> &'static RobotModel {
+    static MODEL: OnceLock<RobotModel> = OnceLock::new();
+    MODEL.get_or_init(|| {
+        let config: RobotConfig = load_file(&config_dir().join("robot.toml")).unwrap();
+        RobotModel::from_config(&config).unwrap()
+    })
+}
+
+fn planner() -> Planner {
+    let config: PlannerConfig = load_file(&config_dir().join("planner.toml")).unwrap();
+    Planner::new(model().clone(), config)
+}
+
+fn terrain(kind: Generator, start_m: f64) -> HeightField {
+    GeneratorParams {
+        length_m: 6.0,
+        start_m,
+        ..GeneratorParams::default()
+    }
+    .generate(kind)
+    .unwrap()
+}
+
+fn true_map(terrain: &HeightField, x: f64) -> TerrainMap {
+    TerrainMap::from_height_field(terrain, (x, 0.0), 4.0, 0.025).unwrap()
+}
+
+const AHEAD: ReferencePath = ReferencePath::Heading { yaw_rad: 0.0 };
+
+/// Check a plan's featured configurations against the model: stability, WS_convex and the
+/// true screw bounds, independently of the program's rows.
+fn check_featured(planner: &Planner, outcome: &hexapod_planner::StepOutcome) {
+    let m = model();
+    let d_stab = planner.config.program.stability_margin_m;
+    let margin = planner.config.program.workspace_margin_m;
+    let t = &outcome.trajectory;
+    let stance: Vec<LegId> = LegId::all()
+        .filter(|l| !outcome.swing.contains(l))
+        .collect();
+    for j in 1..=3 {
+        let c = &t.configurations[j];
+        let orientations = if j == 3 {
+            vec![t.end_orientation]
+        } else {
+            vec![t.start_orientation, t.end_orientation]
+        };
+        for o in orientations {
+            let cog = c.body_m + o.rotation() * m.body.cog_offset_m;
+            let corners = [0, 1, 2].map(|k| c.feet_m[stance[k].index()]);
+            let s = triangle_margin_m(&corners, &cog);
+            assert!(s >= d_stab - 1e-6, "Cf{j}: stability margin {s}");
+            if j == 3 {
+                let next = [0, 1, 2].map(|k| c.feet_m[outcome.swing[k].index()]);
+                let s = triangle_margin_m(&next, &cog);
+                assert!(s >= d_stab - 1e-6, "Cf3 next triangle: margin {s}");
+            }
+            for leg in LegId::all() {
+                let q = m
+                    .leg_frame_map(leg, &o)
+                    .apply(&c.feet_m[leg.index()], &c.body_m);
+                let k = m.workspace.margin_m(&q);
+                assert!(
+                    k >= margin - 1e-6,
+                    "Cf{j} leg {}: kinematic margin {k}",
+                    leg.number()
+                );
+                let screws = m.screws_from_leg(&q).unwrap();
+                assert!(m.leg.screws_in_bounds(&screws));
+            }
+        }
+    }
+    // Stance feet stay; swing feet end on their footholds.
+    for leg in &stance {
+        for c in &t.configurations {
+            assert_eq!(
+                c.feet_m[leg.index()],
+                t.configurations[0].feet_m[leg.index()]
+            );
+        }
+    }
+    for (k, leg) in outcome.swing.iter().enumerate() {
+        assert_eq!(
+            t.configurations[3].feet_m[leg.index()],
+            outcome.footholds_m[k]
+        );
+    }
+}
+
+#[test]
+fn a_step_on_flat_ground_advances_and_passes_every_check() {
+    let mut planner = planner();
+    let ground = terrain(Generator::Flat, 2.0);
+    let map = true_map(&ground, 1.0);
+    let robot = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
+    let outcome = planner.plan_step(&robot, &map, &AHEAD).unwrap();
+    check_featured(&planner, &outcome);
+    // Legs 1, 3, 5 swing first; the body moves forward, the feet land ahead.
+    assert_eq!(outcome.swing.map(|l| l.number()), [1, 3, 5]);
+    let t = &outcome.trajectory;
+    let advance = t.configurations[3].body_m.x - t.configurations[0].body_m.x;
+    assert!(advance > 0.05, "body advanced {advance} m");
+    for (k, leg) in outcome.swing.iter().enumerate() {
+        let moved = outcome.footholds_m[k].x - robot.feet_m[leg.index()].x;
+        assert!(moved > 0.1, "leg {} moved {moved} m", leg.number());
+    }
+    // Swing feet clear the ground by the clearance at the top of the step.
+    for (k, leg) in outcome.swing.iter().enumerate() {
+        let top = outcome.solution.waypoints_m[k][0].z;
+        assert!(
+            top >= planner.config.terrain_reference.clearance_m - 1e-6,
+            "leg {} {top}",
+            leg.number()
+        );
+    }
+    assert!(outcome.validation.min_stability_margin_m >= 0.123);
+    assert!(t.duration_s() >= planner.config.step.period_s - 1e-9);
+    let plan = outcome.step_plan(5, 1, 0);
+    hexapod_model::messages::Message::validate(&plan).unwrap();
+}
+
+#[test]
+fn a_sequence_of_steps_climbs_the_paper_stairs() {
+    let mut planner = planner();
+    let stairs = terrain(Generator::Stairs, 1.6);
+    let mut x = 1.0;
+    let map = true_map(&stairs, x);
+    let mut robot = RobotSnapshot::standstill(model(), &map, x, 0.0, 0.0, 0).unwrap();
+    let start_z = robot.body.position_m[2];
+    for step in 0..10 {
+        let map = true_map(&stairs, x);
+        let outcome = planner
+            .plan_step(&robot, &map, &AHEAD)
+            .unwrap_or_else(|e| panic!("step {step} at x = {x:.2}: {e}"));
+        check_featured(&planner, &outcome);
+        // The next step starts where this one ended, with the end orientation.
+        let end = outcome.trajectory.configurations[3];
+        robot.feet_m = end.feet_m;
+        robot.body = hexapod_model::BodyPose::new(end.body_m, outcome.trajectory.end_orientation);
+        robot.step_index += 1;
+        x = end.body_m.x;
+        assert!(
+            outcome.solution.reused_solver || step == 0,
+            "step {step} rebuilt the solver"
+        );
+    }
+    assert!(x > 2.0, "ten steps reached only x = {x}");
+    assert!(
+        robot.body.position_m[2] > start_z + 0.1,
+        "the body did not climb"
+    );
+}
+
+#[test]
+fn a_wall_leaves_no_foothold_and_says_where() {
+    let mut planner = planner();
+    // A 1 m wall from x = 1.7: every search box ahead is on its face or its top edge... and
+    // the top is out of reach, so no plan exists.
+    let wall = HeightField::from_fn(0.0, -1.5, 0.025, 320, 120, |x, _| {
+        if x >= 1.62 {
+            1.0
+        } else {
+            0.0
+        }
+    })
+    .unwrap();
+    let map = true_map(&wall, 1.0);
+    let robot = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
+    match planner.plan_step(&robot, &map, &AHEAD) {
+        Err(PlanError::NoFoothold { .. }) | Err(PlanError::Exhausted(_)) => {}
+        other => panic!("expected no plan, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_gap_wider_than_the_reach_gives_no_foothold() {
+    let mut planner = planner();
+    // Unknown (NaN) ground from x = 1.75 to 3.0: nothing to stand on within reach.
+    let gap = HeightField::from_fn(0.0, -1.5, 0.025, 320, 120, |x, _| {
+        if (1.75..3.0).contains(&x) {
+            f64::NAN
+        } else {
+            0.0
+        }
+    })
+    .unwrap();
+    let map = true_map(&gap, 1.0);
+    let robot = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
+    match planner.plan_step(&robot, &map, &AHEAD) {
+        Err(PlanError::NoFoothold { leg, x_m, .. }) => {
+            assert!([1, 3, 5].contains(&leg));
+            assert!(x_m > 1.0, "{x_m}");
+        }
+        other => panic!("expected NoFoothold, got {other:?}"),
+    }
+}
