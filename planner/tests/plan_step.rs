@@ -209,3 +209,122 @@ fn a_gap_wider_than_the_reach_gives_no_foothold() {
         other => panic!("expected NoFoothold, got {other:?}"),
     }
 }
+
+#[test]
+fn every_row_of_the_solved_program_holds_in_clarabels_own_form() {
+    let mut planner = planner();
+    let stairs = terrain(Generator::Stairs, 1.6);
+    let map = true_map(&stairs, 1.3);
+    let robot = RobotSnapshot::standstill(model(), &map, 1.3, 0.0, 0.0, 0).unwrap();
+    planner.plan_step(&robot, &map, &AHEAD).unwrap();
+    let (assembled, solution) = planner.program.last.as_ref().unwrap();
+    let x = &solution.as_ref().unwrap().x;
+    // s = b - A x from the CSC matrix, cone by cone.
+    let a = &assembled.a;
+    let mut s = assembled.b.clone();
+    for col in 0..a.n {
+        for k in a.colptr[col]..a.colptr[col + 1] {
+            s[a.rowval[k]] -= a.nzval[k] * x[col];
+        }
+    }
+    let mut row = 0;
+    for cone in &assembled.cones {
+        match cone {
+            clarabel::solver::SupportedConeT::ZeroConeT(d) => {
+                for v in &s[row..row + d] {
+                    assert!(v.abs() <= 1e-6, "zero row {row}: {v}");
+                }
+                row += d;
+            }
+            clarabel::solver::SupportedConeT::NonnegativeConeT(d) => {
+                for (k, v) in s[row..row + d].iter().enumerate() {
+                    assert!(*v >= -1e-6, "nonnegative row {}: {v}", row + k);
+                }
+                row += d;
+            }
+            clarabel::solver::SupportedConeT::SecondOrderConeT(d) => {
+                let tail = s[row + 1..row + d].iter().map(|v| v * v).sum::<f64>().sqrt();
+                assert!(s[row] - tail >= -1e-6, "cone at row {row}");
+                row += d;
+            }
+            other => panic!("unexpected cone {other:?}"),
+        }
+    }
+    assert_eq!(row, a.m);
+    // The objective reported is eq. (22) at x: recompute it from the configurations.
+    let t = &planner.plan_step(&robot, &map, &AHEAD).unwrap().trajectory;
+    let w = &planner.program_settings;
+    let mut j = 0.0;
+    for k in 0..3 {
+        let (a, b) = (&t.configurations[k], &t.configurations[k + 1]);
+        j += w.omega_body * (b.body_m - a.body_m).norm_squared();
+        for leg in [0, 2, 4] {
+            j += w.omega_leg * (b.feet_m[leg] - a.feet_m[leg]).norm_squared();
+        }
+    }
+    let reported = planner.program.last.as_ref().unwrap().1.as_ref().unwrap().objective;
+    assert!((reported - j).abs() < 1e-9 * j.max(1.0), "{reported} vs {j}");
+}
+
+#[test]
+fn validation_catches_injected_violations() {
+    use hexapod_planner::validate::{validate, ValidationError};
+    let mut planner = planner();
+    let ground = terrain(Generator::Flat, 2.0);
+    let map = true_map(&ground, 1.0);
+    let robot = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
+    let outcome = planner.plan_step(&robot, &map, &AHEAD).unwrap();
+    let swing: Vec<_> = outcome
+        .swing
+        .iter()
+        .copied()
+        .zip(outcome.profiles.iter())
+        .collect();
+    let check = |t: &hexapod_planner::trajectory::StepTrajectory| {
+        validate(t, &swing, model(), &map, &planner.validation)
+    };
+    check(&outcome.trajectory).unwrap();
+    // The body lowered 0.3 m at Cf2, slowly: the screws leave their bounds.
+    let mut t = outcome.trajectory.clone();
+    t.configurations[2].body_m.z -= 0.3;
+    t.durations_s = t.durations_s.map(|d| d * 10.0);
+    assert!(
+        matches!(check(&t), Err(ValidationError::ScrewBounds { .. })),
+        "{:?}",
+        check(&t)
+    );
+    // A swing foot's horizontal waypoint pushed 5 cm into the ground.
+    let mut t = outcome.trajectory.clone();
+    let leg = outcome.swing[0].index();
+    t.configurations[1].feet_m[leg].z = -0.05;
+    t.configurations[2].feet_m[leg].z = -0.05;
+    assert!(
+        matches!(
+            check(&t),
+            Err(ValidationError::Collision { part: "foot", .. })
+                | Err(ValidationError::ScrewBounds { .. })
+                | Err(ValidationError::ScrewRate { .. })
+        ),
+        "{:?}",
+        check(&t)
+    );
+    // The body shifted sideways 0.08 m at Cf1 and Cf2 (slowly, so the screws keep their
+    // speed limit): the COG leaves the shrunk triangle.
+    let mut t = outcome.trajectory.clone();
+    t.configurations[1].body_m.y += 0.08;
+    t.configurations[2].body_m.y += 0.08;
+    t.durations_s = t.durations_s.map(|d| d * 2.0);
+    assert!(
+        matches!(check(&t), Err(ValidationError::Stability { .. })),
+        "{:?}",
+        check(&t)
+    );
+    // A third of the durations triples the screw speeds.
+    let mut t = outcome.trajectory.clone();
+    t.durations_s = t.durations_s.map(|d| d / 3.0);
+    assert!(
+        matches!(check(&t), Err(ValidationError::ScrewRate { .. })),
+        "{:?}",
+        check(&t)
+    );
+}
