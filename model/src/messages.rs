@@ -587,6 +587,57 @@ impl Message for ServoStatus {
     }
 }
 
+/// What the planner is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PlannerState {
+    /// No robot state or map yet.
+    Waiting,
+    /// A valid plan for `step_index` is published.
+    Planned,
+    /// No valid plan for `step_index`: `message` says why; it retries on the next map.
+    Failed,
+    /// The reference path is at its end.
+    GoalReached,
+}
+
+/// The planner's status and configuration (`planner/status`, also answered to queries).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerStatus {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    pub state: PlannerState,
+    pub step_index: u64,
+    /// Why the last attempt failed, or a summary of the plan.
+    pub message: String,
+    /// Wall time of the last planning run and of its program, milliseconds.
+    pub plan_ms: f64,
+    pub qp_ms: f64,
+    /// Attempts (step lengths and foothold choices) the last run tried.
+    pub attempts: u32,
+    /// The goal of the reference path, if it has one.
+    pub goal_m: Option<[f64; 2]>,
+    /// The current plan.
+    pub plan: Option<StepPlan>,
+    /// The planner's configuration (`planner.toml`).
+    pub config: crate::config::PlannerConfig,
+}
+
+impl Message for PlannerStatus {
+    const SCHEMA: &'static str = "hexapod.PlannerStatus";
+
+    fn validate(&self) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        finite("plan_ms, qp_ms", &[self.plan_ms, self.qp_ms])?;
+        if let Some(plan) = &self.plan {
+            plan.validate()?;
+        }
+        Ok(())
+    }
+}
+
 /// Candidate and chosen footholds of a step (planner debug layer).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -692,7 +743,8 @@ macro_rules! with_message_types {
             StepPlan,
             ServoStatus,
             Footholds,
-            TerrainProfiles
+            TerrainProfiles,
+            PlannerStatus
         )
     };
 }
@@ -747,8 +799,9 @@ pub fn schema_of_topic(topic: crate::keys::Topic) -> Option<&'static str> {
         Topic::TerrainProfiles => TerrainProfiles::SCHEMA,
         Topic::RobotState => RobotState::SCHEMA,
         Topic::ServoStatus => ServoStatus::SCHEMA,
-        // Their types arrive with the planner, servo and sim.
-        Topic::PlannerStatus | Topic::StepComplete | Topic::SimTruth => return None,
+        Topic::PlannerStatus => PlannerStatus::SCHEMA,
+        // Their types arrive with the servo and the sim.
+        Topic::StepComplete | Topic::SimTruth => return None,
     })
 }
 

@@ -5,6 +5,8 @@
 
 pub mod cost;
 pub mod map;
+pub mod message;
+pub mod node;
 pub mod orientation;
 pub mod planner;
 pub mod profile;

@@ -137,6 +137,40 @@ impl TerrainMap {
         Self::new(origin, cell_m, n, heights, variances)
     }
 
+    /// As a `hexapod.ElevationMap` message (the layout the perception publishes).
+    pub fn to_message(&self, stamp_ns: u64, seq: u64) -> ElevationMap {
+        use hexapod_model::messages::{
+            pack_f32, Grid, PackedElementField, Pose, Time, Vector2Msg, Vector3Msg,
+        };
+        ElevationMap(Grid {
+            timestamp: Time::from_nanos(stamp_ns),
+            seq,
+            frame_id: "ground".into(),
+            pose: Pose {
+                position: Vector3Msg {
+                    x: self.origin_m.0,
+                    y: self.origin_m.1,
+                    z: 0.0,
+                },
+                ..Pose::identity()
+            },
+            column_count: self.cols as u32,
+            cell_size: Vector2Msg {
+                x: self.cell_m,
+                y: self.cell_m,
+            },
+            row_stride: self.cols as u32 * 8,
+            cell_stride: 8,
+            fields: PackedElementField::float32_fields(&["height", "variance"]),
+            data: pack_f32(
+                self.heights_m
+                    .iter()
+                    .zip(&self.variances_m2)
+                    .flat_map(|(h, v)| [*h as f32, *v as f32]),
+            ),
+        })
+    }
+
     pub fn cell_m(&self) -> f64 {
         self.cell_m
     }
@@ -245,6 +279,19 @@ mod tests {
         assert_eq!(map.cell_centre_m(1, 2), (-0.25, 3.25));
         // The disc of radius 0.5 around cell (1, 1)'s centre holds (1, 1) and its 4 neighbours.
         assert_eq!(map.max_height_in_disc(-0.25, 2.75, 0.5), Ok(9.0));
+    }
+
+    #[test]
+    fn the_message_round_trips() {
+        let heights = vec![0.25, f64::NAN, -1.5, 2.0, 0.0, 1.0];
+        let map = TerrainMap::new((-1.0, 2.0), 0.5, 3, heights, vec![1e-4; 6]).unwrap();
+        let back = TerrainMap::from_message(&map.to_message(7, 1)).unwrap();
+        assert_eq!(back.origin_m(), (-1.0, 2.0));
+        assert_eq!((back.cols(), back.rows()), (3, 2));
+        for (c, r) in [(0, 0), (1, 0), (2, 0), (0, 1), (2, 1)] {
+            assert_eq!(back.height(c, r), map.height(c, r));
+        }
+        assert!((back.variance(0, 0).unwrap() - 1e-4).abs() < 1e-9);
     }
 
     #[test]

@@ -243,7 +243,11 @@ fn every_row_of_the_solved_program_holds_in_clarabels_own_form() {
                 row += d;
             }
             clarabel::solver::SupportedConeT::SecondOrderConeT(d) => {
-                let tail = s[row + 1..row + d].iter().map(|v| v * v).sum::<f64>().sqrt();
+                let tail = s[row + 1..row + d]
+                    .iter()
+                    .map(|v| v * v)
+                    .sum::<f64>()
+                    .sqrt();
                 assert!(s[row] - tail >= -1e-6, "cone at row {row}");
                 row += d;
             }
@@ -262,8 +266,19 @@ fn every_row_of_the_solved_program_holds_in_clarabels_own_form() {
             j += w.omega_leg * (b.feet_m[leg] - a.feet_m[leg]).norm_squared();
         }
     }
-    let reported = planner.program.last.as_ref().unwrap().1.as_ref().unwrap().objective;
-    assert!((reported - j).abs() < 1e-9 * j.max(1.0), "{reported} vs {j}");
+    let reported = planner
+        .program
+        .last
+        .as_ref()
+        .unwrap()
+        .1
+        .as_ref()
+        .unwrap()
+        .objective;
+    assert!(
+        (reported - j).abs() < 1e-9 * j.max(1.0),
+        "{reported} vs {j}"
+    );
 }
 
 #[test]

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{KeyPath, Problems, Validate};
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlannerConfig {
     pub step: StepConfig,
@@ -14,7 +14,7 @@ pub struct PlannerConfig {
     pub program: ProgramConfig,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct StepConfig {
     /// Duration of one tripod step (6 s in the paper's field tests).
@@ -27,7 +27,7 @@ pub struct StepConfig {
     pub length_decrement_m: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FootholdConfig {
     /// F_threshold of eq. (10): the sum of squared elevation deviations in B_f.
@@ -40,7 +40,7 @@ pub struct FootholdConfig {
     pub max_cell_variance_m2: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TerrainReferenceConfig {
     /// Clearance m between the trapezoid and the swing-leg reference (Table II).
@@ -49,7 +49,7 @@ pub struct TerrainReferenceConfig {
     pub profile_step_m: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ProgramConfig {
     /// D_stab of eq. (16).
