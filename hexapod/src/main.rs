@@ -2,6 +2,7 @@
 //! stack: sim, record, replay, monitor, plot, bench).
 
 mod mapping;
+mod planning;
 
 use std::process::ExitCode;
 
@@ -42,6 +43,14 @@ enum Command {
         config: ConfigArgs,
         #[command(flatten)]
         args: mapping::MapArgs,
+    },
+    /// Plan one step offline from a robot state over a terrain; write the plan as JSON and
+    /// print a summary (or why there is no plan).
+    Plan {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: planning::PlanArgs,
     },
     /// Leg kinematics of the configured robot.
     ///
@@ -285,6 +294,11 @@ fn run(cli: Cli) -> Result<()> {
             let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
             let terrain = read_terrain(&args.terrain)?;
             let report = mapping::run(&set, &terrain, &args)?;
+            println!("{report}");
+        }
+        Command::Plan { config, args } => {
+            let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
+            let report = planning::run(&set, &args)?;
             println!("{report}");
         }
         Command::Kin { config, command } => {

@@ -34,18 +34,27 @@ pub struct MapArgs {
     pub out: PathBuf,
 }
 
-fn parse_point(text: &str) -> Result<(f64, f64)> {
-    let (x, y) = text
-        .split_once(',')
-        .with_context(|| format!("`{text}` is not X,Y"))?;
-    let parse = |v: &str| -> Result<f64> {
-        v.trim()
+/// `N` comma-separated finite numbers, as the form `shape` (e.g. `X,Y`) says.
+pub(crate) fn parse_numbers<const N: usize>(text: &str, shape: &str) -> Result<[f64; N]> {
+    let parts: Vec<&str> = text.split(',').collect();
+    if parts.len() != N {
+        anyhow::bail!("`{text}` is not {shape}");
+    }
+    let mut out = [0.0; N];
+    for (o, v) in out.iter_mut().zip(parts) {
+        *o = v
+            .trim()
             .parse::<f64>()
             .ok()
             .filter(|v| v.is_finite())
-            .with_context(|| format!("`{v}` is not a finite number"))
-    };
-    Ok((parse(x)?, parse(y)?))
+            .with_context(|| format!("`{v}` in `{text}` is not a finite number"))?;
+    }
+    Ok(out)
+}
+
+pub(crate) fn parse_point(text: &str) -> Result<(f64, f64)> {
+    let [x, y] = parse_numbers(text, "X,Y")?;
+    Ok((x, y))
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -53,6 +62,55 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
         return f64::NAN;
     }
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+#[allow(clippy::too_many_arguments)]
+/// The mapper after the camera has looked from every one of `frames` body poses evenly along the
+/// straight path from `from` to `to` (body at `height` above the terrain, facing along the
+/// path), and the time of each update in milliseconds.
+pub fn map_along(
+    set: &ConfigSet,
+    terrain: &HeightField,
+    camera: &DepthCamera,
+    height: f64,
+    from: (f64, f64),
+    to: (f64, f64),
+    frames: usize,
+    fixed_ground_m: Option<f64>,
+) -> Result<(Mapper, Vec<f64>)> {
+    let ((x0, y0), (x1, y1)) = (from, to);
+    let yaw = (y1 - y0).atan2(x1 - x0);
+    let mut mapper = Mapper::from_config(&set.perception, x1, y1);
+    let mut update_ms = Vec::with_capacity(frames);
+    let period_ns = (1e9 / set.sim.camera.rate_hz) as u64;
+    for k in 0..frames {
+        let s = if frames > 1 {
+            k as f64 / (frames - 1) as f64
+        } else {
+            0.0
+        };
+        let (x, y) = (x0 + (x1 - x0) * s, y0 + (y1 - y0) * s);
+        // With a fixed ground height the camera may look in from beyond the terrain's edge.
+        let ground = match fixed_ground_m {
+            Some(z) => z,
+            None => terrain
+                .height_at(x, y)
+                .with_context(|| format!("path point ({x:.2}, {y:.2}) is off the terrain"))?,
+        };
+        let body = BodyPose::new(
+            Vector3::new(x, y, ground + height),
+            YawPitchRoll::new(yaw, 0.0, 0.0),
+        );
+        let stamp = 1_000_000_000 + k as u64 * period_ns;
+        mapper.poses.push(stamp, body);
+        let cloud = camera.render(terrain, &body, stamp, k as u64);
+        let started = Instant::now();
+        if let Err(e) = mapper.fuse_cloud(&cloud) {
+            eprintln!("warning: {e}");
+        }
+        update_ms.push(started.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok((mapper, update_ms))
 }
 
 /// Run the camera and the mapper along the path; write the map; return the JSON report.
@@ -82,33 +140,17 @@ pub fn run(set: &ConfigSet, terrain: &HeightField, args: &MapArgs) -> Result<Val
         }
         camera.depth_noise_m = noise;
     }
-    let yaw = (y1 - y0).atan2(x1 - x0);
-    let mut mapper = Mapper::from_config(&set.perception, x0, y0);
-    let mut update_ms = Vec::with_capacity(args.frames);
+    let (mapper, mut update_ms) = map_along(
+        set,
+        terrain,
+        &camera,
+        height,
+        (x0, y0),
+        (x1, y1),
+        args.frames,
+        None,
+    )?;
     let period_ns = (1e9 / set.sim.camera.rate_hz) as u64;
-    for k in 0..args.frames {
-        let s = if args.frames > 1 {
-            k as f64 / (args.frames - 1) as f64
-        } else {
-            0.0
-        };
-        let (x, y) = (x0 + (x1 - x0) * s, y0 + (y1 - y0) * s);
-        let ground = terrain
-            .height_at(x, y)
-            .with_context(|| format!("path point ({x:.2}, {y:.2}) is off the terrain"))?;
-        let body = BodyPose::new(
-            Vector3::new(x, y, ground + height),
-            YawPitchRoll::new(yaw, 0.0, 0.0),
-        );
-        let stamp = 1_000_000_000 + k as u64 * period_ns;
-        mapper.poses.push(stamp, body);
-        let cloud = camera.render(terrain, &body, stamp, k as u64);
-        let started = Instant::now();
-        if let Err(e) = mapper.fuse_cloud(&cloud) {
-            eprintln!("warning: {e}");
-        }
-        update_ms.push(started.elapsed().as_secs_f64() * 1e3);
-    }
     let errors = map_errors(&mapper.map, |x, y| terrain.height_at(x, y));
     let message = mapper
         .map

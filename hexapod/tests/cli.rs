@@ -206,6 +206,142 @@ fn map_over_generated_stairs_reports_its_errors() {
     let text = std::fs::read(&map).unwrap();
     let message: hexapod_model::messages::ElevationMap =
         hexapod_model::messages::decode(&text, None).unwrap();
-    assert_eq!(message.0.column_count, 120);
+    // perception.toml: 4 m at 0.025 m.
+    assert_eq!(message.0.column_count, 160);
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `s = b - A x` of an exported program, checked cone by cone from the JSON alone.
+fn check_exported_program(qp: &Value) {
+    let csc = |m: &Value| {
+        let ints = |k: &str| -> Vec<usize> {
+            m[k].as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_u64().unwrap() as usize)
+                .collect()
+        };
+        (
+            m["m"].as_u64().unwrap() as usize,
+            m["n"].as_u64().unwrap() as usize,
+            ints("colptr"),
+            ints("rowval"),
+            floats(&m["nzval"]),
+        )
+    };
+    let (m, n, colptr, rowval, nzval) = csc(&qp["A"]);
+    let x = floats(&qp["x"]);
+    let b = floats(&qp["b"]);
+    assert_eq!((x.len(), b.len(), colptr.len()), (n, m, n + 1));
+    let mut s = b.clone();
+    for col in 0..n {
+        for k in colptr[col]..colptr[col + 1] {
+            s[rowval[k]] -= nzval[k] * x[col];
+        }
+    }
+    let mut row = 0;
+    for cone in qp["cones"].as_array().unwrap() {
+        let dim = cone["dim"].as_u64().unwrap() as usize;
+        let part = &s[row..row + dim];
+        match cone["type"].as_str().unwrap() {
+            "zero" => assert!(part.iter().all(|v| v.abs() <= 1e-6), "zero cone at {row}"),
+            "nonneg" => assert!(part.iter().all(|v| *v >= -1e-6), "nonneg cone at {row}"),
+            "soc" => {
+                let tail = part[1..].iter().map(|v| v * v).sum::<f64>().sqrt();
+                assert!(part[0] - tail >= -1e-6, "soc at {row}");
+            }
+            other => panic!("cone type {other}"),
+        }
+        row += dim;
+    }
+    assert_eq!(row, m);
+    // The objective 1/2 x'Px + q'x from the upper triangle of P.
+    let (pm, pn, pcol, prow, pval) = csc(&qp["P"]);
+    assert_eq!((pm, pn), (n, n));
+    let q = floats(&qp["q"]);
+    let mut objective: f64 = q.iter().zip(&x).map(|(a, b)| a * b).sum();
+    for col in 0..n {
+        for k in pcol[col]..pcol[col + 1] {
+            let r = prow[k];
+            assert!(r <= col, "P must be upper triangular");
+            let factor = if r == col { 0.5 } else { 1.0 };
+            objective += factor * pval[k] * x[r] * x[col];
+        }
+    }
+    let reported = qp["objective"].as_f64().unwrap();
+    assert!(
+        (objective - reported).abs() <= 1e-9 * reported.abs().max(1.0),
+        "{objective} vs {reported}"
+    );
+    assert!(qp["solve_time_s"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn plan_writes_a_valid_step_and_the_program_as_solved() {
+    let dir = tempdir("plan");
+    let plan = dir.join("plan.json");
+    let qp = dir.join("qp.json");
+    let out = hexapod(&[
+        "plan",
+        "--terrain",
+        "stairs",
+        "--true-map",
+        "--out",
+        plan.to_str().unwrap(),
+        "--export-qp",
+        qp.to_str().unwrap(),
+    ]);
+    let report = json(&out);
+    assert_eq!(report["status"], "planned");
+    assert_eq!(report["swing_legs"], serde_json::json!([1, 3, 5]));
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.123);
+    let plan: hexapod_model::messages::StepPlan =
+        hexapod_model::messages::decode(&std::fs::read(&plan).unwrap(), Some("hexapod.StepPlan"))
+            .unwrap();
+    assert_eq!(plan.step_index, 0);
+    let qp: Value = serde_json::from_slice(&std::fs::read(&qp).unwrap()).unwrap();
+    assert_eq!(qp["status"], "Solved");
+    check_exported_program(&qp);
+}
+
+#[test]
+fn plan_from_an_edited_state_and_without_a_foothold_says_why() {
+    let dir = tempdir("plan-state");
+    let out = hexapod(&["plan", "--terrain", "flat", "--example-state"]);
+    let mut state = json(&out);
+    // Step index 1: the other tripod swings.
+    state["step_index"] = serde_json::json!(1);
+    let state_file = dir.join("state.json");
+    std::fs::write(&state_file, state.to_string()).unwrap();
+    let plan = dir.join("plan.json");
+    let out = hexapod(&[
+        "plan",
+        "--terrain",
+        "flat",
+        "--true-map",
+        "--state",
+        state_file.to_str().unwrap(),
+        "--out",
+        plan.to_str().unwrap(),
+    ]);
+    assert_eq!(json(&out)["swing_legs"], serde_json::json!([2, 4, 6]));
+    // A broken state is refused with the reason.
+    std::fs::write(&state_file, r#"{"seq": 1}"#).unwrap();
+    let out = hexapod(&[
+        "plan",
+        "--terrain",
+        "flat",
+        "--state",
+        state_file.to_str().unwrap(),
+        "--out",
+        plan.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("state.json"));
+}
+
+fn tempdir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hexapod-cli-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
 }

@@ -222,9 +222,9 @@ fn every_row_of_the_solved_program_holds_in_clarabels_own_form() {
     // s = b - A x from the CSC matrix, cone by cone.
     let a = &assembled.a;
     let mut s = assembled.b.clone();
-    for col in 0..a.n {
+    for (col, x_col) in x.iter().enumerate().take(a.n) {
         for k in a.colptr[col]..a.colptr[col + 1] {
-            s[a.rowval[k]] -= a.nzval[k] * x[col];
+            s[a.rowval[k]] -= a.nzval[k] * x_col;
         }
     }
     let mut row = 0;
