@@ -144,6 +144,9 @@ struct Prepared<'a> {
     edges: [(nalgebra::Vector2<f64>, nalgebra::Vector2<f64>); 3],
     strips: Vec<FootStrip>,
     shin_ceiling: [Option<f64>; 6],
+    /// A lower bound on the clearance of every shin point of a leg over the whole step, where
+    /// it is positive: that leg's shins need no check sample by sample.
+    shin_clear_all_step: [Option<f64>; 6],
     required_margin_m: f64,
     total_s: f64,
 }
@@ -203,9 +206,12 @@ pub fn validate(
                 + shin_reach;
             map.max_height_in_disc(centre.x, centre.y, radius).ok()
         }),
+        shin_clear_all_step: [None; 6],
         required_margin_m: settings.stability_margin_m - settings.stability_tolerance_m,
         total_s: trajectory.duration_s(),
     };
+    let mut prepared = prepared;
+    prepared.shin_clear_all_step = std::array::from_fn(|i| prepared.shin_bound_over_step(i));
     let mut report = ValidationReport {
         samples: 0,
         min_stability_margin_m: f64::INFINITY,
@@ -287,38 +293,65 @@ impl Prepared<'_> {
         let model = self.model;
         let dt = self.settings.dt_s;
         let (v_max, a_max) = (model.screw_max_speed_m_s, model.screw_max_accel_m_s2);
+        let inv_dt = 1.0 / dt;
         let mut ok = true;
         for i in 0..6 {
             for k in 0..3 {
                 let column = &chunk.screws[i][k][..len];
                 let (lo, hi) = (model.leg.screw_min_m[k], model.leg.screw_max_m[k]);
-                // NaN propagates through neither min nor the comparison: count it separately.
-                let mut slack = f64::INFINITY;
+                // Four independent accumulators, so the reductions do not wait on each other;
+                // NaN is flagged on its own (the comparisons below let it through).
+                let mut slack = [f64::INFINITY; 4];
                 let mut nan = false;
-                for &s in column {
-                    slack = slack.min((s - lo).min(hi - s));
+                for (j, &s) in column.iter().enumerate() {
+                    let (a, b) = (s - lo, hi - s);
+                    let v = if a < b { a } else { b };
+                    let m = &mut slack[j % 4];
+                    if v < *m {
+                        *m = v;
+                    }
                     nan |= s.is_nan();
                 }
+                let slack = slack
+                    .iter()
+                    .fold(f64::INFINITY, |a, &b| if b < a { b } else { a });
                 ok &= !nan && slack >= 0.0;
                 report.min_screw_slack_m = report.min_screw_slack_m.min(slack);
                 // Rates, continuing from the sample before the chunk.
-                let (mut prev, mut prev_rate) = match before {
+                let (prev, prev_rate) = match before {
                     Some((s, r)) => (Some(s[i][k]), r.map(|r| r[i][k])),
                     None => (None, None),
                 };
-                let mut speed_max = 0.0f64;
-                let mut accel_max = 0.0f64;
-                for &s in column {
-                    if let Some(p) = prev {
-                        let rate = (s - p) / dt;
-                        speed_max = speed_max.max(rate.abs());
-                        if let Some(pr) = prev_rate {
-                            accel_max = accel_max.max(((rate - pr) / dt).abs());
-                        }
-                        prev_rate = Some(rate);
+                let mut rates = [0.0f64; CHUNK + 1];
+                let (first, start) = match prev {
+                    Some(p) => {
+                        rates[0] = (column[0] - p) * inv_dt;
+                        (prev_rate, 0)
                     }
-                    prev = Some(s);
+                    None => (None, 1),
+                };
+                for j in 1..len {
+                    rates[j] = (column[j] - column[j - 1]) * inv_dt;
                 }
+                let rates = &rates[start..len];
+                let mut speed = [0.0f64; 4];
+                let mut accel = [0.0f64; 4];
+                for (j, r) in rates.iter().enumerate() {
+                    let v = r.abs();
+                    if v > speed[j % 4] {
+                        speed[j % 4] = v;
+                    }
+                    let before = if j == 0 { first } else { Some(rates[j - 1]) };
+                    if let Some(b) = before {
+                        let a = ((r - b) * inv_dt).abs();
+                        if a > accel[j % 4] {
+                            accel[j % 4] = a;
+                        }
+                    }
+                }
+                let speed_max = speed.iter().fold(0.0f64, |a, &b| if b > a { b } else { a });
+                let accel_max = accel.iter().fold(0.0f64, |a, &b| if b > a { b } else { a });
+                // A NaN rate can only come from a NaN screw, flagged above.
                 ok &= speed_max <= v_max && accel_max <= a_max;
                 report.max_screw_speed_m_s = report.max_screw_speed_m_s.max(speed_max);
             }
@@ -383,6 +416,30 @@ impl Prepared<'_> {
         Some(self.strips[k].at(s).map(|terrain| foot.z - terrain))
     }
 
+    /// A lower bound on the height of leg `i`'s shin points above everything near it over the
+    /// whole step, if positive. Feet and body move linearly between the featured
+    /// configurations, so their heights are bounded by the configurations'; the hip is at most
+    /// `|hip offset|` below the body; the hip-foot distance is at most the radius of the
+    /// workspace ball (a sample beyond it fails the screw bounds anyway). So the shin axis rises
+    /// at least `(hip_min - foot_max) / radius` per metre.
+    fn shin_bound_over_step(&self, i: usize) -> Option<f64> {
+        let ceiling = self.shin_ceiling[i]?;
+        let c = &self.trajectory.configurations;
+        let foot_z = c.map(|c| c.feet_m[i].z);
+        let foot_min = foot_z.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+        let foot_max = foot_z.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+        let body_min = c.iter().map(|c| c.body_m.z).fold(f64::INFINITY, f64::min);
+        let hip_min = body_min - self.hip_position[i].norm();
+        let rise = (hip_min - foot_max) / self.model.workspace.ball_radius_m;
+        let d_min = self
+            .settings
+            .shin_check_distances_m
+            .iter()
+            .fold(f64::INFINITY, |a, &b| a.min(b));
+        let lowest = foot_min + d_min * rise;
+        (rise >= 0.0 && lowest > ceiling).then_some(lowest - ceiling)
+    }
+
     /// Clearances of the shin points of leg `i` (at the check distances along its shin) over
     /// the mapped terrain, each a lower bound where the point is above everything near the leg;
     /// `Err` with the first unknown cell.
@@ -393,6 +450,10 @@ impl Prepared<'_> {
         i: usize,
         out: &mut [f64],
     ) -> Result<(), (f64, f64)> {
+        if let Some(bound) = self.shin_clear_all_step[i] {
+            out.fill(bound);
+            return Ok(());
+        }
         let foot = sample.feet_m[i];
         let hip = sample.body_m + rotation * self.hip_position[i];
         let axis = (hip - foot).normalize();

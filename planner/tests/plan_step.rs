@@ -334,6 +334,42 @@ fn validation_catches_injected_violations() {
         "{:?}",
         check(&t)
     );
+    // Terrain that rose 0.15 m around a stance foot since the plan: its shin is in the ground.
+    let stance_foot = outcome.trajectory.configurations[0].feet_m[LegId::from_index(1).index()];
+    let raised = HeightField::from_fn(-1.0, -2.0, 0.025, 160, 160, |x, y| {
+        let near = (x - stance_foot.x).hypot(y - stance_foot.y) < 0.06;
+        if near {
+            0.15
+        } else {
+            0.0
+        }
+    })
+    .unwrap();
+    let raised_map = true_map(&raised, 1.0);
+    assert!(
+        matches!(
+            validate(
+                &outcome.trajectory,
+                &swing,
+                model(),
+                &raised_map,
+                &planner.validation
+            ),
+            Err(ValidationError::Collision {
+                part: "shin",
+                leg: 2,
+                ..
+            })
+        ),
+        "{:?}",
+        validate(
+            &outcome.trajectory,
+            &swing,
+            model(),
+            &raised_map,
+            &planner.validation
+        )
+    );
     // A third of the durations triples the screw speeds.
     let mut t = outcome.trajectory.clone();
     t.durations_s = t.durations_s.map(|d| d / 3.0);
