@@ -1,0 +1,302 @@
+//! The simulated drive brought up and commanded by a scripted master over an in-memory bus:
+//! SDO configuration, NMT, the CiA 402 state machine over RPDOs, CSP tracking on SYNC,
+//! heartbeats, and faults raised as EMCY.
+
+use hexapod_bridge::canopen::pdo::{
+    MappingEntry, PdoConfig, PdoKind, EVENT_DRIVEN, SYNCHRONOUS_EVERY_SYNC,
+};
+use hexapod_bridge::canopen::sdo::{AbortCode, Address, Request, Response};
+use hexapod_bridge::canopen::{sync_frame, Emcy, Function, NmtCommand, NmtState, NodeId};
+use hexapod_bridge::cia402::{command_towards_enabled, controlword, object as od, State};
+use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
+use hexapod_bridge::CanFrame;
+
+const METRES_PER_COUNT: f64 = 3.814697265625e-8;
+
+fn drive(node: u8) -> SimDrive {
+    SimDrive::new(DriveSettings {
+        node: NodeId::new(node).unwrap(),
+        metres_per_count: METRES_PER_COUNT,
+        max_speed_m_s: 0.1,
+        max_accel_m_s2: 1.0,
+        initial_position_m: 0.9,
+        rated_force_n: 2000.0,
+    })
+}
+
+fn rpdo1() -> PdoConfig {
+    PdoConfig {
+        kind: PdoKind::Rpdo(1),
+        transmission_type: SYNCHRONOUS_EVERY_SYNC,
+        entries: vec![
+            MappingEntry::new(0x6040, 0, 16),
+            MappingEntry::new(0x607A, 0, 32),
+        ],
+    }
+}
+
+fn tpdos() -> [PdoConfig; 2] {
+    [
+        PdoConfig {
+            kind: PdoKind::Tpdo(1),
+            transmission_type: SYNCHRONOUS_EVERY_SYNC,
+            entries: vec![
+                MappingEntry::new(0x6064, 0, 32),
+                MappingEntry::new(0x6078, 0, 16),
+            ],
+        },
+        PdoConfig {
+            kind: PdoKind::Tpdo(2),
+            transmission_type: EVENT_DRIVEN,
+            entries: vec![MappingEntry::new(0x6041, 0, 16)],
+        },
+    ]
+}
+
+/// A synchronous SDO exchange with the drive.
+fn sdo(d: &mut SimDrive, request: Request) -> Response {
+    let frames = d.on_frame(&request.frame(d.node()).unwrap(), 0);
+    assert_eq!(frames.len(), 1, "one answer to {request:?}");
+    assert_eq!(frames[0].id(), Function::SdoTx.cob_id(d.node()));
+    Response::parse(&frames[0]).unwrap()
+}
+
+fn write(d: &mut SimDrive, index: u16, subindex: u8, data: &[u8]) {
+    let at = Address { index, subindex };
+    let response = sdo(
+        d,
+        Request::Download {
+            at,
+            data: data.to_vec(),
+        },
+    );
+    assert_eq!(response, Response::DownloadDone { at }, "write {at}");
+}
+
+/// Configure and start a drive; returns the frames seen.
+fn bring_up(d: &mut SimDrive) -> Vec<CanFrame> {
+    let mut seen = d.boot(0);
+    assert_eq!(d.nmt_state(), NmtState::PreOperational);
+    let node = d.node();
+    write(
+        d,
+        od::MODES_OF_OPERATION,
+        0,
+        &[od::CYCLIC_SYNCHRONOUS_POSITION as u8],
+    );
+    write(d, od::HEARTBEAT_PRODUCER_MS, 0, &100u16.to_le_bytes());
+    write(
+        d,
+        od::FOLLOWING_ERROR_WINDOW,
+        0,
+        &((0.005 / METRES_PER_COUNT) as u32).to_le_bytes(),
+    );
+    for config in std::iter::once(rpdo1()).chain(tpdos()) {
+        for request in config.configuration_writes(node) {
+            let at = match &request {
+                Request::Download { at, .. } => *at,
+                _ => unreachable!(),
+            };
+            assert_eq!(sdo(d, request), Response::DownloadDone { at });
+        }
+    }
+    seen.extend(d.on_frame(&NmtCommand::Start.frame(None), 0));
+    assert_eq!(d.nmt_state(), NmtState::Operational);
+    seen
+}
+
+fn rpdo(d: &SimDrive, cw: u16, target: i32) -> CanFrame {
+    let data = rpdo1().pack(&[u64::from(cw), u64::from(target as u32)]);
+    CanFrame::new(u32::from(Function::Rpdo(1).cob_id(d.node())), &data).unwrap()
+}
+
+#[test]
+fn bring_up_reaches_operation_enabled_and_csp_tracks_a_ramp() {
+    let mut d = drive(2);
+    let boot = bring_up(&mut d);
+    assert_eq!(format!("{:?}", boot[0]), "702#00", "boot-up message");
+    // The statusword comes back on TPDO2 when it changes; walk the state machine with RPDOs.
+    let mut last_cw = 0;
+    let mut now = 0u64;
+    for _ in 0..6 {
+        let Some(cw) = command_towards_enabled(d.state(), last_cw) else {
+            continue;
+        };
+        d.on_frame(&rpdo(&d, cw, 0), now);
+        last_cw = cw;
+        now += 1;
+    }
+    assert_eq!(d.state(), State::OperationEnabled);
+    // Targets: a 1 mm-per-second ramp for one second, a SYNC each millisecond.
+    let start = (0.9 / METRES_PER_COUNT).round() as i32;
+    let mut feedback = Vec::new();
+    for k in 0..1000 {
+        now += 1;
+        let target_m = 0.9 + 0.001 * f64::from(k) / 1000.0;
+        let target = (target_m / METRES_PER_COUNT).round() as i32;
+        d.on_frame(&rpdo(&d, controlword::ENABLE_OPERATION, target), now);
+        let out = d.on_frame(&sync_frame(), now);
+        feedback.extend(out);
+        d.step(0.001, now);
+    }
+    assert!((d.position_m() - 0.901).abs() < 2e-5, "{}", d.position_m());
+    // TPDO1 every SYNC with position and current.
+    let tpdo1: Vec<&CanFrame> = feedback
+        .iter()
+        .filter(|f| f.id() == Function::Tpdo(1).cob_id(d.node()))
+        .collect();
+    assert_eq!(tpdo1.len(), 1000);
+    let values = tpdos()[0].unpack(tpdo1[999].data()).unwrap();
+    let position = values[0] as u32 as i32;
+    assert!((position - start - (0.001 / METRES_PER_COUNT) as i32).abs() < 600);
+}
+
+#[test]
+fn heartbeats_come_at_their_period_and_faults_raise_emcy() {
+    let mut d = drive(3);
+    bring_up(&mut d);
+    let mut last_cw = 0;
+    for _ in 0..6 {
+        if let Some(cw) = command_towards_enabled(d.state(), last_cw) {
+            d.on_frame(&rpdo(&d, cw, 0), 0);
+            last_cw = cw;
+        }
+    }
+    let mut heartbeats = 0;
+    let mut emcy = Vec::new();
+    for now in 1..=1000u64 {
+        if now == 500 {
+            d.inject_fault(0x5530);
+        }
+        for f in d.step(0.001, now) {
+            if f.id() == Function::Heartbeat.cob_id(d.node()) {
+                heartbeats += 1;
+                assert_eq!(f.data(), [NmtState::Operational as u8]);
+            }
+            if f.id() == Function::Emcy.cob_id(d.node()) {
+                emcy.push(Emcy::parse(&f).unwrap().1);
+            }
+        }
+    }
+    assert_eq!(heartbeats, 10);
+    assert_eq!(emcy.len(), 1);
+    assert_eq!(emcy[0].error_code, 0x5530);
+    assert_eq!(d.state(), State::Fault);
+    // Fault reset (rising edge) brings it back to Switch on disabled.
+    d.on_frame(&rpdo(&d, controlword::FAULT_RESET, 0), 1001);
+    assert_eq!(d.state(), State::SwitchOnDisabled);
+}
+
+#[test]
+fn a_target_beyond_the_following_window_faults_with_following_error() {
+    let mut d = drive(4);
+    bring_up(&mut d);
+    write(
+        &mut d,
+        od::FOLLOWING_ERROR_WINDOW,
+        0,
+        &((0.002 / METRES_PER_COUNT) as u32).to_le_bytes(),
+    );
+    let mut last_cw = 0;
+    for _ in 0..6 {
+        if let Some(cw) = command_towards_enabled(d.state(), last_cw) {
+            d.on_frame(&rpdo(&d, cw, 0), 0);
+            last_cw = cw;
+        }
+    }
+    // A 10 mm jump: the screw cannot follow within 2 mm.
+    let jump = ((0.9 + 0.01) / METRES_PER_COUNT) as i32;
+    d.on_frame(&rpdo(&d, controlword::ENABLE_OPERATION, jump), 1);
+    d.on_frame(&sync_frame(), 1);
+    let out = d.step(0.001, 1);
+    let emcy: Vec<Emcy> = out
+        .iter()
+        .filter_map(|f| Emcy::parse(f).ok().map(|e| e.1))
+        .collect();
+    assert_eq!(emcy.len(), 1);
+    assert_eq!(emcy[0].error_code, Emcy::FOLLOWING_ERROR);
+    // It brakes to a stop, then reports Fault.
+    for now in 2..200 {
+        d.step(0.001, now);
+    }
+    assert_eq!(d.state(), State::Fault);
+}
+
+#[test]
+fn the_object_dictionary_answers_and_refuses_like_a_drive() {
+    let mut d = drive(5);
+    d.boot(0);
+    let at = |index, subindex| Address { index, subindex };
+    assert_eq!(
+        sdo(&mut d, Request::Upload { at: at(0x1000, 0) }),
+        Response::Uploaded {
+            at: at(0x1000, 0),
+            data: od::DEVICE_TYPE_SERVO.to_le_bytes().to_vec()
+        }
+    );
+    let refusals = [
+        (Request::Upload { at: at(0x2000, 0) }, AbortCode::NO_OBJECT),
+        (
+            Request::Upload { at: at(0x6040, 3) },
+            AbortCode::NO_SUBINDEX,
+        ),
+        (
+            Request::Download {
+                at: at(0x6041, 0),
+                data: vec![0, 0],
+            },
+            AbortCode::READ_ONLY,
+        ),
+        (
+            Request::Download {
+                at: at(0x6060, 0),
+                data: vec![3],
+            },
+            AbortCode::VALUE_RANGE,
+        ),
+        (
+            Request::Download {
+                at: at(0x6040, 0),
+                data: vec![6],
+            },
+            AbortCode::LENGTH_MISMATCH,
+        ),
+        // Remapping a valid PDO is refused; an unmappable object too.
+        (
+            Request::Download {
+                at: at(0x1A00, 1),
+                data: 0x6064_0020u32.to_le_bytes().to_vec(),
+            },
+            AbortCode::DEVICE_STATE,
+        ),
+    ];
+    // Make TPDO1 valid first so the remap refusal applies.
+    write(&mut d, 0x1800, 1, &0x185u32.to_le_bytes());
+    for (request, code) in refusals {
+        let a = match &request {
+            Request::Upload { at } | Request::Download { at, .. } => *at,
+            _ => unreachable!(),
+        };
+        assert_eq!(sdo(&mut d, request), Response::Abort { at: a, code }, "{a}");
+    }
+    write(&mut d, 0x1800, 1, &(0x185u32 | 0x8000_0000).to_le_bytes());
+    let unmappable = Request::Download {
+        at: at(0x1A00, 1),
+        data: 0x6060_0008u32.to_le_bytes().to_vec(),
+    };
+    assert_eq!(
+        sdo(&mut d, unmappable),
+        Response::Abort {
+            at: at(0x1A00, 1),
+            code: AbortCode::CANNOT_MAP
+        }
+    );
+    // A stopped node answers no SDO; NMT to another node does not touch it.
+    d.on_frame(&NmtCommand::Stop.frame(Some(NodeId::new(6).unwrap())), 0);
+    assert_eq!(d.nmt_state(), NmtState::PreOperational);
+    d.on_frame(&NmtCommand::Stop.frame(Some(d.node())), 0);
+    let upload = Request::Upload { at: at(0x1000, 0) }
+        .frame(d.node())
+        .unwrap();
+    assert!(d.on_frame(&upload, 0).is_empty());
+}
