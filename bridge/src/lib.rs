@@ -7,6 +7,7 @@ pub mod busload;
 pub mod canopen;
 pub mod cia402;
 pub mod frame;
+pub mod master;
 pub mod simdrive;
 pub mod units;
 

@@ -300,3 +300,125 @@ fn the_object_dictionary_answers_and_refuses_like_a_drive() {
         .unwrap();
     assert!(d.on_frame(&upload, 0).is_empty());
 }
+
+/// Three drives and a master exchanging frames each millisecond, as on one bus.
+struct Bus {
+    drives: Vec<SimDrive>,
+    to_master: Vec<CanFrame>,
+}
+
+impl Bus {
+    fn new(nodes: &[u8]) -> Self {
+        let mut drives: Vec<SimDrive> = nodes.iter().map(|n| drive(*n)).collect();
+        let to_master = drives.iter_mut().flat_map(|d| d.boot(0)).collect();
+        Self { drives, to_master }
+    }
+
+    /// Deliver the master's frames to every drive, step them 1 ms, collect what they send.
+    fn cycle(&mut self, from_master: &[CanFrame], now_ms: u64) -> Vec<CanFrame> {
+        let mut out = std::mem::take(&mut self.to_master);
+        for d in &mut self.drives {
+            for f in from_master {
+                out.extend(d.on_frame(f, now_ms));
+            }
+            out.extend(d.step(0.001, now_ms));
+        }
+        out
+    }
+}
+
+fn setup(node: u8) -> hexapod_bridge::master::DriveSetup {
+    hexapod_bridge::master::DriveSetup {
+        node: NodeId::new(node).unwrap(),
+        heartbeat_ms: 50,
+        limits_counts: [
+            (0.691 / METRES_PER_COUNT) as i32,
+            (1.112 / METRES_PER_COUNT) as i32,
+        ],
+        following_window_counts: (0.005 / METRES_PER_COUNT) as u32,
+    }
+}
+
+#[test]
+fn the_master_brings_three_drives_to_operation_enabled() {
+    use hexapod_bridge::master::{BringUp, HeartbeatMonitor};
+    let mut bus = Bus::new(&[1, 2, 3]);
+    let (mut bring_up, mut to_drives) =
+        BringUp::start(vec![setup(1), setup(2), setup(3)], 0, 50, 500);
+    let mut monitor = HeartbeatMonitor::default();
+    for n in 1..=3 {
+        monitor.watch(NodeId::new(n).unwrap(), 0);
+    }
+    let mut now = 0;
+    while !bring_up.done() {
+        now += 1;
+        assert!(now < 300, "bring-up took over 300 ms");
+        let received = bus.cycle(&to_drives, now);
+        for f in &received {
+            monitor.receive(f, now);
+        }
+        to_drives = bring_up.poll(&received, now).unwrap();
+    }
+    assert!(bus
+        .drives
+        .iter()
+        .all(|d| d.state() == State::OperationEnabled));
+    assert!(bus
+        .drives
+        .iter()
+        .all(|d| d.nmt_state() == NmtState::Operational));
+    // Enabling did not move any screw.
+    assert!(bus
+        .drives
+        .iter()
+        .all(|d| (d.position_m() - 0.9).abs() < 1e-9));
+    // Heartbeats keep coming; one drive falling silent is noticed within three periods.
+    for _ in 0..200 {
+        now += 1;
+        for f in bus.cycle(&[], now) {
+            monitor.receive(&f, now);
+        }
+    }
+    assert!(monitor.check(now, 150).is_ok());
+    bus.drives.remove(1);
+    let mut lost = None;
+    for _ in 0..200 {
+        now += 1;
+        for f in bus.cycle(&[], now) {
+            monitor.receive(&f, now);
+        }
+        if let Err(e) = monitor.check(now, 150) {
+            lost = Some(e);
+            break;
+        }
+    }
+    let lost = lost.expect("the silent drive is noticed");
+    assert_eq!(lost.node, 2);
+    assert!(lost.silent_ms <= 151);
+}
+
+#[test]
+fn a_drive_that_does_not_answer_is_named() {
+    use hexapod_bridge::master::{BringUp, BringUpError};
+    let mut bus = Bus::new(&[1, 3]); // node 2 is missing
+    let (mut bring_up, mut to_drives) =
+        BringUp::start(vec![setup(1), setup(2), setup(3)], 0, 50, 500);
+    let mut now = 0;
+    let error = loop {
+        now += 1;
+        assert!(now < 200);
+        let received = bus.cycle(&to_drives, now);
+        match bring_up.poll(&received, now) {
+            Ok(frames) => to_drives = frames,
+            Err(e) => break e,
+        }
+    };
+    assert!(
+        matches!(error, BringUpError::Sdo { node: 2, .. }),
+        "{error}"
+    );
+    assert_eq!(
+        error.to_string(),
+        "drive 2: node 2: SDO 0x6060:0 timed out after 50 ms"
+    );
+}

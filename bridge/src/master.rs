@@ -1,0 +1,366 @@
+//! The master side of a bus: the drive bring-up sequence (NMT pre-operational, SDO configuration,
+//! NMT start, the CiA 402 state machine to Operation enabled) with time-outs, and heartbeat
+//! consumption. Pure: frames received and the time go in, frames to send come out.
+
+use std::collections::BTreeMap;
+
+use thiserror::Error;
+
+use crate::canopen::pdo::{
+    sign_extend, MappingEntry, PdoConfig, PdoKind, EVENT_DRIVEN, SYNCHRONOUS_EVERY_SYNC,
+};
+use crate::canopen::sdo::{Address, Outcome, Request, SdoError, Transaction};
+use crate::canopen::{sync_frame, Function, NmtCommand, NmtState, NodeId};
+use crate::cia402::{command_towards_enabled, object as od, State};
+use crate::frame::CanFrame;
+
+/// How one drive is set up.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriveSetup {
+    pub node: NodeId,
+    pub heartbeat_ms: u16,
+    /// Software position limits, counts.
+    pub limits_counts: [i32; 2],
+    pub following_window_counts: u32,
+}
+
+/// The PDO layout of every drive: RPDO1 controlword + target (6 bytes, every SYNC), TPDO1
+/// position + current (6 bytes, every SYNC), TPDO2 statusword (2 bytes, on change). Cyclic
+/// traffic per drive is two 6-byte frames: one bus per leg at 1 kHz is 74.5% loaded.
+pub fn pdo_layout() -> [PdoConfig; 3] {
+    [
+        PdoConfig {
+            kind: PdoKind::Rpdo(1),
+            transmission_type: SYNCHRONOUS_EVERY_SYNC,
+            entries: vec![
+                MappingEntry::new(od::CONTROLWORD, 0, 16),
+                MappingEntry::new(od::TARGET_POSITION, 0, 32),
+            ],
+        },
+        PdoConfig {
+            kind: PdoKind::Tpdo(1),
+            transmission_type: SYNCHRONOUS_EVERY_SYNC,
+            entries: vec![
+                MappingEntry::new(od::POSITION_ACTUAL, 0, 32),
+                MappingEntry::new(od::CURRENT_ACTUAL, 0, 16),
+            ],
+        },
+        PdoConfig {
+            kind: PdoKind::Tpdo(2),
+            transmission_type: EVENT_DRIVEN,
+            entries: vec![MappingEntry::new(od::STATUSWORD, 0, 16)],
+        },
+    ]
+}
+
+impl DriveSetup {
+    /// Every SDO write of the configuration, in order.
+    pub fn configuration(&self) -> Vec<Request> {
+        let at = |index, subindex| Address { index, subindex };
+        let mut writes = vec![
+            Request::Download {
+                at: at(od::MODES_OF_OPERATION, 0),
+                data: vec![od::CYCLIC_SYNCHRONOUS_POSITION as u8],
+            },
+            Request::Download {
+                at: at(od::SOFTWARE_POSITION_LIMIT, 1),
+                data: self.limits_counts[0].to_le_bytes().to_vec(),
+            },
+            Request::Download {
+                at: at(od::SOFTWARE_POSITION_LIMIT, 2),
+                data: self.limits_counts[1].to_le_bytes().to_vec(),
+            },
+            Request::Download {
+                at: at(od::FOLLOWING_ERROR_WINDOW, 0),
+                data: self.following_window_counts.to_le_bytes().to_vec(),
+            },
+        ];
+        for pdo in pdo_layout() {
+            writes.extend(pdo.configuration_writes(self.node));
+        }
+        writes.push(Request::Download {
+            at: at(od::HEARTBEAT_PRODUCER_MS, 0),
+            data: self.heartbeat_ms.to_le_bytes().to_vec(),
+        });
+        writes
+    }
+}
+
+/// What is known of a drive from its PDOs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DriveFeedback {
+    pub statusword: Option<u16>,
+    pub position_counts: Option<i32>,
+    pub current_per_mille: Option<i16>,
+}
+
+impl DriveFeedback {
+    pub fn state(&self) -> Option<State> {
+        self.statusword.and_then(State::from_statusword)
+    }
+
+    /// Take in a TPDO of this drive (layout of [`pdo_layout`]).
+    pub fn update(&mut self, node: NodeId, frame: &CanFrame) -> bool {
+        let [_, tpdo1, tpdo2] = pdo_layout();
+        if frame.id() == Function::Tpdo(1).cob_id(node) {
+            if let Some(v) = tpdo1.unpack(frame.data()) {
+                self.position_counts = Some(sign_extend(v[0], 32) as i32);
+                self.current_per_mille = Some(sign_extend(v[1], 16) as i16);
+                return true;
+            }
+        } else if frame.id() == Function::Tpdo(2).cob_id(node) {
+            if let Some(v) = tpdo2.unpack(frame.data()) {
+                self.statusword = Some(v[0] as u16);
+                return true;
+            }
+        }
+        false
+    }
+}
+
+/// RPDO1 of a drive: controlword and target.
+pub fn command_frame(node: NodeId, controlword: u16, target_counts: i32) -> CanFrame {
+    let data = pdo_layout()[0].pack(&[u64::from(controlword), u64::from(target_counts as u32)]);
+    CanFrame::new(u32::from(Function::Rpdo(1).cob_id(node)), &data).expect("6 bytes")
+}
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum BringUpError {
+    #[error("drive {node}: {source}")]
+    Sdo {
+        node: u8,
+        #[source]
+        source: SdoError,
+    },
+    #[error(
+        "drive {node} did not reach Operation enabled within {timeout_ms} ms (last state {state})"
+    )]
+    NotEnabled {
+        node: u8,
+        timeout_ms: u64,
+        state: String,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Phase {
+    Configuring {
+        next: usize,
+        pending: Transaction,
+    },
+    Enabling {
+        since_ms: u64,
+        last_controlword: u16,
+    },
+    Enabled,
+}
+
+/// The bring-up of every drive on one bus, all drives in parallel.
+#[derive(Debug, Clone)]
+pub struct BringUp {
+    drives: BTreeMap<NodeId, (DriveSetup, Vec<Request>, Phase, DriveFeedback)>,
+    sdo_timeout_ms: u64,
+    enable_timeout_ms: u64,
+    started: bool,
+}
+
+impl BringUp {
+    /// Start: returns the bring-up and the first frames (NMT pre-operational to each drive, and
+    /// the first SDO request of each).
+    pub fn start(
+        setups: Vec<DriveSetup>,
+        now_ms: u64,
+        sdo_timeout_ms: u64,
+        enable_timeout_ms: u64,
+    ) -> (Self, Vec<CanFrame>) {
+        let mut out = Vec::new();
+        let mut drives = BTreeMap::new();
+        for setup in setups {
+            out.push(NmtCommand::EnterPreOperational.frame(Some(setup.node)));
+            let requests = setup.configuration();
+            let first = Transaction::new(setup.node, requests[0].clone(), now_ms, sdo_timeout_ms);
+            out.push(first.request.frame(setup.node).expect("expedited"));
+            drives.insert(
+                setup.node,
+                (
+                    setup,
+                    requests,
+                    Phase::Configuring {
+                        next: 1,
+                        pending: first,
+                    },
+                    DriveFeedback::default(),
+                ),
+            );
+        }
+        (
+            Self {
+                drives,
+                sdo_timeout_ms,
+                enable_timeout_ms,
+                started: false,
+            },
+            out,
+        )
+    }
+
+    /// Whether every drive is in Operation enabled.
+    pub fn done(&self) -> bool {
+        self.drives.values().all(|d| d.2 == Phase::Enabled)
+    }
+
+    pub fn feedback(&self, node: NodeId) -> Option<&DriveFeedback> {
+        self.drives.get(&node).map(|d| &d.3)
+    }
+
+    /// One cycle: the frames received since the last, the time; the frames to send. The first
+    /// failure names its drive.
+    pub fn poll(
+        &mut self,
+        received: &[CanFrame],
+        now_ms: u64,
+    ) -> Result<Vec<CanFrame>, BringUpError> {
+        let mut out = Vec::new();
+        for (node, (_, requests, phase, feedback)) in self.drives.iter_mut() {
+            for f in received {
+                feedback.update(*node, f);
+            }
+            if let Phase::Configuring { next, pending } = phase {
+                let sdo_frames: Vec<&CanFrame> = received
+                    .iter()
+                    .filter(|f| f.id() == Function::SdoTx.cob_id(*node))
+                    .collect();
+                let mut outcome = Ok(Outcome::Pending);
+                for f in &sdo_frames {
+                    outcome = pending.poll(Some(f), now_ms);
+                    if !matches!(outcome, Ok(Outcome::Pending)) {
+                        break;
+                    }
+                }
+                if sdo_frames.is_empty() {
+                    outcome = pending.poll(None, now_ms);
+                }
+                match outcome {
+                    Ok(Outcome::Pending) => {}
+                    Ok(_) if *next < requests.len() => {
+                        *pending = Transaction::new(
+                            *node,
+                            requests[*next].clone(),
+                            now_ms,
+                            self.sdo_timeout_ms,
+                        );
+                        out.push(pending.request.frame(*node).expect("expedited"));
+                        *next += 1;
+                    }
+                    Ok(_) => {
+                        *phase = Phase::Enabling {
+                            since_ms: now_ms,
+                            last_controlword: 0,
+                        }
+                    }
+                    Err(source) => {
+                        if matches!(source, SdoError::Timeout { .. }) {
+                            out.push(pending.abort_frame());
+                        }
+                        return Err(BringUpError::Sdo {
+                            node: node.get(),
+                            source,
+                        });
+                    }
+                }
+            }
+        }
+        let all_configured = self
+            .drives
+            .values()
+            .all(|d| !matches!(d.2, Phase::Configuring { .. }));
+        if all_configured && !self.started {
+            self.started = true;
+            for node in self.drives.keys() {
+                out.push(NmtCommand::Start.frame(Some(*node)));
+            }
+            return Ok(out);
+        }
+        if !self.started {
+            return Ok(out);
+        }
+        // Enabling: a SYNC for feedback, and each drive's next controlword with its present
+        // position as the target (so enabling never moves it).
+        out.push(sync_frame());
+        for (node, (_, _, phase, feedback)) in self.drives.iter_mut() {
+            let Phase::Enabling {
+                since_ms,
+                last_controlword,
+            } = phase
+            else {
+                continue;
+            };
+            let state = feedback.state();
+            if state == Some(State::OperationEnabled) {
+                *phase = Phase::Enabled;
+                continue;
+            }
+            if now_ms.saturating_sub(*since_ms) > self.enable_timeout_ms {
+                return Err(BringUpError::NotEnabled {
+                    node: node.get(),
+                    timeout_ms: self.enable_timeout_ms,
+                    state: state.map_or("unknown".into(), |s| format!("{s:?}")),
+                });
+            }
+            let (Some(state), Some(position)) = (state, feedback.position_counts) else {
+                continue;
+            };
+            if let Some(cw) = command_towards_enabled(state, *last_controlword) {
+                out.push(command_frame(*node, cw, position));
+                *last_controlword = cw;
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Heartbeat consumer: every node must be heard within `timeout_ms` (three producer periods,
+/// say) once it has been heard once.
+#[derive(Debug, Clone, Default)]
+pub struct HeartbeatMonitor {
+    last: BTreeMap<NodeId, (u64, NmtState)>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("drive {node}: no heartbeat for {silent_ms} ms")]
+pub struct HeartbeatLost {
+    pub node: u8,
+    pub silent_ms: u64,
+}
+
+impl HeartbeatMonitor {
+    pub fn watch(&mut self, node: NodeId, now_ms: u64) {
+        self.last.entry(node).or_insert((now_ms, NmtState::BootUp));
+    }
+
+    pub fn receive(&mut self, frame: &CanFrame, now_ms: u64) {
+        if let Ok((node, state)) = NmtState::parse_heartbeat(frame) {
+            if let Some(entry) = self.last.get_mut(&node) {
+                *entry = (now_ms, state);
+            }
+        }
+    }
+
+    /// The first watched node silent for longer than `timeout_ms`.
+    pub fn check(&self, now_ms: u64, timeout_ms: u64) -> Result<(), HeartbeatLost> {
+        for (node, (at, _)) in &self.last {
+            let silent_ms = now_ms.saturating_sub(*at);
+            if silent_ms > timeout_ms {
+                return Err(HeartbeatLost {
+                    node: node.get(),
+                    silent_ms,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    pub fn state(&self, node: NodeId) -> Option<NmtState> {
+        self.last.get(&node).map(|e| e.1)
+    }
+}
