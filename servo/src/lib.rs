@@ -1,1 +1,9 @@
-//! Servo: step plans into 1 kHz screw commands, touchdown handling, robot state (issue 5).
+//! The servo core: step plans turned into screw commands every cycle (interpolation of eqs.
+//! 23-24, inverse kinematics of eqs. 2-4, bounds that no command may leave), touchdown by
+//! indirect force estimation with early-stop and late-extension (section 5), and the robot
+//! state. Pure: the measured screws and currents and the cycle go in, commands come out.
+
+pub mod core;
+pub mod touchdown;
+
+pub use crate::core::{PlanRejected, ServoCore, ServoFault};

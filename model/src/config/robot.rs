@@ -17,6 +17,7 @@ pub struct RobotConfig {
     pub body: BodyConfig,
     pub leg: LegConfig,
     pub drives: DrivesConfig,
+    pub touchdown: TouchdownConfig,
     pub legs: Vec<HipConfig>,
 }
 
@@ -65,6 +66,28 @@ pub struct DrivesConfig {
     pub bitrate_bps: u32,
     /// Control cycle rate (SYNC rate).
     pub cycle_hz: f64,
+    /// Heartbeat producer time of every drive.
+    pub heartbeat_ms: u16,
+    /// A drive silent for this many heartbeat periods is lost: quick stop on all.
+    pub heartbeat_timeout_periods: u32,
+    /// Following-error window (0x6065) as screw travel.
+    pub following_window_m: f64,
+    /// Screw load force that draws the rated motor current (1000 per mille in 0x6078).
+    pub rated_force_n: f64,
+}
+
+/// Touchdown detection by indirect force estimation from the drive current (paper, section 5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TouchdownConfig {
+    /// Screw current (per mille of rated) above which a swing leg bears load.
+    pub current_threshold_per_mille: f64,
+    /// Consecutive cycles over the threshold before touchdown is declared.
+    pub debounce_cycles: u32,
+    /// How far a swing foot that has not touched down at the end of its descent is extended.
+    pub max_extension_m: f64,
+    /// Speed of that extension.
+    pub extension_speed_m_s: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -101,6 +124,17 @@ impl Validate for RobotConfig {
         self.body.validate_at(&root.key("body"), p);
         self.leg.validate_at(&root.key("leg"), p);
         self.drives.validate_at(&root.key("drives"), p);
+        let at = root.key("touchdown");
+        let t = &self.touchdown;
+        p.positive(
+            at.key("current_threshold_per_mille"),
+            t.current_threshold_per_mille,
+        );
+        if t.debounce_cycles == 0 {
+            p.push(at.key("debounce_cycles"), "must be at least 1");
+        }
+        p.non_negative(at.key("max_extension_m"), t.max_extension_m);
+        p.positive(at.key("extension_speed_m_s"), t.extension_speed_m_s);
         self.validate_legs(&root.key("legs"), p);
     }
 }
@@ -212,6 +246,17 @@ impl DrivesConfig {
             );
         }
         p.within(at.key("cycle_hz"), self.cycle_hz, 1.0, 10_000.0);
+        if self.heartbeat_ms == 0 {
+            p.push(at.key("heartbeat_ms"), "must be at least 1 ms");
+        }
+        if self.heartbeat_timeout_periods < 2 {
+            p.push(
+                at.key("heartbeat_timeout_periods"),
+                "must be at least 2 (one late heartbeat is not a loss)",
+            );
+        }
+        p.positive(at.key("following_window_m"), self.following_window_m);
+        p.positive(at.key("rated_force_n"), self.rated_force_n);
     }
 }
 

@@ -1,0 +1,344 @@
+//! The per-cycle servo logic: accept a plan for the expected step, interpolate it, turn each
+//! leg's planned foot into screw lengths (eqs. 2-4), never command a length outside the screw
+//! bounds, and handle touchdown: a swing leg loaded early in its descent decelerates at the
+//! maximum deceleration to a stop; one not loaded at the end of its descent is extended further
+//! down, up to a limit. The step ends when all three swing legs have stopped.
+
+// Legs and screws index several parallel arrays at once (commands, rates, measurements).
+#![allow(clippy::needless_range_loop)]
+
+use hexapod_model::config::TouchdownConfig;
+use hexapod_model::messages::{Message, StepPhase, StepPlan};
+use hexapod_model::{BodyPose, LegId, RobotModel};
+use hexapod_planner::trajectory::{Configuration, StepTrajectory};
+use nalgebra::Vector3;
+use thiserror::Error;
+
+use crate::touchdown::TouchdownDetector;
+
+/// Why the servo stopped: the caller quick-stops every drive and publishes it.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ServoFault {
+    #[error("leg {leg}: planned foot position has no inverse kinematics: {reason}")]
+    Kinematics { leg: u8, reason: String },
+    #[error(
+        "leg {leg} screw L{screw}: command {length_m:.4} m outside [{min_m}, {max_m}] refused"
+    )]
+    OutOfBounds {
+        leg: u8,
+        screw: usize,
+        length_m: f64,
+        min_m: f64,
+        max_m: f64,
+    },
+    #[error("leg {leg} found no ground within {max_extension_m} m below its foothold")]
+    NoGround { leg: u8, max_extension_m: f64 },
+    #[error("{0}")]
+    Drive(String),
+}
+
+/// Why a plan was not taken.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum PlanRejected {
+    #[error("plan for step {got}, expected step {expected}")]
+    WrongStep { expected: u64, got: u64 },
+    #[error("a plan arrived while {0:?}")]
+    Busy(StepPhase),
+    #[error("plan rejected: {0}")]
+    Invalid(String),
+    #[error("plan swings legs {got:?}, step {step} swings {expected:?}")]
+    WrongTripod {
+        step: u64,
+        got: [u8; 3],
+        expected: [u8; 3],
+    },
+    #[error("plan does not start from the present configuration: leg {leg} screw L{screw} is off by {error_m:.4} m")]
+    NotFromHere { leg: u8, screw: usize, error_m: f64 },
+}
+
+/// A plan being executed.
+#[derive(Debug, Clone)]
+struct Active {
+    trajectory: StepTrajectory,
+    swing: [LegId; 3],
+    t_s: f64,
+    /// Start of the descent segment.
+    descent_s: f64,
+    touched: [bool; 3],
+    stopped: [bool; 3],
+    extension_m: [f64; 3],
+}
+
+/// Screw lengths of six legs.
+pub type Screws = [[f64; 3]; 6];
+
+/// The servo core of one robot.
+#[derive(Debug, Clone)]
+pub struct ServoCore {
+    model: RobotModel,
+    touchdown: TouchdownConfig,
+    dt_s: f64,
+    step_index: u64,
+    phase: StepPhase,
+    command_m: Screws,
+    rate_m_s: Screws,
+    active: Option<Active>,
+    detectors: [TouchdownDetector; 6],
+    contacts: [bool; 6],
+    body: BodyPose,
+    fault: Option<ServoFault>,
+}
+
+/// How far a plan's Cf0 may be from the commanded screws.
+const START_TOLERANCE_M: f64 = 0.005;
+
+impl ServoCore {
+    pub fn new(
+        model: RobotModel,
+        touchdown: TouchdownConfig,
+        cycle_hz: f64,
+        screws_m: Screws,
+        body: BodyPose,
+        step_index: u64,
+    ) -> Self {
+        Self {
+            model,
+            touchdown,
+            dt_s: 1.0 / cycle_hz,
+            step_index,
+            phase: StepPhase::Holding,
+            command_m: screws_m,
+            rate_m_s: [[0.0; 3]; 6],
+            active: None,
+            detectors: [TouchdownDetector::default(); 6],
+            contacts: [true; 6],
+            body,
+            fault: None,
+        }
+    }
+
+    pub fn step_index(&self) -> u64 {
+        self.step_index
+    }
+
+    pub fn phase(&self) -> StepPhase {
+        self.phase
+    }
+
+    pub fn contacts(&self) -> [bool; 6] {
+        self.contacts
+    }
+
+    /// The body pose of the plan at the last cycle.
+    pub fn planned_body(&self) -> BodyPose {
+        self.body
+    }
+
+    pub fn commands_m(&self) -> &Screws {
+        &self.command_m
+    }
+
+    /// A fault from outside (a drive fault, EMCY, heartbeat loss, bus error): everything stops.
+    pub fn fault(&mut self, fault: ServoFault) {
+        self.phase = StepPhase::Fault;
+        self.active = None;
+        self.fault.get_or_insert(fault);
+    }
+
+    pub fn current_fault(&self) -> Option<&ServoFault> {
+        self.fault.as_ref()
+    }
+
+    /// The legs that swing in step `k`.
+    pub fn swing_legs(step_index: u64) -> [LegId; 3] {
+        let tripod = (step_index % 2) as usize;
+        let legs: Vec<LegId> = LegId::all().filter(|l| l.tripod() == tripod).collect();
+        [legs[0], legs[1], legs[2]]
+    }
+
+    /// Take a plan: only for the expected step, while holding, valid, from the present
+    /// configuration.
+    pub fn accept_plan(&mut self, plan: &StepPlan) -> Result<(), PlanRejected> {
+        if self.phase != StepPhase::Holding {
+            return Err(PlanRejected::Busy(self.phase));
+        }
+        if plan.step_index != self.step_index {
+            return Err(PlanRejected::WrongStep {
+                expected: self.step_index,
+                got: plan.step_index,
+            });
+        }
+        plan.validate().map_err(PlanRejected::Invalid)?;
+        let swing = Self::swing_legs(self.step_index);
+        let mut got = plan.swing_legs;
+        got.sort_unstable();
+        let expected = swing.map(|l| l.number());
+        if got != expected {
+            return Err(PlanRejected::WrongTripod {
+                step: self.step_index,
+                got: plan.swing_legs,
+                expected,
+            });
+        }
+        let configurations = plan.configurations.clone().map(|c| Configuration {
+            body_m: Vector3::from(c.body_m),
+            feet_m: c.feet_m.map(Vector3::from),
+        });
+        let trajectory = StepTrajectory {
+            configurations,
+            start_orientation: plan.start_orientation,
+            end_orientation: plan.end_orientation,
+            durations_s: plan.segment_durations_s,
+        };
+        // Cf0 must be where the robot is: its screws within a few millimetres of the commands.
+        let start = trajectory.sample(0.0);
+        let body = BodyPose::new(start.body_m, start.orientation);
+        for leg in LegId::all() {
+            let i = leg.index();
+            let screws = self
+                .model
+                .screws_from_ground(leg, &body, &start.feet_m[i])
+                .map_err(|e| PlanRejected::Invalid(format!("leg {}: {e}", leg.number())))?;
+            for k in 0..3 {
+                let error_m = (screws[k] - self.command_m[i][k]).abs();
+                if error_m > START_TOLERANCE_M {
+                    return Err(PlanRejected::NotFromHere {
+                        leg: leg.number(),
+                        screw: k + 1,
+                        error_m,
+                    });
+                }
+            }
+        }
+        let d = plan.segment_durations_s;
+        self.active = Some(Active {
+            trajectory,
+            swing,
+            t_s: 0.0,
+            descent_s: d[0] + d[1],
+            touched: [false; 3],
+            stopped: [false; 3],
+            extension_m: [0.0; 3],
+        });
+        for leg in swing {
+            self.detectors[leg.index()].reset();
+        }
+        self.phase = StepPhase::Moving;
+        Ok(())
+    }
+
+    /// One control cycle with the screw currents measured (per mille of rated); returns the
+    /// screw commands, every one within its bounds, or the fault that stops the robot.
+    pub fn cycle(&mut self, currents_per_mille: &Screws) -> Result<Screws, ServoFault> {
+        if let Some(f) = &self.fault {
+            return Err(f.clone());
+        }
+        let Some(active) = self.active.as_mut() else {
+            self.rate_m_s = [[0.0; 3]; 6];
+            return Ok(self.command_m);
+        };
+        let dt = self.dt_s;
+        active.t_s += dt;
+        let total = active.trajectory.duration_s();
+        let sample = active.trajectory.sample(active.t_s);
+        let body = BodyPose::new(sample.body_m, sample.orientation);
+        let mut next = self.command_m;
+        let td = &self.touchdown;
+        let a_max = self.model.screw_max_accel_m_s2;
+        let ik = |leg: LegId, foot: &Vector3<f64>| {
+            self.model
+                .screws_from_ground(leg, &body, foot)
+                .map_err(|e| ServoFault::Kinematics {
+                    leg: leg.number(),
+                    reason: e.to_string(),
+                })
+        };
+        for leg in LegId::all() {
+            let i = leg.index();
+            let Some(k) = active.swing.iter().position(|l| *l == leg) else {
+                next[i] = ik(leg, &sample.feet_m[i])?;
+                continue;
+            };
+            // Touchdown counts from the start of the descent.
+            if !active.touched[k] && active.t_s >= active.descent_s {
+                active.touched[k] = self.detectors[i].update(
+                    &currents_per_mille[i],
+                    td.current_threshold_per_mille,
+                    td.debounce_cycles,
+                );
+            }
+            if active.stopped[k] {
+                next[i] = self.command_m[i];
+            } else if active.touched[k] {
+                // Decelerate every screw at the maximum deceleration to a stop.
+                let mut all_still = true;
+                for s in 0..3 {
+                    let v = self.rate_m_s[i][s];
+                    let v_next = v - v.signum() * v.abs().min(a_max * dt);
+                    next[i][s] = self.command_m[i][s] + v_next * dt;
+                    all_still &= v_next == 0.0;
+                }
+                active.stopped[k] = all_still;
+            } else if active.t_s <= total {
+                next[i] = ik(leg, &sample.feet_m[i])?;
+            } else {
+                // Past the plan without touchdown: extend straight down.
+                active.extension_m[k] += td.extension_speed_m_s * dt;
+                if active.extension_m[k] > td.max_extension_m {
+                    let fault = ServoFault::NoGround {
+                        leg: leg.number(),
+                        max_extension_m: td.max_extension_m,
+                    };
+                    self.fault = Some(fault.clone());
+                    self.phase = StepPhase::Fault;
+                    return Err(fault);
+                }
+                let foot = sample.feet_m[i] - Vector3::z() * active.extension_m[k];
+                next[i] = ik(leg, &foot)?;
+            }
+        }
+        // Never command outside the bounds.
+        for leg in LegId::all() {
+            let i = leg.index();
+            for s in 0..3 {
+                let (min_m, max_m) = (self.model.leg.screw_min_m[s], self.model.leg.screw_max_m[s]);
+                let length_m = next[i][s];
+                if !(length_m >= min_m && length_m <= max_m) {
+                    let fault = ServoFault::OutOfBounds {
+                        leg: leg.number(),
+                        screw: s + 1,
+                        length_m,
+                        min_m,
+                        max_m,
+                    };
+                    self.fault = Some(fault.clone());
+                    self.phase = StepPhase::Fault;
+                    return Err(fault);
+                }
+            }
+        }
+        for i in 0..6 {
+            for s in 0..3 {
+                self.rate_m_s[i][s] = (next[i][s] - self.command_m[i][s]) / dt;
+            }
+        }
+        self.command_m = next;
+        self.body = body;
+        for (k, leg) in active.swing.iter().enumerate() {
+            self.contacts[leg.index()] = active.touched[k];
+        }
+        self.phase = if active.t_s > total {
+            StepPhase::Extending
+        } else {
+            StepPhase::Moving
+        };
+        if active.t_s >= total && active.stopped.iter().all(|s| *s) {
+            self.active = None;
+            self.phase = StepPhase::Holding;
+            self.step_index += 1;
+            self.contacts = [true; 6];
+            self.rate_m_s = [[0.0; 3]; 6];
+        }
+        Ok(self.command_m)
+    }
+}
