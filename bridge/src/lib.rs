@@ -9,6 +9,7 @@ pub mod cia402;
 pub mod frame;
 pub mod master;
 pub mod simdrive;
+pub mod transport;
 pub mod units;
 
 pub use frame::{CanFrame, FrameError};
