@@ -9,6 +9,7 @@ pub mod cia402;
 pub mod frame;
 pub mod master;
 pub mod simdrive;
+pub mod socketcan_transport;
 pub mod transport;
 pub mod units;
 
