@@ -4,6 +4,8 @@
 //!
 //! The pure logic of each process never sees this crate: its node module does.
 
+pub mod virtual_can;
+
 use std::path::{Path, PathBuf};
 
 use hexapod_model::config::ZENOH_FILE;
