@@ -1,0 +1,204 @@
+//! `simdrive`: simulated CiA 402 drives serving a set of node ids on one CAN interface, over
+//! SocketCAN (vcan or a real bus) or the Zenoh virtual bus, whichever is asked for; it never
+//! falls back from one to the other. The drives' plants advance on a 1 kHz clock with absolute
+//! deadlines.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use hexapod_bridge::canopen::NodeId;
+use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
+use hexapod_bridge::socketcan_transport::SocketCanTransport;
+use hexapod_bridge::transport::CanTransport;
+use hexapod_model::config::{ConfigArgs, ConfigSet};
+use hexapod_model::keys::Keys;
+use hexapod_model::{LegId, RobotModel};
+use hexapod_node::virtual_can::VirtualCanTransport;
+use hexapod_node::SessionArgs;
+use tracing::{info, warn};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Transport {
+    /// The kernel's SocketCAN.
+    Socketcan,
+    /// The Zenoh virtual bus (hosts without SocketCAN).
+    Virtual,
+}
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "simdrive",
+    about = "Simulated CiA 402 servo drives on a CAN interface"
+)]
+struct Args {
+    #[command(flatten)]
+    config: ConfigArgs,
+    #[command(flatten)]
+    session: SessionArgs,
+    /// Serve this leg's drives (its interface and node ids from robot.toml).
+    #[arg(long, conflicts_with_all = ["interface", "nodes"])]
+    leg: Option<u8>,
+    /// CAN interface (with --nodes).
+    #[arg(long, requires = "nodes")]
+    interface: Option<String>,
+    /// Node ids, comma-separated (with --interface).
+    #[arg(long, value_delimiter = ',')]
+    nodes: Vec<u8>,
+    #[arg(long, value_enum, default_value = "socketcan")]
+    transport: Transport,
+    /// Robot id of the virtual bus keys [default: robot.toml's id].
+    #[arg(long)]
+    robot_id: Option<String>,
+    /// Screw length at power-on [default: the RCMKM standstill screw of each drive].
+    #[arg(long)]
+    initial_position_m: Option<f64>,
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match run(Args::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    let set = ConfigSet::load(&args.config.config_dir).map_err(anyhow::Error::new)?;
+    let model = RobotModel::from_config(&set.robot).context("robot model")?;
+    let (interface, nodes, rcmkm) = match (args.leg, &args.interface) {
+        (Some(n), _) => {
+            let leg = LegId::new(n).with_context(|| format!("--leg {n}: legs are 1-6"))?;
+            let hip = &set.robot.legs[leg.index()];
+            let screws = model.screws_from_leg(&model.rcmkm_leg_m)?;
+            (
+                hip.can_interface.clone(),
+                hip.node_ids.to_vec(),
+                screws.to_vec(),
+            )
+        }
+        (None, Some(i)) => {
+            let screws = model.screws_from_leg(&model.rcmkm_leg_m)?;
+            let rcmkm = (0..args.nodes.len()).map(|k| screws[k % 3]).collect();
+            (i.clone(), args.nodes.clone(), rcmkm)
+        }
+        (None, None) => bail!("give --leg N, or --interface IFACE --nodes N,N,N"),
+    };
+    let c = &set.robot;
+    let mut drives: Vec<SimDrive> = nodes
+        .iter()
+        .zip(&rcmkm)
+        .map(|(n, screw)| -> Result<SimDrive> {
+            Ok(SimDrive::new(DriveSettings {
+                node: NodeId::new(*n).with_context(|| format!("node id {n}"))?,
+                metres_per_count: c.drives.metres_per_count,
+                max_speed_m_s: c.leg.screw_max_speed_m_s,
+                max_accel_m_s2: c.leg.screw_max_accel_m_s2,
+                initial_position_m: args.initial_position_m.unwrap_or(*screw),
+                rated_force_n: c.drives.rated_force_n,
+            }))
+        })
+        .collect::<Result<_>>()?;
+    // The session (virtual bus only) must outlive the transport.
+    let runtime;
+    let _session;
+    let mut bus: Box<dyn CanTransport> = match args.transport {
+        Transport::Socketcan => Box::new(SocketCanTransport::open(&interface).with_context(|| {
+            format!("SocketCAN interface {interface} (use --transport virtual where the kernel has no CAN)")
+        })?),
+        Transport::Virtual => {
+            runtime = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(1)
+                .enable_all()
+                .build()?;
+            let session = runtime.block_on(args.session.open(&set.dir))?;
+            let keys = Keys::new(args.robot_id.as_deref().unwrap_or(&set.robot.id))?;
+            let transport = VirtualCanTransport::open(&session, &keys, &interface)?;
+            _session = session;
+            Box::new(transport)
+        }
+    };
+    info!(
+        transport = %bus.kind(),
+        interface = %bus.interface(),
+        nodes = ?nodes,
+        "simdrive serving"
+    );
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    ctrlc_flag(stop.clone());
+    let start = Instant::now();
+    let now_ms = |at: Instant| at.duration_since(start).as_millis() as u64;
+    for d in &mut drives {
+        for f in d.boot(0) {
+            bus.send(&f)?;
+        }
+    }
+    let period = Duration::from_millis(1);
+    let mut deadline = start + period;
+    let mut late = 0u64;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        // Frames until the deadline.
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            match bus.recv(left) {
+                Ok(Some(r)) => {
+                    let now = now_ms(Instant::now());
+                    for d in &mut drives {
+                        for f in d.on_frame(&r.frame, now) {
+                            bus.send(&f)?;
+                        }
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => warn!("{e}"),
+            }
+        }
+        let now = now_ms(deadline);
+        for d in &mut drives {
+            for f in d.step(period.as_secs_f64(), now) {
+                bus.send(&f)?;
+            }
+        }
+        // Absolute deadlines: no drift; a late cycle is counted, not made up.
+        deadline += period;
+        let lag = Instant::now().saturating_duration_since(deadline);
+        if lag > period {
+            late += 1;
+            deadline = Instant::now() + period;
+        }
+    }
+    info!(late_cycles = late, "simdrive stopping");
+    Ok(())
+}
+
+/// Set `flag` on SIGINT or SIGTERM (a small thread waits on them through tokio).
+fn ctrlc_flag(flag: std::sync::Arc<std::sync::atomic::AtomicBool>) {
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .expect("signal runtime");
+        rt.block_on(async {
+            let mut term =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    .expect("SIGTERM handler");
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+        });
+        flag.store(true, std::sync::atomic::Ordering::Relaxed);
+    });
+}
