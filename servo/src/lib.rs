@@ -4,6 +4,7 @@
 //! state. Pure: the measured screws and currents and the cycle go in, commands come out.
 
 pub mod core;
+pub mod node;
 pub mod touchdown;
 
 pub use crate::core::{PlanRejected, ServoCore, ServoFault};

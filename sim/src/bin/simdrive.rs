@@ -53,6 +53,11 @@ struct Args {
     /// Screw length at power-on [default: the RCMKM standstill screw of each drive].
     #[arg(long)]
     initial_position_m: Option<f64>,
+    /// A constant load force on every screw (its current shows it). The simulated robot sets
+    /// loads from its own contact model; standalone drives have none, so tests of the
+    /// touchdown path can ask for one here.
+    #[arg(long, default_value_t = 0.0)]
+    load_force_n: f64,
 }
 
 fn main() -> std::process::ExitCode {
@@ -108,6 +113,12 @@ fn run(args: Args) -> Result<()> {
             }))
         })
         .collect::<Result<_>>()?;
+    if !args.load_force_n.is_finite() {
+        bail!("--load-force-n must be a finite number");
+    }
+    for d in &mut drives {
+        d.set_load_force(args.load_force_n);
+    }
     // The session (virtual bus only) must outlive the transport.
     let runtime;
     let _session;

@@ -1,0 +1,451 @@
+//! The `servo` process's I/O: the drives on their CAN buses (SocketCAN or the virtual bus, as
+//! asked), a control thread at the configured rate on absolute deadlines, plans in and the robot
+//! state and status out over Zenoh. All the control logic lives in [`ServoCore`] and the
+//! bridge's master.
+
+use std::collections::BTreeMap;
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use hexapod_bridge::canopen::{sync_frame, Emcy, Function, NodeId};
+use hexapod_bridge::cia402::{controlword, State};
+use hexapod_bridge::master::{command_frame, BringUp, DriveFeedback, DriveSetup, HeartbeatMonitor};
+use hexapod_bridge::socketcan_transport::SocketCanTransport;
+use hexapod_bridge::transport::CanTransport;
+use hexapod_bridge::units::Scaling;
+use hexapod_model::config::{ConfigArgs, ConfigSet};
+use hexapod_model::keys::{Keys, Process, Topic};
+use hexapod_model::messages::{Imu, RobotState, ServoStatus, StepPlan, Time};
+use hexapod_model::{BodyPose, LegId, RobotModel, YawPitchRoll};
+use hexapod_node::virtual_can::VirtualCanTransport;
+use hexapod_node::{declare_alive, decode_sample, JsonPublisher, SessionArgs};
+use nalgebra::Vector3;
+use tracing::{error, info, warn};
+
+use crate::core::{ServoCore, ServoFault};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Transport {
+    Socketcan,
+    Virtual,
+}
+
+/// Command-line arguments of the servo process.
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "hexapod-servo",
+    about = "The 1 kHz servo loop over CiA 402 drives"
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    #[command(flatten)]
+    pub session: SessionArgs,
+    #[arg(long)]
+    pub robot_id: Option<String>,
+    /// CAN transport of every bus: never chosen for you.
+    #[arg(long, value_enum, default_value = "socketcan")]
+    pub transport: Transport,
+    /// Where the robot stands at start, X,Y,YAW (metres, metres, degrees).
+    #[arg(long, default_value = "0,0,0", value_delimiter = ',', num_args = 3)]
+    pub start: Vec<f64>,
+}
+
+/// One bus: its transport and the legs and drives on it.
+struct Bus {
+    transport: Box<dyn CanTransport>,
+    /// `(leg index, screw)` of each node.
+    drives: BTreeMap<NodeId, (usize, usize)>,
+}
+
+/// What the control thread shares with the publishers.
+#[derive(Debug, Clone, Default)]
+struct Shared {
+    state: Option<RobotState>,
+    cycle_us: Vec<f64>,
+    misses: u64,
+    fault: Option<String>,
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Run until SIGINT or SIGTERM (or a fault at bring-up).
+pub async fn run(args: Args) -> Result<()> {
+    let set = ConfigSet::load(&args.config.config_dir).map_err(anyhow::Error::new)?;
+    let model = RobotModel::from_config(&set.robot).context("robot model")?;
+    let keys = Keys::new(args.robot_id.as_deref().unwrap_or(&set.robot.id))?;
+    let session = args.session.open(&set.dir).await?;
+    let _alive = declare_alive(&session, &keys, Process::Servo).await?;
+    let c = set.robot.clone();
+    // One transport per interface.
+    let mut buses: BTreeMap<String, Bus> = BTreeMap::new();
+    for (i, hip) in c.legs.iter().enumerate() {
+        if !buses.contains_key(&hip.can_interface) {
+            let transport: Box<dyn CanTransport> = match args.transport {
+                Transport::Socketcan => Box::new(
+                    SocketCanTransport::open(&hip.can_interface).with_context(|| {
+                        format!("SocketCAN interface {} (use --transport virtual where the kernel has no CAN)", hip.can_interface)
+                    })?,
+                ),
+                Transport::Virtual => Box::new(VirtualCanTransport::open(
+                    &session,
+                    &keys,
+                    &hip.can_interface,
+                )?),
+            };
+            buses.insert(
+                hip.can_interface.clone(),
+                Bus {
+                    transport,
+                    drives: BTreeMap::new(),
+                },
+            );
+        }
+        let bus = buses.get_mut(&hip.can_interface).expect("inserted");
+        for (s, n) in hip.node_ids.iter().enumerate() {
+            bus.drives.insert(NodeId::new(*n)?, (i, s));
+        }
+    }
+    let transport_name = format!("{:?}", args.transport).to_lowercase();
+    info!(transport = %transport_name, buses = buses.len(), "servo starting");
+
+    let (plans_tx, plans_rx) = mpsc::channel::<StepPlan>();
+    let imu = Arc::new(Mutex::new(None::<YawPitchRoll>));
+    let shared = Arc::new(Mutex::new(Shared::default()));
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let [x, y, yaw_deg] = [args.start[0], args.start[1], args.start[2]];
+    let control = {
+        let (shared, imu, stop) = (shared.clone(), imu.clone(), stop.clone());
+        std::thread::Builder::new()
+            .name("servo-control".into())
+            .spawn(move || {
+                control_loop(
+                    model,
+                    c,
+                    buses,
+                    plans_rx,
+                    imu,
+                    shared,
+                    stop,
+                    (x, y, yaw_deg.to_radians()),
+                )
+            })?
+    };
+
+    let plans = session
+        .declare_subscriber(keys.topic(Topic::StepPlan))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let imus = session
+        .declare_subscriber(keys.topic(Topic::Imu))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let state_out =
+        JsonPublisher::<RobotState>::declare(&session, keys.topic(Topic::RobotState)).await?;
+    let status_out =
+        JsonPublisher::<ServoStatus>::declare(&session, keys.topic(Topic::ServoStatus)).await?;
+    let mut state_tick = tokio::time::interval(Duration::from_millis(10));
+    let mut status_tick = tokio::time::interval(Duration::from_secs(1));
+    let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    let mut seq = 0u64;
+    loop {
+        tokio::select! {
+            sample = plans.recv_async() => {
+                let Ok(sample) = sample else { break };
+                match decode_sample::<StepPlan>(&sample) {
+                    Ok(plan) => { let _ = plans_tx.send(plan); }
+                    Err(e) => warn!("step plan refused: {e}"),
+                }
+            }
+            sample = imus.recv_async() => {
+                let Ok(sample) = sample else { break };
+                match decode_sample::<Imu>(&sample) {
+                    Ok(m) => *imu.lock().expect("imu lock") = Some(m.orientation),
+                    Err(e) => warn!("IMU sample refused: {e}"),
+                }
+            }
+            _ = state_tick.tick() => {
+                let state = shared.lock().expect("shared lock").state.clone();
+                if let Some(state) = state { state_out.put(&state).await?; }
+            }
+            _ = status_tick.tick() => {
+                seq += 1;
+                let status = {
+                let mut s = shared.lock().expect("shared lock");
+                let mut times = std::mem::take(&mut s.cycle_us);
+                times.sort_by(f64::total_cmp);
+                    ServoStatus {
+                    timestamp: Time::from_nanos(now_ns()),
+                    seq,
+                    frame_id: "ground".into(),
+                    cycle_hz: set.robot.drives.cycle_hz,
+                    cycle_time_p50_us: times.get(times.len() / 2).copied().unwrap_or(0.0),
+                    cycle_time_max_us: times.last().copied().unwrap_or(0.0),
+                    deadline_misses: s.misses,
+                    can_transport: transport_name.clone(),
+                    fault: s.fault.clone(),
+                    }
+                };
+                status_out.put(&status).await?;
+            }
+            _ = tokio::signal::ctrl_c() => break,
+            _ = terminate.recv() => break,
+        }
+        if control.is_finished() {
+            break;
+        }
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let result = control
+        .join()
+        .map_err(|_| anyhow::anyhow!("control thread panicked"))?;
+    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    result
+}
+
+/// Bring every bus up, then run the control cycle until stopped.
+#[allow(clippy::too_many_arguments)]
+fn control_loop(
+    model: RobotModel,
+    c: hexapod_model::config::RobotConfig,
+    mut buses: BTreeMap<String, Bus>,
+    plans: mpsc::Receiver<StepPlan>,
+    imu: Arc<Mutex<Option<YawPitchRoll>>>,
+    shared: Arc<Mutex<Shared>>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    start: (f64, f64, f64),
+) -> Result<()> {
+    let scaling = Scaling {
+        metres_per_count: c.drives.metres_per_count,
+    };
+    let window = (c.drives.following_window_m / c.drives.metres_per_count) as u32;
+    let limits = [
+        scaling.counts(
+            c.leg
+                .screw_min_m
+                .iter()
+                .fold(f64::INFINITY, |a, b| a.min(*b)),
+        )?,
+        scaling.counts(c.leg.screw_max_m.iter().fold(0.0f64, |a, b| a.max(*b)))?,
+    ];
+    let t0 = Instant::now();
+    let ms = |at: Instant| at.duration_since(t0).as_millis() as u64;
+    // Bring-up, every bus in turn (each bus's drives in parallel).
+    let mut feedback: BTreeMap<(String, NodeId), DriveFeedback> = BTreeMap::new();
+    let mut monitor = HeartbeatMonitor::default();
+    for (name, bus) in buses.iter_mut() {
+        let setups: Vec<DriveSetup> = bus
+            .drives
+            .keys()
+            .map(|n| DriveSetup {
+                node: *n,
+                heartbeat_ms: c.drives.heartbeat_ms,
+                limits_counts: limits,
+                following_window_counts: window,
+            })
+            .collect();
+        // Drives may still be booting: a bring-up that fails is started again until the
+        // boot wait is over, and then its error (naming the drive) stands.
+        let boot_wait = Duration::from_secs(10);
+        let first_try = Instant::now();
+        let (mut bring_up, mut out) = BringUp::start(setups.clone(), ms(Instant::now()), 100, 2000);
+        while !bring_up.done() {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return Ok(());
+            }
+            for f in &out {
+                bus.transport.send(f)?;
+            }
+            let mut received = Vec::new();
+            let end = Instant::now() + Duration::from_millis(1);
+            while let Some(r) = bus
+                .transport
+                .recv(end.saturating_duration_since(Instant::now()))?
+            {
+                received.push(r.frame);
+            }
+            match bring_up.poll(&received, ms(Instant::now())) {
+                Ok(frames) => out = frames,
+                Err(e) if first_try.elapsed() < boot_wait => {
+                    warn!(bus = %name, "{e}; retrying while the drives boot");
+                    std::thread::sleep(Duration::from_millis(200));
+                    (bring_up, out) = BringUp::start(setups.clone(), ms(Instant::now()), 100, 2000);
+                }
+                Err(e) => return Err(e).with_context(|| format!("bring-up of bus {name}")),
+            }
+        }
+        for n in bus.drives.keys() {
+            feedback.insert(
+                (name.clone(), *n),
+                *bring_up.feedback(*n).expect("known drive"),
+            );
+            monitor.watch(*n, ms(Instant::now()));
+        }
+        info!(bus = %name, drives = bus.drives.len(), "drives in Operation enabled");
+    }
+    // The present screws, and the body standing on them at the start pose.
+    let mut screws = [[0.0; 3]; 6];
+    for ((name, n), f) in &feedback {
+        let (i, s) = buses[name].drives[n];
+        screws[i][s] = scaling.metres(f.position_counts.context("no position from a drive")?);
+    }
+    let level = BodyPose::new(
+        Vector3::new(start.0, start.1, 0.0),
+        YawPitchRoll::new(start.2, 0.0, 0.0),
+    );
+    let feet_z: f64 = LegId::all()
+        .map(|l| {
+            model
+                .foot_body_from_screws(l, &screws[l.index()])
+                .map(|f| f.z)
+        })
+        .sum::<Result<f64, _>>()?
+        / 6.0;
+    let body = BodyPose::new(Vector3::new(start.0, start.1, -feet_z), level.orientation);
+    let mut core = ServoCore::new(
+        model.clone(),
+        c.touchdown.clone(),
+        c.drives.cycle_hz,
+        screws,
+        body,
+        0,
+    );
+    let period = Duration::from_secs_f64(1.0 / c.drives.cycle_hz);
+    let heartbeat_timeout_ms =
+        u64::from(c.drives.heartbeat_ms) * u64::from(c.drives.heartbeat_timeout_periods);
+    let mut deadline = Instant::now() + period;
+    let mut stopped_drives = false;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let cycle_start = Instant::now();
+        let now = ms(cycle_start);
+        // Feedback from every bus.
+        let mut currents = [[0.0; 3]; 6];
+        for (name, bus) in buses.iter_mut() {
+            loop {
+                let r = match bus.transport.recv(Duration::ZERO) {
+                    Ok(Some(r)) => r,
+                    Ok(None) => break,
+                    Err(e) => {
+                        core.fault(ServoFault::Drive(format!("bus {name}: {e}")));
+                        break;
+                    }
+                };
+                monitor.receive(&r.frame, now);
+                if let Ok((node, emcy)) = Emcy::parse(&r.frame) {
+                    if emcy.error_code != Emcy::NO_ERROR {
+                        core.fault(ServoFault::Drive(format!(
+                            "bus {name} node {} EMCY 0x{:04X}",
+                            node.get(),
+                            emcy.error_code
+                        )));
+                    }
+                }
+                if let Some((Function::Tpdo(_), Some(node))) = Function::of(r.frame.id()) {
+                    if let Some(f) = feedback.get_mut(&(name.clone(), node)) {
+                        f.update(node, &r.frame);
+                        if f.state() == Some(State::Fault) {
+                            core.fault(ServoFault::Drive(format!(
+                                "bus {name} node {} in Fault",
+                                node.get()
+                            )));
+                        }
+                    }
+                }
+            }
+            for (n, (i, s)) in &bus.drives {
+                if let Some(f) = feedback.get(&(name.clone(), *n)) {
+                    currents[*i][*s] = f64::from(f.current_per_mille.unwrap_or(0));
+                    if let Some(p) = f.position_counts {
+                        screws[*i][*s] = scaling.metres(p);
+                    }
+                }
+            }
+        }
+        if let Err(lost) = monitor.check(now, heartbeat_timeout_ms) {
+            core.fault(ServoFault::Drive(lost.to_string()));
+        }
+        while let Ok(plan) = plans.try_recv() {
+            match core.accept_plan(&plan) {
+                Ok(()) => info!(step = plan.step_index, "plan accepted"),
+                Err(e) => warn!("{e}"),
+            }
+        }
+        match core.cycle(&currents) {
+            Ok(commands) => {
+                for (name, bus) in buses.iter_mut() {
+                    for (n, (i, s)) in &bus.drives {
+                        let target = scaling.counts(commands[*i][*s])?;
+                        bus.transport.send(&command_frame(
+                            *n,
+                            controlword::ENABLE_OPERATION,
+                            target,
+                        ))?;
+                    }
+                    bus.transport
+                        .send(&sync_frame())
+                        .with_context(|| format!("bus {name}"))?;
+                }
+            }
+            Err(fault) => {
+                if !stopped_drives {
+                    error!("quick stop: {fault}");
+                    shared.lock().expect("shared lock").fault = Some(fault.to_string());
+                    for bus in buses.values_mut() {
+                        for n in bus.drives.keys() {
+                            let _ =
+                                bus.transport
+                                    .send(&command_frame(*n, controlword::QUICK_STOP, 0));
+                        }
+                    }
+                    stopped_drives = true;
+                }
+            }
+        }
+        // The robot state from the measured screws.
+        let orientation = imu
+            .lock()
+            .expect("imu lock")
+            .unwrap_or(core.planned_body().orientation);
+        let planned = core.planned_body();
+        let mut feet_body_m = [[0.0; 3]; 6];
+        for l in LegId::all() {
+            if let Ok(f) = model.foot_body_from_screws(l, &screws[l.index()]) {
+                feet_body_m[l.index()] = [f.x, f.y, f.z];
+            }
+        }
+        let state = RobotState {
+            timestamp: Time::from_nanos(now_ns()),
+            seq: now,
+            frame_id: "ground".into(),
+            screws_m: screws,
+            feet_body_m,
+            contacts: core.contacts(),
+            body_pose: BodyPose::new(planned.position(), orientation),
+            step_index: core.step_index(),
+            phase: core.phase(),
+        };
+        {
+            let mut s = shared.lock().expect("shared lock");
+            s.state = Some(state);
+            s.cycle_us.push(cycle_start.elapsed().as_secs_f64() * 1e6);
+        }
+        // Absolute deadlines: a late cycle is counted and the schedule moves on.
+        let late = Instant::now().saturating_duration_since(deadline);
+        if late > Duration::ZERO {
+            shared.lock().expect("shared lock").misses += 1;
+            if late > period {
+                deadline = Instant::now();
+            }
+        } else {
+            std::thread::sleep(deadline - Instant::now());
+        }
+        deadline += period;
+    }
+    Ok(())
+}

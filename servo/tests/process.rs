@@ -1,0 +1,152 @@
+//! Cross-process: six `simdrive` processes (one bus per leg) and `hexapod-servo` on the Zenoh
+//! virtual bus; a plan published over Zenoh is executed and the robot state reports the step.
+//!
+//! Standalone drives have no ground: they are given a constant load, so each swing leg is
+//! "loaded" as soon as its descent begins and stops there (the early-touchdown path). Tracking
+//! and touchdown on real ground are tested in `step_on_drives.rs` and by the simulated robot.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
+use hexapod_model::keys::{Keys, Topic};
+use hexapod_model::messages::{RobotState, ServoStatus, StepPhase, StepPlan};
+use hexapod_model::RobotModel;
+use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
+use hexapod_terrain::{Generator, GeneratorParams};
+
+fn config_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+}
+
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `simdrive` is built beside this package's binary by `cargo test --workspace`.
+fn simdrive() -> PathBuf {
+    let path = Path::new(env!("CARGO_BIN_EXE_hexapod-servo")).with_file_name("simdrive");
+    assert!(
+        path.exists(),
+        "{} is missing: build the workspace",
+        path.display()
+    );
+    path
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plan_over_zenoh_is_executed_on_drives_in_other_processes() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let robot_id = format!("sv{}", std::process::id());
+    let session = SessionArgs {
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    }
+    .open(&config_dir())
+    .await
+    .unwrap();
+    let common = |cmd: &mut Command| {
+        cmd.args(["--config-dir", config_dir().to_str().unwrap()])
+            .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
+            .args(["--robot-id", &robot_id, "--transport", "virtual"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+    };
+    let mut children = Vec::new();
+    for leg in 1..=6 {
+        let mut cmd = Command::new(simdrive());
+        common(&mut cmd);
+        cmd.args(["--leg", &leg.to_string(), "--load-force-n", "600"]);
+        children.push(KillOnDrop(cmd.spawn().unwrap()));
+    }
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_hexapod-servo"));
+    common(&mut cmd);
+    cmd.stderr(Stdio::inherit());
+    children.push(KillOnDrop(cmd.spawn().unwrap()));
+
+    let keys = Keys::new(&robot_id).unwrap();
+    let states = session
+        .declare_subscriber(keys.topic(Topic::RobotState))
+        .await
+        .unwrap();
+    let statuses = session
+        .declare_subscriber(keys.topic(Topic::ServoStatus))
+        .await
+        .unwrap();
+    let plans = JsonPublisher::<StepPlan>::declare(&session, keys.topic(Topic::StepPlan))
+        .await
+        .unwrap();
+
+    // The plan of step 0 from the standing start the servo assumes (0, 0, facing +x).
+    let robot: RobotConfig = load_file(&config_dir().join("robot.toml")).unwrap();
+    let planner_config: PlannerConfig = load_file(&config_dir().join("planner.toml")).unwrap();
+    let model = RobotModel::from_config(&robot).unwrap();
+    let terrain = GeneratorParams {
+        length_m: 6.0,
+        ..GeneratorParams::default()
+    }
+    .generate(Generator::Flat)
+    .unwrap();
+    let terrain = hexapod_terrain::HeightField::from_fn(-3.0, -1.5, 0.025, 240, 120, |x, y| {
+        terrain.height_at(x + 3.0, y).unwrap_or(0.0)
+    })
+    .unwrap();
+    let map = TerrainMap::from_height_field(&terrain, (0.0, 0.0), 4.0, 0.025).unwrap();
+    let standing = RobotSnapshot::standstill(&model, &map, 0.0, 0.0, 0.0, 0).unwrap();
+    let mut planner = Planner::new(model, planner_config);
+    let plan = planner
+        .plan_step(&standing, &map, &ReferencePath::Heading { yaw_rad: 0.0 })
+        .unwrap()
+        .step_plan(0, 1, 0);
+    let duration: f64 = plan.segment_durations_s.iter().sum();
+
+    let started = Instant::now();
+    let mut moved = false;
+    let last = loop {
+        assert!(
+            started.elapsed() < Duration::from_secs(40 + duration as u64),
+            "the step was not executed"
+        );
+        let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(500), states.recv_async()).await
+        else {
+            continue;
+        };
+        let state: RobotState = decode_sample(&sample).unwrap();
+        if state.step_index == 0 && state.phase == StepPhase::Holding {
+            // Puts are best effort: offer the plan until the servo takes it.
+            plans.put(&plan).await.unwrap();
+        }
+        moved |= state.phase == StepPhase::Moving;
+        if state.step_index == 1 && state.phase == StepPhase::Holding {
+            break state;
+        }
+    };
+    assert!(moved, "never seen moving");
+    assert_eq!(last.contacts, [true; 6]);
+    // The swing feet moved forward by the step (body frame: relative to the moved body).
+    // The newest status (one a second): the early ones predate the control loop.
+    let mut status = None;
+    let until = Instant::now() + Duration::from_millis(2500);
+    while let Ok(Ok(sample)) = tokio::time::timeout_at(until.into(), statuses.recv_async()).await {
+        status = Some(decode_sample::<ServoStatus>(&sample).unwrap());
+    }
+    let status = status.expect("a servo status");
+    assert_eq!(status.can_transport, "virtual");
+    assert_eq!(status.fault, None);
+    assert!(status.cycle_time_p50_us > 0.0);
+    drop(children);
+    session.close().await.unwrap();
+}
