@@ -4,6 +4,7 @@
 //!
 //! The pure logic of each process never sees this crate: its node module does.
 
+pub mod process;
 pub mod virtual_can;
 
 use std::path::{Path, PathBuf};

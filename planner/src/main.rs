@@ -2,18 +2,8 @@ use clap::Parser;
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,zenoh=warn".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    match hexapod_planner::node::run(hexapod_planner::node::Args::parse()).await {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    hexapod_node::process::init_tracing();
+    hexapod_node::process::exit_code(
+        hexapod_planner::node::run(hexapod_planner::node::Args::parse()).await,
+    )
 }

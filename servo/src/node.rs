@@ -12,25 +12,18 @@ use anyhow::{Context, Result};
 use hexapod_bridge::canopen::{sync_frame, Emcy, Function, NodeId};
 use hexapod_bridge::cia402::{controlword, State};
 use hexapod_bridge::master::{command_frame, BringUp, DriveFeedback, DriveSetup, HeartbeatMonitor};
-use hexapod_bridge::socketcan_transport::SocketCanTransport;
 use hexapod_bridge::transport::CanTransport;
 use hexapod_bridge::units::Scaling;
 use hexapod_model::config::{ConfigArgs, ConfigSet};
 use hexapod_model::keys::{Keys, Process, Topic};
 use hexapod_model::messages::{Imu, RobotState, ServoStatus, StepPlan, Time};
 use hexapod_model::{BodyPose, LegId, RobotModel, YawPitchRoll};
-use hexapod_node::virtual_can::VirtualCanTransport;
+use hexapod_node::process::TransportChoice;
 use hexapod_node::{declare_alive, decode_sample, JsonPublisher, SessionArgs};
 use nalgebra::Vector3;
 use tracing::{error, info, warn};
 
 use crate::core::{ServoCore, ServoFault};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Transport {
-    Socketcan,
-    Virtual,
-}
 
 /// Command-line arguments of the servo process.
 #[derive(Debug, clap::Parser)]
@@ -47,7 +40,7 @@ pub struct Args {
     pub robot_id: Option<String>,
     /// CAN transport of every bus: never chosen for you.
     #[arg(long, value_enum, default_value = "socketcan")]
-    pub transport: Transport,
+    pub transport: TransportChoice,
     /// Where the robot stands at start, X,Y,YAW (metres, metres, degrees).
     #[arg(long, default_value = "0,0,0", value_delimiter = ',', num_args = 3)]
     pub start: Vec<f64>,
@@ -87,18 +80,16 @@ pub async fn run(args: Args) -> Result<()> {
     let mut buses: BTreeMap<String, Bus> = BTreeMap::new();
     for (i, hip) in c.legs.iter().enumerate() {
         if !buses.contains_key(&hip.can_interface) {
-            let transport: Box<dyn CanTransport> = match args.transport {
-                Transport::Socketcan => Box::new(
-                    SocketCanTransport::open(&hip.can_interface).with_context(|| {
-                        format!("SocketCAN interface {} (use --transport virtual where the kernel has no CAN)", hip.can_interface)
-                    })?,
-                ),
-                Transport::Virtual => Box::new(VirtualCanTransport::open(
-                    &session,
-                    &keys,
-                    &hip.can_interface,
-                )?),
-            };
+            let transport = args
+                .transport
+                .open(Some(&session), &keys, &hip.can_interface)
+                .with_context(|| {
+                    format!(
+                        "CAN interface {}{}",
+                        hip.can_interface,
+                        args.transport.hint()
+                    )
+                })?;
             buses.insert(
                 hip.can_interface.clone(),
                 Bus {

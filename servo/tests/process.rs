@@ -17,8 +17,36 @@ use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
 use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
 use hexapod_terrain::{Generator, GeneratorParams};
 
-fn config_dir() -> PathBuf {
+fn shipped_config() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+}
+
+/// The shipped configuration with a longer heartbeat time-out: seven processes share two cores
+/// on the test machine, and a scheduling hiccup must not read as a lost drive here (heartbeat
+/// loss has its own tests).
+fn config_dir() -> PathBuf {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir =
+            std::env::temp_dir().join(format!("hexapod-servo-process-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for entry in std::fs::read_dir(shipped_config()).unwrap() {
+            let path = entry.unwrap().path();
+            std::fs::copy(&path, dir.join(path.file_name().unwrap())).unwrap();
+        }
+        let robot = std::fs::read_to_string(dir.join("robot.toml")).unwrap();
+        let patched = robot.replace(
+            "heartbeat_timeout_periods = 3",
+            "heartbeat_timeout_periods = 40",
+        );
+        assert_ne!(
+            robot, patched,
+            "robot.toml's heartbeat_timeout_periods moved"
+        );
+        std::fs::write(dir.join("robot.toml"), patched).unwrap();
+        dir
+    })
+    .clone()
 }
 
 struct KillOnDrop(Child);
@@ -115,10 +143,15 @@ async fn a_plan_over_zenoh_is_executed_on_drives_in_other_processes() {
     let started = Instant::now();
     let mut moved = false;
     let last = loop {
-        assert!(
-            started.elapsed() < Duration::from_secs(40 + duration as u64),
-            "the step was not executed"
-        );
+        if started.elapsed() > Duration::from_secs(40 + duration as u64) {
+            let fault = statuses
+                .try_recv()
+                .ok()
+                .flatten()
+                .and_then(|s| decode_sample::<ServoStatus>(&s).ok())
+                .and_then(|s| s.fault);
+            panic!("the step was not executed (servo fault: {fault:?})");
+        }
         let Ok(Ok(sample)) =
             tokio::time::timeout(Duration::from_millis(500), states.recv_async()).await
         else {

@@ -123,5 +123,8 @@ fn socketcan_asked_for_where_there_is_none_is_refused_by_name() {
         .unwrap();
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("SocketCAN interface nocan7"), "{stderr}");
+    assert!(
+        stderr.contains("CAN interface nocan7") && stderr.contains("--transport virtual"),
+        "{stderr}"
+    );
 }

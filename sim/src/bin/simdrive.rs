@@ -9,22 +9,12 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use hexapod_bridge::canopen::NodeId;
 use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
-use hexapod_bridge::socketcan_transport::SocketCanTransport;
-use hexapod_bridge::transport::CanTransport;
 use hexapod_model::config::{ConfigArgs, ConfigSet};
 use hexapod_model::keys::Keys;
 use hexapod_model::{LegId, RobotModel};
-use hexapod_node::virtual_can::VirtualCanTransport;
+use hexapod_node::process::TransportChoice;
 use hexapod_node::SessionArgs;
 use tracing::{info, warn};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum Transport {
-    /// The kernel's SocketCAN.
-    Socketcan,
-    /// The Zenoh virtual bus (hosts without SocketCAN).
-    Virtual,
-}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -46,7 +36,7 @@ struct Args {
     #[arg(long, value_delimiter = ',')]
     nodes: Vec<u8>,
     #[arg(long, value_enum, default_value = "socketcan")]
-    transport: Transport,
+    transport: TransportChoice,
     /// Robot id of the virtual bus keys [default: robot.toml's id].
     #[arg(long)]
     robot_id: Option<String>,
@@ -61,20 +51,8 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,zenoh=warn".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    match run(Args::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    hexapod_node::process::init_tracing();
+    hexapod_node::process::exit_code(run(Args::parse()))
 }
 
 fn run(args: Args) -> Result<()> {
@@ -121,23 +99,21 @@ fn run(args: Args) -> Result<()> {
     }
     // The session (virtual bus only) must outlive the transport.
     let runtime;
-    let _session;
-    let mut bus: Box<dyn CanTransport> = match args.transport {
-        Transport::Socketcan => Box::new(SocketCanTransport::open(&interface).with_context(|| {
-            format!("SocketCAN interface {interface} (use --transport virtual where the kernel has no CAN)")
-        })?),
-        Transport::Virtual => {
+    let session = match args.transport {
+        TransportChoice::Socketcan => None,
+        TransportChoice::Virtual => {
             runtime = tokio::runtime::Builder::new_multi_thread()
                 .worker_threads(1)
                 .enable_all()
                 .build()?;
-            let session = runtime.block_on(args.session.open(&set.dir))?;
-            let keys = Keys::new(args.robot_id.as_deref().unwrap_or(&set.robot.id))?;
-            let transport = VirtualCanTransport::open(&session, &keys, &interface)?;
-            _session = session;
-            Box::new(transport)
+            Some(runtime.block_on(args.session.open(&set.dir))?)
         }
     };
+    let keys = Keys::new(args.robot_id.as_deref().unwrap_or(&set.robot.id))?;
+    let mut bus = args
+        .transport
+        .open(session.as_ref(), &keys, &interface)
+        .with_context(|| format!("CAN interface {interface}{}", args.transport.hint()))?;
     info!(
         transport = %bus.kind(),
         interface = %bus.interface(),
