@@ -1,0 +1,181 @@
+//! The control loop on absolute deadlines for a minute (`cargo bench -p hexapod-servo --bench
+//! jitter [-- --seconds S]`): each 1 ms cycle runs the servo core, builds the 18 RPDOs and six
+//! SYNCs, and feeds them to 18 simulated drives in process. Reports the compute time per cycle,
+//! the wake-up lateness (jitter), deadline misses, and the frames per cycle per bus against the
+//! bus time they need at 1 Mbit/s.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use hexapod_bridge::busload::{bus_loads, DriveTraffic};
+use hexapod_bridge::canopen::{sync_frame, NodeId};
+use hexapod_bridge::cia402::controlword;
+use hexapod_bridge::master::command_frame;
+use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
+use hexapod_bridge::units::Scaling;
+use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
+use hexapod_model::messages::StepPhase;
+use hexapod_model::{LegId, RobotModel};
+use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
+use hexapod_servo::ServoCore;
+use hexapod_terrain::{Generator, GeneratorParams};
+
+fn percentiles(name: &str, unit: &str, mut v: Vec<f64>) {
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() - 1) as f64 * p) as usize];
+    println!(
+        "{name:<22} p50 {:8.1} {unit}  p99 {:8.1} {unit}  p99.9 {:8.1} {unit}  max {:8.1} {unit}",
+        q(0.5),
+        q(0.99),
+        q(0.999),
+        q(1.0)
+    );
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let quick = !args.iter().any(|a| a == "--bench");
+    let seconds: f64 = args
+        .iter()
+        .position(|a| a == "--seconds")
+        .and_then(|k| args.get(k + 1))
+        .map_or(if quick { 0.5 } else { 60.0 }, |s| {
+            s.parse().expect("seconds")
+        });
+    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../config"));
+    let robot: RobotConfig = load_file(&dir.join("robot.toml")).unwrap();
+    let planner_config: PlannerConfig = load_file(&dir.join("planner.toml")).unwrap();
+    let model = RobotModel::from_config(&robot).unwrap();
+    let terrain = GeneratorParams::default()
+        .generate(Generator::Flat)
+        .unwrap();
+    let map = TerrainMap::from_height_field(&terrain, (1.0, 0.0), 4.0, 0.025).unwrap();
+    let state = RobotSnapshot::standstill(&model, &map, 1.0, 0.0, 0.0, 0).unwrap();
+    let mut planner = Planner::new(model.clone(), planner_config);
+    let plan = planner
+        .plan_step(&state, &map, &ReferencePath::Heading { yaw_rad: 0.0 })
+        .unwrap()
+        .step_plan(0, 0, 0);
+    let screws: [[f64; 3]; 6] = std::array::from_fn(|i| {
+        let leg = LegId::from_index(i);
+        model
+            .screws_from_ground(leg, &state.body, &state.feet_m[i])
+            .unwrap()
+    });
+    let scaling = Scaling {
+        metres_per_count: robot.drives.metres_per_count,
+    };
+    let fresh = ServoCore::new(
+        model.clone(),
+        robot.touchdown.clone(),
+        robot.drives.cycle_hz,
+        screws,
+        state.body,
+        0,
+    );
+    let mut drives: Vec<Vec<SimDrive>> = (0..6)
+        .map(|i| {
+            (0..3)
+                .map(|s| {
+                    let mut d = SimDrive::new(DriveSettings {
+                        node: NodeId::new(robot.legs[i].node_ids[s]).unwrap(),
+                        metres_per_count: robot.drives.metres_per_count,
+                        max_speed_m_s: robot.leg.screw_max_speed_m_s,
+                        max_accel_m_s2: robot.leg.screw_max_accel_m_s2,
+                        initial_position_m: screws[i][s],
+                        rated_force_n: robot.drives.rated_force_n,
+                    });
+                    d.boot(0);
+                    d
+                })
+                .collect()
+        })
+        .collect();
+    let mut servo = fresh.clone();
+    servo.accept_plan(&plan).unwrap();
+
+    let period = Duration::from_secs_f64(1.0 / robot.drives.cycle_hz);
+    let cycles = (seconds * robot.drives.cycle_hz) as usize;
+    let (mut compute_us, mut late_us) = (Vec::with_capacity(cycles), Vec::with_capacity(cycles));
+    let mut frames_per_bus = [0usize; 6];
+    let mut misses = 0u64;
+    let start = Instant::now();
+    let mut deadline = start + period;
+    for k in 0..cycles {
+        let woke = Instant::now();
+        if k > 0 {
+            late_us.push(
+                woke.saturating_duration_since(deadline - period)
+                    .as_secs_f64()
+                    * 1e6,
+            );
+        }
+        if servo.phase() != StepPhase::Moving {
+            servo = fresh.clone();
+            servo.accept_plan(&plan).unwrap();
+        }
+        let commands = servo.cycle(&[[0.0; 3]; 6]).unwrap();
+        for (i, bus) in drives.iter_mut().enumerate() {
+            let mut frames = Vec::with_capacity(4);
+            for (s, d) in bus.iter().enumerate() {
+                let target = scaling.counts(commands[i][s]).unwrap();
+                frames.push(command_frame(
+                    d.node(),
+                    controlword::ENABLE_OPERATION,
+                    target,
+                ));
+            }
+            frames.push(sync_frame());
+            let mut replies = 0;
+            for d in bus.iter_mut() {
+                for f in &frames {
+                    replies += d.on_frame(f, k as u64).len();
+                }
+            }
+            frames_per_bus[i] = frames.len() + replies;
+        }
+        compute_us.push(woke.elapsed().as_secs_f64() * 1e6);
+        let now = Instant::now();
+        if now > deadline {
+            misses += 1;
+            if now > deadline + period {
+                deadline = now;
+            }
+        } else {
+            std::thread::sleep(deadline - now);
+        }
+        deadline += period;
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    println!(
+        "{cycles} cycles at {} Hz in {elapsed:.2} s (drift {:+.1} ms)",
+        robot.drives.cycle_hz,
+        (elapsed - seconds) * 1e3
+    );
+    percentiles("cycle compute", "us", compute_us);
+    percentiles("wake-up lateness", "us", late_us);
+    println!("deadline misses        {misses} of {cycles}");
+    // The drives are not in Operation enabled here, so only the commands and SYNC count on the
+    // wire; the enabled drives' two TPDOs are added from the layout.
+    let traffic = DriveTraffic {
+        rpdo_bytes: vec![6],
+        tpdo_bytes: vec![6],
+    };
+    let layout: Vec<(String, DriveTraffic)> = robot
+        .legs
+        .iter()
+        .flat_map(|l| (0..3).map(|_| (l.can_interface.clone(), traffic.clone())))
+        .collect();
+    let loads = bus_loads(&layout, robot.drives.bitrate_bps, robot.drives.cycle_hz);
+    for (bus, load) in loads.iter().enumerate() {
+        println!(
+            "bus {}: {} frames per cycle sent here ({} on the wire with TPDOs): {:.0} us of {:.0} us ({:.1}%)",
+            load.interface,
+            frames_per_bus[bus],
+            load.frames_per_cycle,
+            load.busy_us,
+            load.cycle_us,
+            load.load * 100.0
+        );
+    }
+}
