@@ -554,6 +554,35 @@ impl Message for StepPlan {
     }
 }
 
+/// A step has ended (`servo/step_complete`): every swing leg stopped on the ground. The
+/// touchdown configuration is what the next plan starts from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StepComplete {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    /// The step that ended.
+    pub step_index: u64,
+    /// Screw lengths at touchdown, legs 1-6.
+    pub screws_m: [[f64; 3]; 6],
+    /// Body orientation at touchdown (from the IMU).
+    pub orientation: YawPitchRoll,
+}
+
+impl Message for StepComplete {
+    const SCHEMA: &'static str = "hexapod.StepComplete";
+
+    fn validate(&self) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        finite("screws_m", self.screws_m.as_flattened())?;
+        if !self.orientation.is_finite() {
+            return Err("orientation is not finite".into());
+        }
+        Ok(())
+    }
+}
+
 /// Servo loop health (`servo/status`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -744,7 +773,8 @@ macro_rules! with_message_types {
             ServoStatus,
             Footholds,
             TerrainProfiles,
-            PlannerStatus
+            PlannerStatus,
+            StepComplete
         )
     };
 }
@@ -800,8 +830,9 @@ pub fn schema_of_topic(topic: crate::keys::Topic) -> Option<&'static str> {
         Topic::RobotState => RobotState::SCHEMA,
         Topic::ServoStatus => ServoStatus::SCHEMA,
         Topic::PlannerStatus => PlannerStatus::SCHEMA,
-        // Their types arrive with the servo and the sim.
-        Topic::StepComplete | Topic::SimTruth => return None,
+        Topic::StepComplete => StepComplete::SCHEMA,
+        // Its type arrives with the sim.
+        Topic::SimTruth => return None,
     })
 }
 

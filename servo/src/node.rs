@@ -16,7 +16,7 @@ use hexapod_bridge::transport::CanTransport;
 use hexapod_bridge::units::Scaling;
 use hexapod_model::config::{ConfigArgs, ConfigSet};
 use hexapod_model::keys::{Keys, Process, Topic};
-use hexapod_model::messages::{Imu, RobotState, ServoStatus, StepPlan, Time};
+use hexapod_model::messages::{Imu, RobotState, ServoStatus, StepComplete, StepPlan, Time};
 use hexapod_model::{BodyPose, LegId, RobotModel, YawPitchRoll};
 use hexapod_node::process::TransportChoice;
 use hexapod_node::{declare_alive, decode_sample, JsonPublisher, SessionArgs};
@@ -41,6 +41,12 @@ pub struct Args {
     /// CAN transport of every bus: never chosen for you.
     #[arg(long, value_enum, default_value = "socketcan")]
     pub transport: TransportChoice,
+    /// Run the control thread under SCHED_FIFO at this priority (1-99), where permitted.
+    #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub rt_priority: Option<i32>,
+    /// Pin the control thread to this CPU, where permitted.
+    #[arg(long)]
+    pub cpu: Option<usize>,
     /// Where the robot stands at start, X,Y,YAW (metres, metres, degrees).
     #[arg(long, default_value = "0,0,0", value_delimiter = ',', num_args = 3)]
     pub start: Vec<f64>,
@@ -107,6 +113,8 @@ pub async fn run(args: Args) -> Result<()> {
     info!(transport = %transport_name, buses = buses.len(), "servo starting");
 
     let (plans_tx, plans_rx) = mpsc::channel::<StepPlan>();
+    let (complete_tx, complete_rx) = tokio::sync::mpsc::unbounded_channel::<StepComplete>();
+    let realtime = (args.rt_priority, args.cpu);
     let imu = Arc::new(Mutex::new(None::<YawPitchRoll>));
     let shared = Arc::new(Mutex::new(Shared::default()));
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -116,11 +124,12 @@ pub async fn run(args: Args) -> Result<()> {
         std::thread::Builder::new()
             .name("servo-control".into())
             .spawn(move || {
+                apply_realtime(realtime.0, realtime.1);
                 control_loop(
                     model,
                     c,
                     buses,
-                    plans_rx,
+                    (plans_rx, complete_tx),
                     imu,
                     shared,
                     stop,
@@ -141,6 +150,9 @@ pub async fn run(args: Args) -> Result<()> {
         JsonPublisher::<RobotState>::declare(&session, keys.topic(Topic::RobotState)).await?;
     let status_out =
         JsonPublisher::<ServoStatus>::declare(&session, keys.topic(Topic::ServoStatus)).await?;
+    let complete_out =
+        JsonPublisher::<StepComplete>::declare(&session, keys.topic(Topic::StepComplete)).await?;
+    let mut complete_rx = complete_rx;
     let mut state_tick = tokio::time::interval(Duration::from_millis(10));
     let mut status_tick = tokio::time::interval(Duration::from_secs(1));
     let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
@@ -185,6 +197,11 @@ pub async fn run(args: Args) -> Result<()> {
                 };
                 status_out.put(&status).await?;
             }
+            complete = complete_rx.recv() => {
+                if let Some(event) = complete {
+                    complete_out.put(&event).await?;
+                }
+            }
             _ = tokio::signal::ctrl_c() => break,
             _ = terminate.recv() => break,
         }
@@ -206,7 +223,10 @@ fn control_loop(
     model: RobotModel,
     c: hexapod_model::config::RobotConfig,
     mut buses: BTreeMap<String, Bus>,
-    plans: mpsc::Receiver<StepPlan>,
+    (plans, complete): (
+        mpsc::Receiver<StepPlan>,
+        tokio::sync::mpsc::UnboundedSender<StepComplete>,
+    ),
     imu: Arc<Mutex<Option<YawPitchRoll>>>,
     shared: Arc<Mutex<Shared>>,
     stop: Arc<std::sync::atomic::AtomicBool>,
@@ -367,6 +387,7 @@ fn control_loop(
                 Err(e) => warn!("{e}"),
             }
         }
+        let step_before = core.step_index();
         match core.cycle(&currents) {
             Ok(commands) => {
                 for (name, bus) in buses.iter_mut() {
@@ -403,6 +424,18 @@ fn control_loop(
             .lock()
             .expect("imu lock")
             .unwrap_or(core.planned_body().orientation);
+        if core.step_index() != step_before {
+            // The touchdown configuration, for the next plan.
+            let _ = complete.send(StepComplete {
+                timestamp: Time::from_nanos(now_ns()),
+                seq: step_before,
+                frame_id: "ground".into(),
+                step_index: step_before,
+                screws_m: screws,
+                orientation,
+            });
+            info!(step = step_before, "step complete");
+        }
         let planned = core.planned_body();
         let mut feet_body_m = [[0.0; 3]; 6];
         for l in LegId::all() {
@@ -439,4 +472,43 @@ fn control_loop(
         deadline += period;
     }
     Ok(())
+}
+
+/// Real-time scheduling and CPU pinning of the calling thread, where the system permits; a
+/// refusal is logged, not fatal (the loop then runs at normal priority and says so).
+fn apply_realtime(priority: Option<i32>, cpu: Option<usize>) {
+    if let Some(priority) = priority {
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc == 0 {
+            info!(priority, "control thread under SCHED_FIFO");
+        } else {
+            warn!(
+                priority,
+                "SCHED_FIFO not permitted ({}): normal priority",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    if let Some(cpu) = cpu {
+        // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET and sched_setaffinity get a
+        // valid pointer to it and its size.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if rc == 0 {
+            info!(cpu, "control thread pinned");
+        } else {
+            warn!(
+                cpu,
+                "CPU pinning not permitted ({})",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
 }

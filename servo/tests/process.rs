@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
 use hexapod_model::keys::{Keys, Topic};
-use hexapod_model::messages::{RobotState, ServoStatus, StepPhase, StepPlan};
+use hexapod_model::messages::{RobotState, ServoStatus, StepComplete, StepPhase, StepPlan};
 use hexapod_model::RobotModel;
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
 use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
@@ -113,6 +113,10 @@ async fn a_plan_over_zenoh_is_executed_on_drives_in_other_processes() {
         .declare_subscriber(keys.topic(Topic::ServoStatus))
         .await
         .unwrap();
+    let completions = session
+        .declare_subscriber(keys.topic(Topic::StepComplete))
+        .await
+        .unwrap();
     let plans = JsonPublisher::<StepPlan>::declare(&session, keys.topic(Topic::StepPlan))
         .await
         .unwrap();
@@ -168,6 +172,22 @@ async fn a_plan_over_zenoh_is_executed_on_drives_in_other_processes() {
         }
     };
     assert!(moved, "never seen moving");
+    let sample = tokio::time::timeout(Duration::from_secs(5), completions.recv_async())
+        .await
+        .expect("a step-complete event")
+        .unwrap();
+    let complete: StepComplete = decode_sample(&sample).unwrap();
+    assert_eq!(complete.step_index, 0);
+    // The touchdown screws, as the state reports them (the stance drives may settle a count or
+    // two after).
+    for (a, b) in complete
+        .screws_m
+        .iter()
+        .flatten()
+        .zip(last.screws_m.iter().flatten())
+    {
+        assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+    }
     assert_eq!(last.contacts, [true; 6]);
     // The swing feet moved forward by the step (body frame: relative to the moved body).
     // The newest status (one a second): the early ones predate the control loop.
