@@ -47,6 +47,22 @@ impl LegId {
     pub fn tripod(self) -> usize {
         usize::from((self.0 - 1) % 2)
     }
+
+    /// The legs of tripod 0 ({1, 3, 5}) or 1 ({2, 4, 6}).
+    pub fn tripod_legs(tripod: usize) -> [LegId; 3] {
+        let t = (tripod % 2) as u8;
+        [1 + t, 3 + t, 5 + t].map(LegId)
+    }
+
+    /// The legs that swing in step `step_index` (the tripods alternate, {1, 3, 5} first).
+    pub fn swinging_in_step(step_index: u64) -> [LegId; 3] {
+        Self::tripod_legs((step_index % 2) as usize)
+    }
+
+    /// The legs that stand in step `step_index`.
+    pub fn standing_in_step(step_index: u64) -> [LegId; 3] {
+        Self::tripod_legs(((step_index + 1) % 2) as usize)
+    }
 }
 
 impl std::fmt::Display for LegId {
@@ -254,5 +270,10 @@ pub(crate) mod tests {
             .collect();
         assert_eq!(tripod0, [1, 3, 5]);
         assert!(LegId::new(0).is_none() && LegId::new(7).is_none());
+        let numbers = |legs: [LegId; 3]| legs.map(LegId::number);
+        assert_eq!(numbers(LegId::swinging_in_step(0)), [1, 3, 5]);
+        assert_eq!(numbers(LegId::standing_in_step(0)), [2, 4, 6]);
+        assert_eq!(numbers(LegId::swinging_in_step(7)), [2, 4, 6]);
+        assert!(LegId::tripod_legs(1).iter().all(|l| l.tripod() == 1));
     }
 }

@@ -123,15 +123,11 @@ impl RobotSnapshot {
 
     /// The legs that swing in this step (tripods alternate with the step index).
     pub fn swing_legs(&self) -> [LegId; 3] {
-        let tripod = (self.step_index % 2) as usize;
-        let legs: Vec<LegId> = LegId::all().filter(|l| l.tripod() == tripod).collect();
-        [legs[0], legs[1], legs[2]]
+        LegId::swinging_in_step(self.step_index)
     }
 
     pub fn stance_legs(&self) -> [LegId; 3] {
-        let tripod = (self.step_index % 2) as usize;
-        let legs: Vec<LegId> = LegId::all().filter(|l| l.tripod() != tripod).collect();
-        [legs[0], legs[1], legs[2]]
+        LegId::standing_in_step(self.step_index)
     }
 }
 
@@ -326,14 +322,7 @@ impl Planner {
                 } else {
                     "next-best footholds"
                 };
-                match self.attempt(
-                    robot,
-                    map,
-                    path,
-                    swing,
-                    footholds,
-                    end_pose.orientation.yaw_rad,
-                ) {
+                match self.attempt(robot, map, swing, footholds, end_pose.orientation.yaw_rad) {
                     Ok(mut outcome) => {
                         outcome.searches = searches;
                         outcome.length_m = length;
@@ -369,7 +358,6 @@ impl Planner {
         &mut self,
         robot: &RobotSnapshot,
         map: &TerrainMap,
-        _path: &ReferencePath,
         swing: [LegId; 3],
         footholds: [Vector3<f64>; 3],
         heading_rad: f64,
@@ -494,11 +482,7 @@ impl Planner {
             end_orientation,
             durations_s,
         };
-        let profiles: [TerrainProfile; 3] = [
-            profiles[0].clone(),
-            profiles[1].clone(),
-            profiles[2].clone(),
-        ];
+        let profiles: [TerrainProfile; 3] = profiles.try_into().expect("one per swing leg");
         let swing_profiles: Vec<(LegId, &TerrainProfile)> =
             swing.iter().copied().zip(profiles.iter()).collect();
         let validation = validate(&trajectory, &swing_profiles, model, map, &self.validation)?;

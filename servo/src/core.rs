@@ -149,13 +149,6 @@ impl ServoCore {
         self.fault.as_ref()
     }
 
-    /// The legs that swing in step `k`.
-    pub fn swing_legs(step_index: u64) -> [LegId; 3] {
-        let tripod = (step_index % 2) as usize;
-        let legs: Vec<LegId> = LegId::all().filter(|l| l.tripod() == tripod).collect();
-        [legs[0], legs[1], legs[2]]
-    }
-
     /// Take a plan: only for the expected step, while holding, valid, from the present
     /// configuration.
     pub fn accept_plan(&mut self, plan: &StepPlan) -> Result<(), PlanRejected> {
@@ -169,7 +162,7 @@ impl ServoCore {
             });
         }
         plan.validate().map_err(PlanRejected::Invalid)?;
-        let swing = Self::swing_legs(self.step_index);
+        let swing = LegId::swinging_in_step(self.step_index);
         let mut got = plan.swing_legs;
         got.sort_unstable();
         let expected = swing.map(|l| l.number());
