@@ -57,6 +57,10 @@ struct Bus {
     transport: Box<dyn CanTransport>,
     /// `(leg index, screw)` of each node.
     drives: BTreeMap<NodeId, (usize, usize)>,
+    /// What each drive last reported. Node ids repeat across buses, so this and the heartbeat
+    /// watch are per bus.
+    feedback: BTreeMap<NodeId, DriveFeedback>,
+    heartbeats: HeartbeatMonitor,
 }
 
 /// What the control thread shares with the publishers.
@@ -101,6 +105,8 @@ pub async fn run(args: Args) -> Result<()> {
                 Bus {
                     transport,
                     drives: BTreeMap::new(),
+                    feedback: BTreeMap::new(),
+                    heartbeats: HeartbeatMonitor::default(),
                 },
             );
         }
@@ -248,8 +254,6 @@ fn control_loop(
     let t0 = Instant::now();
     let ms = |at: Instant| at.duration_since(t0).as_millis() as u64;
     // Bring-up, every bus in turn (each bus's drives in parallel).
-    let mut feedback: BTreeMap<(String, NodeId), DriveFeedback> = BTreeMap::new();
-    let mut monitor = HeartbeatMonitor::default();
     for (name, bus) in buses.iter_mut() {
         let setups: Vec<DriveSetup> = bus
             .drives
@@ -291,20 +295,21 @@ fn control_loop(
                 Err(e) => return Err(e).with_context(|| format!("bring-up of bus {name}")),
             }
         }
-        for n in bus.drives.keys() {
-            feedback.insert(
-                (name.clone(), *n),
-                *bring_up.feedback(*n).expect("known drive"),
-            );
-            monitor.watch(*n, ms(Instant::now()));
+        let nodes: Vec<NodeId> = bus.drives.keys().copied().collect();
+        for n in nodes {
+            let f = *bring_up.feedback(n).expect("known drive");
+            bus.feedback.insert(n, f);
+            bus.heartbeats.watch(n, ms(Instant::now()));
         }
         info!(bus = %name, drives = bus.drives.len(), "drives in Operation enabled");
     }
     // The present screws, and the body standing on them at the start pose.
     let mut screws = [[0.0; 3]; 6];
-    for ((name, n), f) in &feedback {
-        let (i, s) = buses[name].drives[n];
-        screws[i][s] = scaling.metres(f.position_counts.context("no position from a drive")?);
+    for bus in buses.values() {
+        for (n, f) in &bus.feedback {
+            let (i, s) = bus.drives[n];
+            screws[i][s] = scaling.metres(f.position_counts.context("no position from a drive")?);
+        }
     }
     let level = BodyPose::new(
         Vector3::new(start.0, start.1, 0.0),
@@ -347,7 +352,7 @@ fn control_loop(
                         break;
                     }
                 };
-                monitor.receive(&r.frame, now);
+                bus.heartbeats.receive(&r.frame, now);
                 if let Ok((node, emcy)) = Emcy::parse(&r.frame) {
                     if emcy.error_code != Emcy::NO_ERROR {
                         core.fault(ServoFault::Drive(format!(
@@ -358,7 +363,7 @@ fn control_loop(
                     }
                 }
                 if let Some((Function::Tpdo(_), Some(node))) = Function::of(r.frame.id()) {
-                    if let Some(f) = feedback.get_mut(&(name.clone(), node)) {
+                    if let Some(f) = bus.feedback.get_mut(&node) {
                         f.update(node, &r.frame);
                         if f.state() == Some(State::Fault) {
                             core.fault(ServoFault::Drive(format!(
@@ -370,7 +375,7 @@ fn control_loop(
                 }
             }
             for (n, (i, s)) in &bus.drives {
-                if let Some(f) = feedback.get(&(name.clone(), *n)) {
+                if let Some(f) = bus.feedback.get(n) {
                     currents[*i][*s] = f64::from(f.current_per_mille.unwrap_or(0));
                     if let Some(p) = f.position_counts {
                         screws[*i][*s] = scaling.metres(p);
@@ -378,8 +383,10 @@ fn control_loop(
                 }
             }
         }
-        if let Err(lost) = monitor.check(now, heartbeat_timeout_ms) {
-            core.fault(ServoFault::Drive(lost.to_string()));
+        for (name, bus) in &buses {
+            if let Err(lost) = bus.heartbeats.check(now, heartbeat_timeout_ms) {
+                core.fault(ServoFault::Drive(format!("bus {name}: {lost}")));
+            }
         }
         while let Ok(plan) = plans.try_recv() {
             match core.accept_plan(&plan) {
