@@ -121,13 +121,13 @@ pub fn segment_durations(
         // Orientation at the segment ends, as eq. (24) will have it (by length fractions).
         for leg in LegId::all() {
             let i = leg.index();
-            let screws_at = |c: &Configuration, o: &YawPitchRoll| {
+            let foot_leg = |c: &Configuration, o: &YawPitchRoll| {
                 model.leg_frame_map(leg, o).apply(&c.feet_m[i], &c.body_m)
             };
             for o in [start_orientation, end_orientation] {
                 let (Ok(sa), Ok(sb)) = (
-                    model.screws_from_leg(&screws_at(a, o)),
-                    model.screws_from_leg(&screws_at(b, o)),
+                    model.screws_from_leg(&foot_leg(a, o)),
+                    model.screws_from_leg(&foot_leg(b, o)),
                 ) else {
                     continue;
                 };
