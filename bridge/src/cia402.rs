@@ -7,6 +7,10 @@ pub mod object {
     pub const DEVICE_TYPE: u16 = 0x1000;
     pub const ERROR_REGISTER: u16 = 0x1001;
     pub const HEARTBEAT_PRODUCER_MS: u16 = 0x1017;
+    /// Identity object (CiA 301, mandatory): sub 1 is the vendor id.
+    pub const IDENTITY: u16 = 0x1018;
+    /// The simulated drive's vendor id (none assigned: zero, as in its EDS).
+    pub const VENDOR_ID: u32 = 0;
     pub const CONTROLWORD: u16 = 0x6040;
     pub const STATUSWORD: u16 = 0x6041;
     pub const MODES_OF_OPERATION: u16 = 0x6060;
@@ -18,6 +22,9 @@ pub mod object {
     pub const TARGET_POSITION: u16 = 0x607A;
     /// Sub 1 minimum, sub 2 maximum.
     pub const SOFTWARE_POSITION_LIMIT: u16 = 0x607D;
+    /// Supported drive modes (bit 7: Cyclic Synchronous Position).
+    pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;
+    pub const SUPPORTS_CSP: u32 = 1 << 7;
     /// Modes of operation value of cyclic synchronous position.
     pub const CYCLIC_SYNCHRONOUS_POSITION: i8 = 8;
     /// Device type of a servo drive (CiA 402) profile.

@@ -140,6 +140,8 @@ pub enum BringUpError {
         timeout_ms: u64,
         state: String,
     },
+    #[error("drive {node}: statusword read by SDO gave {bytes} bytes, not 2")]
+    StatuswordLength { node: u8, bytes: usize },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -151,9 +153,18 @@ enum Phase {
     Enabling {
         since_ms: u64,
         last_controlword: u16,
+        /// When the statusword was last heard (TPDO or SDO).
+        heard_ms: u64,
+        /// An SDO read of the statusword under way.
+        statusword_read: Option<Transaction>,
     },
     Enabled,
 }
+
+/// How long enabling waits for a statusword TPDO before reading the statusword by SDO: an
+/// event-driven TPDO need not be sent until the statusword changes, so a drive may stay
+/// silent after NMT start (or its TPDO2 may not be mapped as ours).
+pub const STATUSWORD_SILENCE_MS: u64 = 100;
 
 /// The bring-up of every drive on one bus, all drives in parallel.
 #[derive(Debug, Clone)]
@@ -256,6 +267,8 @@ impl BringUp {
                         *phase = Phase::Enabling {
                             since_ms: now_ms,
                             last_controlword: 0,
+                            heard_ms: now_ms,
+                            statusword_read: None,
                         }
                     }
                     Err(source) => {
@@ -287,14 +300,68 @@ impl BringUp {
         // Enabling: a SYNC for feedback, and each drive's next controlword with its present
         // position as the target (so enabling never moves it).
         out.push(sync_frame());
+        let sdo_timeout_ms = self.sdo_timeout_ms;
         for (node, (_, _, phase, feedback)) in self.drives.iter_mut() {
             let Phase::Enabling {
                 since_ms,
                 last_controlword,
+                heard_ms,
+                statusword_read,
             } = phase
             else {
                 continue;
             };
+            let statusword_cob = Function::Tpdo(2).cob_id(*node);
+            if received.iter().any(|f| f.id() == statusword_cob) {
+                *heard_ms = now_ms;
+            }
+            if let Some(read) = statusword_read {
+                let mut outcome = read.poll(None, now_ms);
+                for f in received
+                    .iter()
+                    .filter(|f| f.id() == Function::SdoTx.cob_id(*node))
+                {
+                    outcome = read.poll(Some(f), now_ms);
+                    if !matches!(outcome, Ok(Outcome::Pending)) {
+                        break;
+                    }
+                }
+                match outcome {
+                    Ok(Outcome::Pending) => {}
+                    Ok(Outcome::Read(data)) if data.len() == 2 => {
+                        feedback.statusword = Some(u16::from_le_bytes([data[0], data[1]]));
+                        *heard_ms = now_ms;
+                        *statusword_read = None;
+                    }
+                    Ok(Outcome::Read(data)) => {
+                        return Err(BringUpError::StatuswordLength {
+                            node: node.get(),
+                            bytes: data.len(),
+                        })
+                    }
+                    Ok(Outcome::Written) => unreachable!("an upload is not a write"),
+                    Err(source) => {
+                        return Err(BringUpError::Sdo {
+                            node: node.get(),
+                            source,
+                        })
+                    }
+                }
+            } else if now_ms.saturating_sub(*heard_ms) >= STATUSWORD_SILENCE_MS {
+                let read = Transaction::new(
+                    *node,
+                    Request::Upload {
+                        at: Address {
+                            index: od::STATUSWORD,
+                            subindex: 0,
+                        },
+                    },
+                    now_ms,
+                    sdo_timeout_ms,
+                );
+                out.push(read.request.frame(*node).expect("expedited"));
+                *statusword_read = Some(read);
+            }
             let state = feedback.state();
             if state == Some(State::OperationEnabled) {
                 *phase = Phase::Enabled;

@@ -369,6 +369,8 @@ impl SimDrive {
         Ok(match (at.index, at.subindex) {
             (od::DEVICE_TYPE, 0) => le32(od::DEVICE_TYPE_SERVO),
             (od::ERROR_REGISTER, 0) => vec![self.error_register],
+            (od::IDENTITY, 0) => vec![1],
+            (od::IDENTITY, 1) => le32(od::VENDOR_ID),
             (od::HEARTBEAT_PRODUCER_MS, 0) => self.heartbeat_ms.to_le_bytes().to_vec(),
             (od::CONTROLWORD, 0) => self.controlword.to_le_bytes().to_vec(),
             (od::STATUSWORD, 0) => self.statusword().to_le_bytes().to_vec(),
@@ -381,6 +383,7 @@ impl SimDrive {
             }
             (od::TARGET_POSITION, 0) => self.target.to_le_bytes().to_vec(),
             (od::SOFTWARE_POSITION_LIMIT, 0) => vec![2],
+            (od::SUPPORTED_DRIVE_MODES, 0) => le32(od::SUPPORTS_CSP),
             (od::SOFTWARE_POSITION_LIMIT, s @ 1..=2) => {
                 self.limits[usize::from(s - 1)].to_le_bytes().to_vec()
             }
@@ -404,8 +407,11 @@ impl SimDrive {
                     _ => return Err(AbortCode::NO_SUBINDEX),
                 }
             }
-            (od::DEVICE_TYPE | od::ERROR_REGISTER | od::HEARTBEAT_PRODUCER_MS, _)
-            | (od::CONTROLWORD..=od::SOFTWARE_POSITION_LIMIT, _)
+            (
+                od::DEVICE_TYPE | od::ERROR_REGISTER | od::HEARTBEAT_PRODUCER_MS | od::IDENTITY,
+                _,
+            )
+            | (od::CONTROLWORD..=od::SUPPORTED_DRIVE_MODES, _)
                 if self.exists(at.index) =>
             {
                 return Err(AbortCode::NO_SUBINDEX)
@@ -427,9 +433,11 @@ impl SimDrive {
                 | od::CURRENT_ACTUAL
                 | od::TARGET_POSITION
                 | od::SOFTWARE_POSITION_LIMIT
+                | od::SUPPORTED_DRIVE_MODES
                 | od::DEVICE_TYPE
                 | od::ERROR_REGISTER
                 | od::HEARTBEAT_PRODUCER_MS
+                | od::IDENTITY
         )
     }
 
@@ -569,7 +577,8 @@ impl SimDrive {
                 | od::CURRENT_ACTUAL,
                 0,
             )
-            | (od::SOFTWARE_POSITION_LIMIT, 0) => return Err(AbortCode::READ_ONLY),
+            | (od::SOFTWARE_POSITION_LIMIT | od::SUPPORTED_DRIVE_MODES, 0)
+            | (od::IDENTITY, 0..=1) => return Err(AbortCode::READ_ONLY),
             (i, _) if self.exists(i) => return Err(AbortCode::NO_SUBINDEX),
             _ => return Err(AbortCode::NO_OBJECT),
         }

@@ -2,7 +2,12 @@
 //! can0, ...), error frames reported as bus errors, receive timestamps from `SO_TIMESTAMPNS`.
 
 use std::io::ErrorKind;
-use std::time::{Duration, UNIX_EPOCH};
+use std::os::fd::AsFd;
+use std::time::{Duration, Instant, UNIX_EPOCH};
+
+use nix::errno::Errno;
+use nix::poll::{ppoll, PollFd, PollFlags};
+use nix::sys::time::TimeSpec;
 
 use socketcan::{CanSocket, EmbeddedFrame, Id, Socket, SocketOptions, StandardId};
 
@@ -25,10 +30,24 @@ impl SocketCanTransport {
         let socket = CanSocket::open(interface).map_err(io)?;
         socket.set_error_filter_accept_all().map_err(io)?;
         socket.set_recv_timestamp(true).map_err(io)?;
+        // Reads never block; waits are ppoll(2)'s, timed by high-resolution timers. (A socket
+        // read timeout counts in jiffies: on a 100 Hz kernel a "1 us" timeout waits 10 ms,
+        // which broke a 1 kHz cycle reading six buses.)
+        socket.set_nonblocking(true).map_err(io)?;
         Ok(Self {
             interface: interface.to_string(),
             socket,
         })
+    }
+
+    /// Wait up to `timeout` for a frame to read; false when none came.
+    fn wait_readable(&self, timeout: Duration) -> Result<bool, TransportError> {
+        let mut fds = [PollFd::new(self.socket.as_fd(), PollFlags::POLLIN)];
+        match ppoll(&mut fds, Some(TimeSpec::from_duration(timeout)), None) {
+            Ok(n) => Ok(n > 0),
+            Err(Errno::EINTR) => Ok(false),
+            Err(e) => Err(self.io(e.into())),
+        }
     }
 
     fn io(&self, source: std::io::Error) -> TransportError {
@@ -55,40 +74,45 @@ impl CanTransport for SocketCanTransport {
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
-        // A zero read timeout means "block forever" to the kernel: use the smallest instead.
-        let timeout = timeout.max(Duration::from_micros(1));
-        self.socket
-            .set_read_timeout(timeout)
-            .map_err(|e| self.io(e))?;
-        let (frame, stamp) = match self.socket.read_frame_with_timestamp() {
-            Ok(x) => x,
-            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
-                return Ok(None)
+        let deadline = Instant::now() + timeout;
+        // Frames that are not CANopen's (extended identifiers, remote frames) are skipped, not
+        // reported as an idle bus.
+        loop {
+            let (frame, stamp) = match self.socket.read_frame_with_timestamp() {
+                Ok(x) => x,
+                Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    if left.is_zero() || !self.wait_readable(left)? {
+                        return Ok(None);
+                    }
+                    continue;
+                }
+                Err(e) => return Err(self.io(e)),
+            };
+            let timestamp_ns = stamp
+                .duration_since(UNIX_EPOCH)
+                .ok()
+                .map(|d| d.as_nanos() as u64);
+            match frame {
+                socketcan::CanFrame::Data(d) => {
+                    let Id::Standard(id) = d.id() else {
+                        continue;
+                    };
+                    let frame = CanFrame::new(u32::from(id.as_raw()), d.data())
+                        .expect("classic frames fit");
+                    return Ok(Some(Received {
+                        frame,
+                        timestamp_ns,
+                    }));
+                }
+                socketcan::CanFrame::Remote(_) => continue,
+                socketcan::CanFrame::Error(e) => {
+                    return Err(TransportError::Bus {
+                        interface: self.interface.clone(),
+                        detail: e.into_error().to_string(),
+                    })
+                }
             }
-            Err(e) => return Err(self.io(e)),
-        };
-        let timestamp_ns = stamp
-            .duration_since(UNIX_EPOCH)
-            .ok()
-            .map(|d| d.as_nanos() as u64);
-        match frame {
-            socketcan::CanFrame::Data(d) => {
-                let Id::Standard(id) = d.id() else {
-                    // Extended identifiers are not CANopen's: not for us.
-                    return Ok(None);
-                };
-                let frame =
-                    CanFrame::new(u32::from(id.as_raw()), d.data()).expect("classic frames fit");
-                Ok(Some(Received {
-                    frame,
-                    timestamp_ns,
-                }))
-            }
-            socketcan::CanFrame::Remote(_) => Ok(None),
-            socketcan::CanFrame::Error(e) => Err(TransportError::Bus {
-                interface: self.interface.clone(),
-                detail: e.into_error().to_string(),
-            }),
         }
     }
 }

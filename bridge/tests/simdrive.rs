@@ -398,6 +398,41 @@ fn the_master_brings_three_drives_to_operation_enabled() {
 }
 
 #[test]
+fn a_drive_that_never_sends_its_statusword_tpdo_is_enabled_through_sdo_reads() {
+    use hexapod_bridge::master::{BringUp, STATUSWORD_SILENCE_MS};
+    let mut bus = Bus::new(&[1, 2]);
+    let (mut bring_up, mut to_drives) = BringUp::start(vec![setup(1), setup(2)], 0, 50, 2000);
+    let mut now = 0;
+    let mut statusword_reads = 0;
+    while !bring_up.done() {
+        now += 1;
+        assert!(now < 1500, "bring-up took over 1.5 s");
+        // The bus loses every TPDO2 (statusword) of both drives.
+        let received: Vec<CanFrame> = bus
+            .cycle(&to_drives, now)
+            .into_iter()
+            .filter(|f| !(0x281..=0x282).contains(&f.id()))
+            .collect();
+        to_drives = bring_up.poll(&received, now).unwrap();
+        statusword_reads += to_drives
+            .iter()
+            .filter(|f| (0x601..=0x602).contains(&f.id()) && f.data()[..4] == [0x40, 0x41, 0x60, 0])
+            .count();
+    }
+    assert!(bus
+        .drives
+        .iter()
+        .all(|d| d.state() == State::OperationEnabled));
+    // Three transitions each (shutdown, switch on, enable), each seen by one read after the
+    // silence, and none sooner.
+    assert!(
+        (6..=12).contains(&statusword_reads),
+        "{statusword_reads} statusword reads"
+    );
+    assert!(now >= 3 * STATUSWORD_SILENCE_MS, "enabled after {now} ms");
+}
+
+#[test]
 fn a_drive_that_does_not_answer_is_named() {
     use hexapod_bridge::master::{BringUp, BringUpError};
     let mut bus = Bus::new(&[1, 3]); // node 2 is missing
