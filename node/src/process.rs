@@ -4,6 +4,7 @@
 use hexapod_bridge::socketcan_transport::SocketCanTransport;
 use hexapod_bridge::transport::{CanTransport, TransportError};
 use hexapod_model::keys::Keys;
+use tracing::{info, warn};
 
 use crate::virtual_can::VirtualCanTransport;
 
@@ -64,6 +65,45 @@ impl TransportChoice {
         match self {
             TransportChoice::Socketcan => " (use --transport virtual where the kernel has no CAN)",
             TransportChoice::Virtual => "",
+        }
+    }
+}
+
+/// Real-time scheduling and CPU pinning of the calling thread, where the system permits; a
+/// refusal is logged, not fatal (the loop then runs at normal priority and says so).
+pub fn apply_realtime(thread: &str, priority: Option<i32>, cpu: Option<usize>) {
+    if let Some(priority) = priority {
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc == 0 {
+            info!(priority, "{thread} under SCHED_FIFO");
+        } else {
+            warn!(
+                priority,
+                "{thread}: SCHED_FIFO not permitted ({}): normal priority",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    if let Some(cpu) = cpu {
+        // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET and sched_setaffinity get a
+        // valid pointer to it and its size.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if rc == 0 {
+            info!(cpu, "{thread} pinned");
+        } else {
+            warn!(
+                cpu,
+                "{thread}: CPU pinning not permitted ({})",
+                std::io::Error::last_os_error()
+            );
         }
     }
 }

@@ -130,7 +130,7 @@ pub async fn run(args: Args) -> Result<()> {
         std::thread::Builder::new()
             .name("servo-control".into())
             .spawn(move || {
-                apply_realtime(realtime.0, realtime.1);
+                hexapod_node::process::apply_realtime("control thread", realtime.0, realtime.1);
                 control_loop(
                     model,
                     c,
@@ -479,43 +479,4 @@ fn control_loop(
         deadline += period;
     }
     Ok(())
-}
-
-/// Real-time scheduling and CPU pinning of the calling thread, where the system permits; a
-/// refusal is logged, not fatal (the loop then runs at normal priority and says so).
-fn apply_realtime(priority: Option<i32>, cpu: Option<usize>) {
-    if let Some(priority) = priority {
-        let param = libc::sched_param {
-            sched_priority: priority,
-        };
-        // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
-        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-        if rc == 0 {
-            info!(priority, "control thread under SCHED_FIFO");
-        } else {
-            warn!(
-                priority,
-                "SCHED_FIFO not permitted ({}): normal priority",
-                std::io::Error::last_os_error()
-            );
-        }
-    }
-    if let Some(cpu) = cpu {
-        // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET and sched_setaffinity get a
-        // valid pointer to it and its size.
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-        };
-        if rc == 0 {
-            info!(cpu, "control thread pinned");
-        } else {
-            warn!(
-                cpu,
-                "CPU pinning not permitted ({})",
-                std::io::Error::last_os_error()
-            );
-        }
-    }
 }

@@ -1,8 +1,11 @@
 //! `simdrive`: simulated CiA 402 drives serving a set of node ids on one CAN interface, over
 //! SocketCAN (vcan or a real bus) or the Zenoh virtual bus, whichever is asked for; it never
-//! falls back from one to the other. The drives' plants advance on a 1 kHz clock with absolute
-//! deadlines.
+//! falls back from one to the other. The drives' plants advance on a clock at the control cycle rate with absolute
+//! deadlines. SIGUSR1 injects a fault into the first drive served (EMCY, then Fault), for tests
+//! of the master's reaction.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
@@ -15,6 +18,9 @@ use hexapod_model::{LegId, RobotModel};
 use hexapod_node::process::TransportChoice;
 use hexapod_node::SessionArgs;
 use tracing::{info, warn};
+
+/// CiA 402 error code of a following error (the fault SIGUSR1 injects).
+const FOLLOWING_ERROR_CODE: u16 = 0x8611;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -48,6 +54,17 @@ struct Args {
     /// touchdown path can ask for one here.
     #[arg(long, default_value_t = 0.0)]
     load_force_n: f64,
+    /// Rate of the drives' plant and of this process's loop [default: robot.toml's
+    /// drives.cycle_hz, the rate the targets change at].
+    #[arg(long)]
+    plant_hz: Option<f64>,
+    /// Run the drive loop under SCHED_FIFO at this priority (1-99) where permitted: simulated
+    /// drives stand in for hardware, which is never descheduled.
+    #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
+    rt_priority: Option<i32>,
+    /// Pin the drive loop to this CPU where permitted.
+    #[arg(long)]
+    cpu: Option<usize>,
 }
 
 fn main() -> std::process::ExitCode {
@@ -120,8 +137,10 @@ fn run(args: Args) -> Result<()> {
         nodes = ?nodes,
         "simdrive serving"
     );
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    ctrlc_flag(stop.clone());
+    let stop = Arc::new(AtomicBool::new(false));
+    let fault = Arc::new(AtomicBool::new(false));
+    signal_flags(stop.clone(), fault.clone());
+    hexapod_node::process::apply_realtime("drive loop", args.rt_priority, args.cpu);
     let start = Instant::now();
     let now_ms = |at: Instant| at.duration_since(start).as_millis() as u64;
     for d in &mut drives {
@@ -129,10 +148,20 @@ fn run(args: Args) -> Result<()> {
             bus.send(&f)?;
         }
     }
-    let period = Duration::from_millis(1);
+    let plant_hz = args.plant_hz.unwrap_or(c.drives.cycle_hz);
+    if !(plant_hz.is_finite() && (1.0..=20_000.0).contains(&plant_hz)) {
+        bail!("--plant-hz {plant_hz}: give a rate in 1-20000 Hz");
+    }
+    let period = Duration::from_secs_f64(1.0 / plant_hz);
     let mut deadline = start + period;
+    let mut last_step = start;
     let mut late = 0u64;
-    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+    while !stop.load(Ordering::Relaxed) {
+        if fault.swap(false, Ordering::Relaxed) {
+            // SIGUSR1: a fault in the first drive served, as a following error would raise.
+            warn!(node = drives[0].node().get(), "fault injected (SIGUSR1)");
+            drives[0].inject_fault(FOLLOWING_ERROR_CODE);
+        }
         // Frames until the deadline.
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
@@ -152,9 +181,17 @@ fn run(args: Args) -> Result<()> {
                 Err(e) => warn!("{e}"),
             }
         }
+        // The plant moves in real time: a late cycle integrates the time that really passed
+        // (capped, so a stalled process does not jump).
+        let stepped = Instant::now();
+        let dt_s = stepped
+            .duration_since(last_step)
+            .min(period * 10)
+            .as_secs_f64();
+        last_step = stepped;
         let now = now_ms(deadline);
         for d in &mut drives {
-            for f in d.step(period.as_secs_f64(), now) {
+            for f in d.step(dt_s, now) {
                 bus.send(&f)?;
             }
         }
@@ -170,22 +207,26 @@ fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Set `flag` on SIGINT or SIGTERM (a small thread waits on them through tokio).
-fn ctrlc_flag(flag: std::sync::Arc<std::sync::atomic::AtomicBool>) {
+/// Set `stop` on SIGINT or SIGTERM and `fault` on SIGUSR1 (a small thread waits on them
+/// through tokio).
+fn signal_flags(stop: Arc<AtomicBool>, fault: Arc<AtomicBool>) {
+    use tokio::signal::unix::{signal, SignalKind};
     std::thread::spawn(move || {
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
             .expect("signal runtime");
         rt.block_on(async {
-            let mut term =
-                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-                    .expect("SIGTERM handler");
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
-                _ = term.recv() => {}
+            let mut term = signal(SignalKind::terminate()).expect("SIGTERM handler");
+            let mut usr1 = signal(SignalKind::user_defined1()).expect("SIGUSR1 handler");
+            loop {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => break,
+                    _ = term.recv() => break,
+                    _ = usr1.recv() => fault.store(true, Ordering::Relaxed),
+                }
             }
         });
-        flag.store(true, std::sync::atomic::Ordering::Relaxed);
+        stop.store(true, Ordering::Relaxed);
     });
 }
