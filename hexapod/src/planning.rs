@@ -53,14 +53,7 @@ fn parse_start(text: &str) -> Result<(f64, f64, f64)> {
 
 /// The terrain named by `--terrain`.
 pub fn terrain_from_arg(set: &ConfigSet, name: &str) -> Result<HeightField> {
-    if let Some(kind) = hexapod_terrain::Generator::from_name(name) {
-        let params = hexapod_terrain::GeneratorParams {
-            seed: set.sim.terrain.seed,
-            ..Default::default()
-        };
-        return Ok(params.generate(kind)?);
-    }
-    crate::read_terrain(std::path::Path::new(name))
+    Ok(hexapod_terrain::named_or_file(name, set.sim.terrain.seed)?)
 }
 
 /// Plan one step; returns the JSON summary printed on stdout.

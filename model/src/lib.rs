@@ -3,6 +3,7 @@
 //! expressions.
 
 pub mod config;
+pub mod geometry;
 pub mod keys;
 pub mod leg;
 pub mod messages;

@@ -132,6 +132,49 @@ impl LegFrameMap {
     }
 }
 
+/// The rotation and translation `(R, p)` minimising `sum w_i |R b_i + p - g_i|^2` (the paper's eq. 25; also the simulated robot's stance fit), or
+/// `None` when the points do not fix a rotation (fewer than three, collinear, or zero weight).
+pub fn fit_rigid(
+    body_points: &[Vector3<f64>],
+    ground_points: &[Vector3<f64>],
+    weights: &[f64],
+) -> Option<(Matrix3<f64>, Vector3<f64>)> {
+    let n = body_points.len();
+    if n < 3 || ground_points.len() != n || weights.len() != n {
+        return None;
+    }
+    let total: f64 = weights.iter().sum();
+    if total.is_nan() || total <= 0.0 {
+        return None;
+    }
+    // Weighted centroids (eqs. 26, 27).
+    let centroid = |points: &[Vector3<f64>]| {
+        points
+            .iter()
+            .zip(weights)
+            .map(|(p, w)| p * *w)
+            .sum::<Vector3<f64>>()
+            / total
+    };
+    let (cb, cg) = (centroid(body_points), centroid(ground_points));
+    // Covariance S = sum w_i x_i y_i^T of the centred points; S = U Sigma V^T.
+    let mut s = Matrix3::zeros();
+    for ((b, g), w) in body_points.iter().zip(ground_points).zip(weights) {
+        s += (b - cb) * (g - cg).transpose() * *w;
+    }
+    let svd = s.svd(true, true);
+    let singular = svd.singular_values;
+    // Rank below two: no unique rotation.
+    if singular[1] <= 1e-12 * singular[0].max(1e-300) {
+        return None;
+    }
+    let (u, v) = (svd.u?, svd.v_t?.transpose());
+    // R = V diag(1, 1, det(V U^T)) U^T, so R is a rotation, never a reflection.
+    let d = (v * u.transpose()).determinant().signum();
+    let rotation = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
+    Some((rotation, cg - rotation * cb))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -201,6 +201,42 @@ impl HeightField {
     }
 }
 
+/// A terrain a user names: a generator (`flat`, `stairs`, ...) with its default parameters
+/// and `seed`, or an ESRI ASCII grid file.
+pub fn named_or_file(spec: &str, seed: u64) -> Result<HeightField, LoadError> {
+    if let Some(kind) = Generator::from_name(spec) {
+        let params = GeneratorParams {
+            seed,
+            ..GeneratorParams::default()
+        };
+        return params.generate(kind).map_err(LoadError::Generate);
+    }
+    let path = std::path::Path::new(spec);
+    let text = std::fs::read_to_string(path).map_err(|e| LoadError::Read {
+        path: spec.to_string(),
+        reason: e.to_string(),
+    })?;
+    HeightField::from_asc(&text).map_err(|e| LoadError::Asc {
+        path: spec.to_string(),
+        source: e,
+    })
+}
+
+/// Why [`named_or_file`] found no terrain.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error("{0}")]
+    Generate(TerrainError),
+    #[error("cannot read {path}: {reason} (not a generator either: {})", Generator::NAMES.join(", "))]
+    Read { path: String, reason: String },
+    #[error("{path}:{source}")]
+    Asc {
+        path: String,
+        #[source]
+        source: AscError,
+    },
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

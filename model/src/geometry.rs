@@ -1,0 +1,124 @@
+//! Plane geometry shared by the processes: convex hulls of a few points and the signed margin
+//! of a point inside one (the stability margin of a COG over its support polygon).
+
+use nalgebra::Vector2;
+
+/// Signed distance of `p` inside the convex hull of `points` (negative outside, minus infinity
+/// for fewer than three points).
+pub fn margin_in_hull(p: &Vector2<f64>, points: &[Vector2<f64>]) -> f64 {
+    let hull = convex_hull(points);
+    if hull.len() < 3 {
+        return f64::NEG_INFINITY;
+    }
+    let mut inside = f64::INFINITY;
+    let mut outside: f64 = 0.0;
+    let mut is_inside = true;
+    for k in 0..hull.len() {
+        let (a, b) = (hull[k], hull[(k + 1) % hull.len()]);
+        let edge = b - a;
+        // Counter-clockwise hull: inside is to the left of every edge.
+        let cross = edge.x * (p.y - a.y) - edge.y * (p.x - a.x);
+        let signed = cross / edge.norm();
+        inside = inside.min(signed);
+        if signed < 0.0 {
+            is_inside = false;
+            // Distance to the edge segment.
+            let t = ((p - a).dot(&edge) / edge.norm_squared()).clamp(0.0, 1.0);
+            let d = (p - (a + edge * t)).norm();
+            outside = if outside == 0.0 { d } else { outside.min(d) };
+        }
+    }
+    if is_inside {
+        inside
+    } else {
+        -outside
+    }
+}
+
+/// Counter-clockwise convex hull (Andrew's monotone chain), without collinear points.
+fn convex_hull(points: &[Vector2<f64>]) -> Vec<Vector2<f64>> {
+    let mut pts: Vec<Vector2<f64>> = points.to_vec();
+    pts.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    pts.dedup();
+    if pts.len() < 3 {
+        return pts;
+    }
+    let cross = |o: &Vector2<f64>, a: &Vector2<f64>, b: &Vector2<f64>| {
+        (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
+    };
+    let mut hull: Vec<Vector2<f64>> = Vec::with_capacity(2 * pts.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &Vector2<f64>>> = if pass == 0 {
+            Box::new(pts.iter())
+        } else {
+            Box::new(pts.iter().rev())
+        };
+        for p in iter {
+            while hull.len() >= start + 2
+                && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(*p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// The least-squares plane `z = a + b x + c y` through three or more points, or `None` when
+/// they do not fix one (fewer than three, or collinear).
+pub fn plane_through(points: &[nalgebra::Vector3<f64>]) -> Option<[f64; 3]> {
+    if points.len() < 3 {
+        return None;
+    }
+    let a = nalgebra::DMatrix::from_fn(points.len(), 3, |r, c| [1.0, points[r].x, points[r].y][c]);
+    let b = nalgebra::DVector::from_iterator(points.len(), points.iter().map(|p| p.z));
+    let normal = a.transpose() * &a;
+    let solution = normal.lu().solve(&(a.transpose() * b))?;
+    solution
+        .iter()
+        .all(|v| v.is_finite())
+        .then(|| [solution[0], solution[1], solution[2]])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hull_margins_are_distances_to_the_nearest_edge() {
+        let square = [
+            Vector2::new(0.0, 0.0),
+            Vector2::new(1.0, 0.0),
+            Vector2::new(1.0, 1.0),
+            Vector2::new(0.0, 1.0),
+            Vector2::new(0.5, 0.5),
+        ];
+        assert!((margin_in_hull(&Vector2::new(0.5, 0.5), &square) - 0.5).abs() < 1e-12);
+        assert!((margin_in_hull(&Vector2::new(0.2, 0.5), &square) - 0.2).abs() < 1e-12);
+        assert!((margin_in_hull(&Vector2::new(1.5, 0.5), &square) + 0.5).abs() < 1e-12);
+        // Outside past a corner: the distance to the corner.
+        let d = margin_in_hull(&Vector2::new(2.0, 2.0), &square);
+        assert!((d + 2f64.sqrt()).abs() < 1e-12, "{d}");
+        assert_eq!(
+            margin_in_hull(&Vector2::new(0.0, 0.0), &square[..2]),
+            f64::NEG_INFINITY
+        );
+    }
+
+    #[test]
+    fn the_plane_through_feet_is_recovered_and_collinear_feet_give_none() {
+        let on = |x: f64, y: f64| nalgebra::Vector3::new(x, y, 0.1 + 0.2 * x - 0.05 * y);
+        let plane =
+            plane_through(&[on(0.0, 0.0), on(1.0, 0.0), on(0.0, 1.0), on(1.0, 1.0)]).unwrap();
+        for (got, want) in plane.iter().zip([0.1, 0.2, -0.05]) {
+            assert!((got - want).abs() < 1e-12);
+        }
+        assert_eq!(
+            plane_through(&[on(0.0, 0.0), on(1.0, 0.0), on(2.0, 0.0)]),
+            None
+        );
+    }
+}
