@@ -583,6 +583,59 @@ impl Message for StepComplete {
     }
 }
 
+/// The simulated world's ground truth (`sim/truth`), for recordings and checks: what a real
+/// robot cannot measure, and the world's own checks of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SimTruth {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+    pub body_pose: BodyPose,
+    /// World foot positions `[x, y, z]`, legs 1-6.
+    pub feet_m: [[f64; 3]; 6],
+    /// Feet in contact, legs 1-6.
+    pub contacts: [bool; 6],
+    /// The COG's margin inside the actual support polygon (negative outside).
+    pub stability_margin_m: f64,
+    /// The drives' screw lengths, legs 1-6.
+    pub screws_m: [[f64; 3]; 6],
+    /// Compressive screw loads from the contact forces, newtons.
+    pub screw_loads_n: [[f64; 3]; 6],
+    /// Parts of the robot in the terrain now, e.g. "leg 3 shin 0.012 m into the terrain".
+    pub collisions: Vec<String>,
+    /// The deepest foot below the terrain, metres.
+    pub penetration_m: f64,
+    /// Screws outside their bounds now.
+    pub screw_violations: Vec<String>,
+    /// Legs that touched down on an edge or a steep cell since the last truth.
+    pub edge_touchdowns: Vec<u8>,
+    /// Why the world stopped (the robot fell, left the terrain), if it did.
+    pub failure: Option<String>,
+}
+
+impl Message for SimTruth {
+    const SCHEMA: &'static str = "hexapod.SimTruth";
+
+    fn validate(&self) -> Result<(), String> {
+        frame(&self.frame_id)?;
+        if !self.body_pose.is_finite() {
+            return Err("body_pose is not finite".into());
+        }
+        finite("feet_m", self.feet_m.as_flattened())?;
+        finite("screws_m", self.screws_m.as_flattened())?;
+        finite("screw_loads_n", self.screw_loads_n.as_flattened())?;
+        finite(
+            "stability_margin_m and penetration_m",
+            &[self.stability_margin_m, self.penetration_m],
+        )?;
+        if self.edge_touchdowns.iter().any(|l| !(1..=6).contains(l)) {
+            return Err("edge_touchdowns: legs are 1-6".into());
+        }
+        Ok(())
+    }
+}
+
 /// Servo loop health (`servo/status`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -774,7 +827,8 @@ macro_rules! with_message_types {
             Footholds,
             TerrainProfiles,
             PlannerStatus,
-            StepComplete
+            StepComplete,
+            SimTruth
         )
     };
 }
@@ -831,8 +885,7 @@ pub fn schema_of_topic(topic: crate::keys::Topic) -> Option<&'static str> {
         Topic::ServoStatus => ServoStatus::SCHEMA,
         Topic::PlannerStatus => PlannerStatus::SCHEMA,
         Topic::StepComplete => StepComplete::SCHEMA,
-        // Its type arrives with the sim.
-        Topic::SimTruth => return None,
+        Topic::SimTruth => SimTruth::SCHEMA,
     })
 }
 
