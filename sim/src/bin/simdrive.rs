@@ -154,7 +154,7 @@ fn run(args: Args) -> Result<()> {
     }
     let period = Duration::from_secs_f64(1.0 / plant_hz);
     let mut deadline = start + period;
-    let mut last_step = start;
+    let mut plant_clock = hexapod_sim::PlantClock::new(start, period);
     let mut late = 0u64;
     while !stop.load(Ordering::Relaxed) {
         if fault.swap(false, Ordering::Relaxed) {
@@ -181,14 +181,7 @@ fn run(args: Args) -> Result<()> {
                 Err(e) => warn!("{e}"),
             }
         }
-        // The plant moves in real time: a late cycle integrates the time that really passed
-        // (capped, so a stalled process does not jump).
-        let stepped = Instant::now();
-        let dt_s = stepped
-            .duration_since(last_step)
-            .min(period * 10)
-            .as_secs_f64();
-        last_step = stepped;
+        let dt_s = plant_clock.step_s();
         let now = now_ms(deadline);
         for d in &mut drives {
             for f in d.step(dt_s, now) {

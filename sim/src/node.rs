@@ -1,0 +1,368 @@
+//! The `hexapod-sim` process: the robot's hardware and world. It hosts the 18 simulated drives
+//! on the CAN buses of robot.toml (SocketCAN or the Zenoh virtual bus, as asked; never one for
+//! the other), moves the quasi-static robot by the drives' screw lengths, gives each drive the
+//! load its screw carries, and publishes what the robot's sensors would: the depth cloud
+//! (`sensors/depth/points`, 10 Hz), the IMU orientation (`sensors/imu`, 100 Hz), and the ground
+//! truth with the world's own checks (`sim/truth`, 50 Hz).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use hexapod_bridge::canopen::NodeId;
+use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
+use hexapod_bridge::transport::CanTransport;
+use hexapod_model::config::{ConfigArgs, ConfigSet};
+use hexapod_model::keys::{Keys, Process, Topic};
+use hexapod_model::messages::{Imu, PointCloud, SimTruth, Time};
+use hexapod_model::{LegId, RobotModel, YawPitchRoll};
+use hexapod_node::process::TransportChoice;
+use hexapod_node::{declare_alive, JsonPublisher, SessionArgs};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use tokio::sync::mpsc;
+use tracing::{error, info, warn};
+
+use crate::camera::DepthCamera;
+use crate::world::{Observation, Screws, World};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "hexapod-sim",
+    about = "The simulated robot: drives, world and sensors"
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    #[command(flatten)]
+    pub session: SessionArgs,
+    /// Terrain: flat | stairs | obstacles | rough | slope | FILE.asc [default: sim.toml's].
+    #[arg(long)]
+    pub terrain: Option<String>,
+    /// Standing start X,Y,YAW (metres, metres, degrees) [default: 1 m in from the terrain's
+    /// low-x edge, centred in y, facing +x].
+    #[arg(long, allow_hyphen_values = true)]
+    pub start: Option<String>,
+    #[arg(long, value_enum, default_value = "virtual")]
+    pub transport: TransportChoice,
+    /// Robot id of the keys [default: robot.toml's id].
+    #[arg(long)]
+    pub robot_id: Option<String>,
+}
+
+/// Messages from the simulation thread to the publishers.
+enum Outgoing {
+    Imu(Imu),
+    Cloud(PointCloud),
+    Truth(Box<SimTruth>),
+}
+
+/// Parse `X,Y,YAW_DEG`.
+pub fn parse_start(text: &str) -> Result<(f64, f64, f64)> {
+    let parts: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .with_context(|| format!("--start {text}: expected X,Y,YAW (numbers)"))?;
+    match parts[..] {
+        [x, y, yaw] if parts.iter().all(|v| v.is_finite()) => Ok((x, y, yaw.to_radians())),
+        _ => bail!("--start {text}: expected X,Y,YAW (three finite numbers)"),
+    }
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// The drives of one bus.
+struct Bus {
+    transport: Box<dyn CanTransport>,
+    /// Drive, leg index, screw index.
+    drives: Vec<(SimDrive, usize, usize)>,
+}
+
+pub fn main(args: Args) -> Result<()> {
+    let set = ConfigSet::load(&args.config.config_dir).map_err(anyhow::Error::new)?;
+    let model = RobotModel::from_config(&set.robot).context("robot model")?;
+    let terrain_spec = args.terrain.clone().unwrap_or(set.sim.terrain.kind.clone());
+    let terrain = hexapod_terrain::named_or_file(&terrain_spec, set.sim.terrain.seed)?;
+    let (tx0, _, ty0, ty1) = terrain.extent_m();
+    let (x, y, yaw) = match &args.start {
+        Some(s) => parse_start(s)?,
+        None => (tx0 + 1.0, (ty0 + ty1) / 2.0, 0.0),
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let session = runtime.block_on(args.session.open(&set.dir))?;
+    let keys = Keys::new(args.robot_id.as_deref().unwrap_or(&set.robot.id))?;
+
+    // The drives, at the RCMKM standstill, on their buses.
+    let standstill = model.screws_from_leg(&model.rcmkm_leg_m)?;
+    let c = &set.robot;
+    let mut buses: Vec<(String, Bus)> = Vec::new();
+    for leg in LegId::all() {
+        let hip = &c.legs[leg.index()];
+        let k = match buses.iter().position(|(i, _)| *i == hip.can_interface) {
+            Some(k) => k,
+            None => {
+                let transport = args
+                    .transport
+                    .open(Some(&session), &keys, &hip.can_interface)
+                    .with_context(|| {
+                        format!(
+                            "CAN interface {}{}",
+                            hip.can_interface,
+                            args.transport.hint()
+                        )
+                    })?;
+                buses.push((
+                    hip.can_interface.clone(),
+                    Bus {
+                        transport,
+                        drives: Vec::new(),
+                    },
+                ));
+                buses.len() - 1
+            }
+        };
+        for (s, n) in hip.node_ids.iter().enumerate() {
+            let drive = SimDrive::new(DriveSettings {
+                node: NodeId::new(*n)?,
+                metres_per_count: c.drives.metres_per_count,
+                max_speed_m_s: c.leg.screw_max_speed_m_s,
+                max_accel_m_s2: c.leg.screw_max_accel_m_s2,
+                initial_position_m: standstill[s],
+                rated_force_n: c.drives.rated_force_n,
+            });
+            buses[k].1.drives.push((drive, leg.index(), s));
+        }
+    }
+    let world = World::standing(model.clone(), terrain, x, y, yaw, &[standstill; 6])
+        .context("placing the robot at its start")?;
+    info!(
+        terrain = %terrain_spec,
+        x, y, yaw_deg = yaw.to_degrees(),
+        transport = %buses[0].1.transport.kind(),
+        buses = buses.len(),
+        "sim: robot standing"
+    );
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let (out_tx, mut out_rx) = mpsc::unbounded_channel::<Outgoing>();
+    let camera = DepthCamera::from_config(&set.sim.camera, set.sim.terrain.seed);
+    let loop_set = set.clone();
+    let loop_stop = stop.clone();
+    let sim = std::thread::Builder::new()
+        .name("sim".into())
+        .spawn(move || simulate(&loop_set, world, buses, camera, out_tx, &loop_stop))?;
+
+    runtime.block_on(async {
+        let _alive = declare_alive(&session, &keys, Process::Sim).await?;
+        let imu_out = JsonPublisher::<Imu>::declare(&session, keys.topic(Topic::Imu)).await?;
+        let cloud_out =
+            JsonPublisher::<PointCloud>::declare(&session, keys.topic(Topic::DepthPoints)).await?;
+        let truth_out =
+            JsonPublisher::<SimTruth>::declare(&session, keys.topic(Topic::SimTruth)).await?;
+        let mut terminate =
+            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        loop {
+            tokio::select! {
+                message = out_rx.recv() => match message {
+                    Some(Outgoing::Imu(m)) => imu_out.put(&m).await?,
+                    Some(Outgoing::Cloud(m)) => cloud_out.put(&m).await?,
+                    Some(Outgoing::Truth(m)) => truth_out.put(&m).await?,
+                    None => break,
+                },
+                _ = tokio::signal::ctrl_c() => break,
+                _ = terminate.recv() => break,
+            }
+        }
+        anyhow::Ok(())
+    })?;
+    stop.store(true, Ordering::Relaxed);
+    match sim.join() {
+        Ok(result) => result,
+        Err(_) => bail!("the simulation thread panicked"),
+    }
+}
+
+/// The simulation loop at the drives' cycle rate on absolute deadlines.
+fn simulate(
+    set: &ConfigSet,
+    mut world: World,
+    mut buses: Vec<(String, Bus)>,
+    camera: DepthCamera,
+    out: mpsc::UnboundedSender<Outgoing>,
+    stop: &AtomicBool,
+) -> Result<()> {
+    let period = Duration::from_secs_f64(1.0 / set.robot.drives.cycle_hz);
+    let every = |hz: f64| ((set.robot.drives.cycle_hz / hz).round() as u64).max(1);
+    let (world_every, imu_every, truth_every) =
+        (every(200.0), every(set.sim.imu.rate_hz), every(50.0));
+    let camera_every = every(set.sim.camera.rate_hz);
+    let mut rng = ChaCha8Rng::seed_from_u64(set.sim.terrain.seed ^ 0x1A0);
+    let noise = Normal::new(0.0, set.sim.imu.orientation_noise_rad.max(0.0))?;
+    // The camera renders on its own thread: a frame takes longer than a cycle.
+    let (frame_tx, frame_rx) =
+        std::sync::mpsc::sync_channel::<(hexapod_model::BodyPose, u64, u64)>(1);
+    let terrain = world.terrain().clone();
+    let cloud_out = out.clone();
+    std::thread::Builder::new()
+        .name("camera".into())
+        .spawn(move || {
+            while let Ok((pose, stamp, seq)) = frame_rx.recv() {
+                let cloud = camera.render(&terrain, &pose, stamp, seq);
+                if cloud_out.send(Outgoing::Cloud(cloud)).is_err() {
+                    break;
+                }
+            }
+        })?;
+
+    let start = Instant::now();
+    let ms = |at: Instant| at.duration_since(start).as_millis() as u64;
+    for (_, bus) in buses.iter_mut() {
+        for (d, _, _) in bus.drives.iter_mut() {
+            for f in d.boot(0) {
+                bus.transport.send(&f)?;
+            }
+        }
+    }
+    let mut observation: Option<Observation> = None;
+    let mut failure: Option<String> = None;
+    let mut edge_touchdowns: Vec<u8> = Vec::new();
+    let mut deadline = start + period;
+    let mut plant_clock = crate::PlantClock::new(start, period);
+    let mut cycle: u64 = 0;
+    let mut seq = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        // Frames until the deadline, from every bus.
+        loop {
+            let mut any = false;
+            for (name, bus) in buses.iter_mut() {
+                loop {
+                    match bus.transport.recv(Duration::ZERO) {
+                        Ok(Some(r)) => {
+                            any = true;
+                            let now = ms(Instant::now());
+                            for (d, _, _) in bus.drives.iter_mut() {
+                                for f in d.on_frame(&r.frame, now) {
+                                    bus.transport.send(&f)?;
+                                }
+                            }
+                        }
+                        Ok(None) => break,
+                        Err(e) => {
+                            warn!(bus = %name, "{e}");
+                            break;
+                        }
+                    }
+                }
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            if !any {
+                std::thread::sleep(left.min(Duration::from_micros(200)));
+            }
+        }
+        let dt_s = plant_clock.step_s();
+        let now = ms(deadline);
+        for (_, bus) in buses.iter_mut() {
+            for (d, _, _) in bus.drives.iter_mut() {
+                for f in d.step(dt_s, now) {
+                    bus.transport.send(&f)?;
+                }
+            }
+        }
+        if cycle % world_every == 0 && failure.is_none() {
+            let mut screws: Screws = [[0.0; 3]; 6];
+            for (_, bus) in &buses {
+                for (d, leg, s) in &bus.drives {
+                    screws[*leg][*s] = d.position_m();
+                }
+            }
+            match world.observe(&screws) {
+                Ok(o) => {
+                    for (_, bus) in buses.iter_mut() {
+                        for (d, leg, s) in bus.drives.iter_mut() {
+                            d.set_load_force(o.screw_loads_n[*leg][*s]);
+                        }
+                    }
+                    edge_touchdowns.extend(&o.checks.edge_touchdowns);
+                    observation = Some(o);
+                }
+                Err(e) => {
+                    error!("the simulated robot: {e}");
+                    failure = Some(e.to_string());
+                }
+            }
+        }
+        let stamp = now_ns();
+        if let Some(o) = &observation {
+            if cycle % imu_every == 0 {
+                let ypr = o.body.orientation;
+                let imu = Imu {
+                    timestamp: Time::from_nanos(stamp),
+                    seq: cycle,
+                    frame_id: "body".into(),
+                    orientation: YawPitchRoll::new(
+                        ypr.yaw_rad + noise.sample(&mut rng),
+                        ypr.pitch_rad + noise.sample(&mut rng),
+                        ypr.roll_rad + noise.sample(&mut rng),
+                    ),
+                };
+                let _ = out.send(Outgoing::Imu(imu));
+            }
+            if cycle % camera_every == 0 {
+                // Dropped when the camera is still busy with the last frame.
+                let _ = frame_tx.try_send((o.body, stamp, cycle));
+            }
+            if cycle % truth_every == 0 {
+                seq += 1;
+                let mut screws_m = [[0.0; 3]; 6];
+                for (_, bus) in &buses {
+                    for (d, leg, s) in &bus.drives {
+                        screws_m[*leg][*s] = d.position_m();
+                    }
+                }
+                let truth = SimTruth {
+                    timestamp: Time::from_nanos(stamp),
+                    seq,
+                    frame_id: "ground".into(),
+                    body_pose: o.body,
+                    feet_m: o.feet_m.map(|f| [f.x, f.y, f.z]),
+                    contacts: o.contacts,
+                    stability_margin_m: if o.stability_margin_m.is_finite() {
+                        o.stability_margin_m
+                    } else {
+                        -1.0
+                    },
+                    screws_m,
+                    screw_loads_n: o.screw_loads_n,
+                    collisions: o.checks.collisions.clone(),
+                    penetration_m: o.checks.penetration_m.max(0.0),
+                    screw_violations: o.checks.screw_violations.clone(),
+                    edge_touchdowns: std::mem::take(&mut edge_touchdowns),
+                    failure: failure.clone(),
+                };
+                let _ = out.send(Outgoing::Truth(Box::new(truth)));
+            }
+        }
+        cycle += 1;
+        deadline += period;
+        let lag = Instant::now().saturating_duration_since(deadline);
+        if lag > period {
+            deadline = Instant::now() + period;
+        }
+    }
+    Ok(())
+}

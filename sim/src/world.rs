@@ -1,0 +1,517 @@
+//! The simulated robot in its world, quasi-static (section 5 of the paper simulates the same
+//! way): feet in contact stay where they touched down; the body pose is the least-squares rigid
+//! fit of the stance legs' forward-kinematics feet (from the drives' actual screw lengths) to
+//! their contact points; swing feet follow by forward kinematics. A foot touches down when it
+//! reaches the terrain and lifts off when its leg pulls it up. The weight is shared among the
+//! stance feet by static equilibrium (the least-norm vertical forces that balance it), which
+//! gives each screw its load through the leg Jacobian, and so each drive its current.
+//!
+//! Every observation carries the world's own checks, independent of the planner: the stability
+//! margin of the COG over the actual support polygon, collisions of the true leg geometry (shin
+//! and actuators) and of the body with the terrain, foot penetration, screw bounds, and feet on
+//! an edge or a steep cell.
+
+use hexapod_model::geometry::margin_in_hull;
+use hexapod_model::pose::fit_rigid;
+use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, YawPitchRoll};
+use hexapod_terrain::HeightField;
+use nalgebra::{Matrix3, Vector2, Vector3};
+use thiserror::Error;
+
+/// Screw lengths of six legs, metres.
+pub type Screws = [[f64; 3]; 6];
+
+/// Standard gravity, m/s^2.
+pub const GRAVITY_M_S2: f64 = 9.81;
+/// A swing foot this close above the terrain (or below it) touches down.
+pub const TOUCHDOWN_M: f64 = 0.001;
+/// A stance foot its leg holds this far above its contact point has lifted off.
+pub const LIFTOFF_M: f64 = 0.003;
+/// Height spread under a foot beyond which it stands on an edge.
+pub const EDGE_SPREAD_M: f64 = 0.02;
+/// Leg segments are sampled at this spacing for collisions.
+const SAMPLE_SPACING_M: f64 = 0.02;
+/// The lowest part of the shin, next to the foot tip, touches the ground with the foot.
+const SHIN_FOOT_CLEARANCE_M: f64 = 0.06;
+/// Depth below the terrain tolerated before a body part counts as colliding (the terrain
+/// model's own interpolation).
+const COLLISION_TOLERANCE_M: f64 = 0.005;
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum WorldError {
+    #[error("leg {leg}: {source}")]
+    Kinematics {
+        leg: u8,
+        #[source]
+        source: KinematicsError,
+    },
+    #[error("only {feet} feet on the ground: the robot falls")]
+    Falling { feet: usize },
+    #[error("the stance feet do not fix the body pose (collinear contacts)")]
+    Degenerate,
+    #[error("the start pose is off the terrain")]
+    OffTerrain,
+}
+
+/// What the world checked in one observation.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Checks {
+    /// Each colliding part, e.g. "leg 3 shin 0.012 m into the terrain".
+    pub collisions: Vec<String>,
+    /// The deepest foot below the terrain, metres (zero or more).
+    pub penetration_m: f64,
+    /// Each screw outside its bounds, e.g. "leg 2 L1 0.688 m outside [0.691, 1.091]".
+    pub screw_violations: Vec<String>,
+    /// Legs that touched down this observation on an edge or a steep cell.
+    pub edge_touchdowns: Vec<u8>,
+}
+
+/// The world as observed after one update.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    pub body: BodyPose,
+    /// World foot positions, legs 1-6.
+    pub feet_m: [Vector3<f64>; 6],
+    pub contacts: [bool; 6],
+    /// Compressive load on each screw, newtons.
+    pub screw_loads_n: Screws,
+    /// Signed distance of the COG's ground projection inside the support polygon of the feet in
+    /// contact (negative outside).
+    pub stability_margin_m: f64,
+    pub checks: Checks,
+}
+
+/// The robot and the true terrain.
+#[derive(Debug, Clone)]
+pub struct World {
+    model: RobotModel,
+    terrain: HeightField,
+    contacts: [Option<Vector3<f64>>; 6],
+    body: BodyPose,
+}
+
+impl World {
+    /// The robot standing at `(x, y)` facing `yaw_rad` on the screws given: level, as low as
+    /// its feet allow, every foot within a millimetre of the terrain in contact.
+    pub fn standing(
+        model: RobotModel,
+        terrain: HeightField,
+        x: f64,
+        y: f64,
+        yaw_rad: f64,
+        screws: &Screws,
+    ) -> Result<Self, WorldError> {
+        let orientation = YawPitchRoll::new(yaw_rad, 0.0, 0.0);
+        let feet = feet_body(&model, screws)?;
+        let level = BodyPose::new(Vector3::new(x, y, 0.0), orientation);
+        // Body height: the highest that puts no foot below the terrain is set by the foot that
+        // meets the terrain first.
+        let mut z = f64::NEG_INFINITY;
+        for f in &feet {
+            let g = level.body_to_ground(f);
+            let ground = height(&terrain, g.x, g.y);
+            if !ground.is_finite() {
+                return Err(WorldError::OffTerrain);
+            }
+            z = z.max(ground - g.z);
+        }
+        let body = BodyPose::new(Vector3::new(x, y, z), orientation);
+        let mut contacts = [None; 6];
+        for (i, f) in feet.iter().enumerate() {
+            let g = body.body_to_ground(f);
+            if g.z - height(&terrain, g.x, g.y) <= TOUCHDOWN_M {
+                contacts[i] = Some(g);
+            }
+        }
+        let mut world = Self {
+            model,
+            terrain,
+            contacts,
+            body,
+        };
+        world.observe(screws)?;
+        Ok(world)
+    }
+
+    pub fn terrain(&self) -> &HeightField {
+        &self.terrain
+    }
+
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    pub fn body(&self) -> &BodyPose {
+        &self.body
+    }
+
+    /// Update with the drives' screw lengths: contacts, body pose, loads, checks.
+    pub fn observe(&mut self, screws: &Screws) -> Result<Observation, WorldError> {
+        let feet = feet_body(&self.model, screws)?;
+        let mut touched = [false; 6];
+        // Contacts change a few at a time; settle them against the refitted pose.
+        for _ in 0..4 {
+            self.body = self.fit(&feet)?;
+            let mut changed = false;
+            for (i, f) in feet.iter().enumerate() {
+                let g = self.body.body_to_ground(f);
+                let ground = height(&self.terrain, g.x, g.y);
+                match self.contacts[i] {
+                    None if g.z - ground <= TOUCHDOWN_M => {
+                        self.contacts[i] = Some(Vector3::new(g.x, g.y, ground));
+                        touched[i] = true;
+                        changed = true;
+                    }
+                    Some(c) if g.z - c.z > LIFTOFF_M => {
+                        self.contacts[i] = None;
+                        changed = true;
+                    }
+                    _ => {}
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+        let body = self.body;
+        let feet_m = feet.map(|f| body.body_to_ground(&f));
+        let contacts = self.contacts.map(|c| c.is_some());
+        let cog = body.body_to_ground(&self.model.body.cog_offset_m);
+        let support: Vec<Vector2<f64>> = self
+            .contacts
+            .iter()
+            .flatten()
+            .map(|c| Vector2::new(c.x, c.y))
+            .collect();
+        let stability_margin_m = margin_in_hull(&Vector2::new(cog.x, cog.y), &support);
+        let screw_loads_n = self.screw_loads(&feet, &cog)?;
+        let checks = self.check(screws, &feet_m, &touched)?;
+        Ok(Observation {
+            body,
+            feet_m,
+            contacts,
+            screw_loads_n,
+            stability_margin_m,
+            checks,
+        })
+    }
+
+    /// The rigid fit of the stance feet (body frame) to their contact points.
+    fn fit(&self, feet: &[Vector3<f64>; 6]) -> Result<BodyPose, WorldError> {
+        let (body_points, ground_points): (Vec<_>, Vec<_>) = feet
+            .iter()
+            .zip(&self.contacts)
+            .filter_map(|(f, c)| c.map(|c| (*f, c)))
+            .unzip();
+        if body_points.len() < 3 {
+            return Err(WorldError::Falling {
+                feet: body_points.len(),
+            });
+        }
+        let weights = vec![1.0; body_points.len()];
+        let (rotation, position) =
+            fit_rigid(&body_points, &ground_points, &weights).ok_or(WorldError::Degenerate)?;
+        Ok(BodyPose::new(
+            position,
+            YawPitchRoll::from_rotation(&rotation),
+        ))
+    }
+
+    /// Vertical contact forces balancing the weight (least norm, none pulling), mapped to screw
+    /// loads by each leg's Jacobian: `F = J^T tau` for foot force `F` and screw forces `tau`.
+    fn screw_loads(
+        &self,
+        feet: &[Vector3<f64>; 6],
+        cog: &Vector3<f64>,
+    ) -> Result<Screws, WorldError> {
+        let weight_n = self.model.body.total_mass_kg * GRAVITY_M_S2;
+        let mut active: Vec<usize> = (0..6).filter(|i| self.contacts[*i].is_some()).collect();
+        let mut forces = [0.0; 6];
+        // Least-norm solution of sum F = W, sum F x = W x_c, sum F y = W y_c; a foot that would
+        // pull is dropped and the rest solved again.
+        while !active.is_empty() {
+            let n = active.len();
+            let a = nalgebra::DMatrix::from_fn(3, n, |r, k| {
+                let c = self.contacts[active[k]].expect("active contact");
+                [1.0, c.x, c.y][r]
+            });
+            let b = nalgebra::DVector::from_vec(vec![weight_n, weight_n * cog.x, weight_n * cog.y]);
+            let solution = (&a * a.transpose())
+                .pseudo_inverse(1e-12)
+                .map(|inv| a.transpose() * inv * b)
+                .unwrap_or_else(|_| nalgebra::DVector::from_element(n, weight_n / n as f64));
+            if let Some(k) = (0..n).find(|k| solution[*k] < 0.0) {
+                active.remove(k);
+                continue;
+            }
+            for (k, i) in active.iter().enumerate() {
+                forces[*i] = solution[k];
+            }
+            break;
+        }
+        let mut loads = [[0.0; 3]; 6];
+        for leg in LegId::all() {
+            let i = leg.index();
+            if forces[i] == 0.0 {
+                continue;
+            }
+            let hip = self.model.hip(leg);
+            let foot_leg = hip.body_to_leg(&feet[i]);
+            let (_, jacobian) =
+                self.model
+                    .leg
+                    .inverse_with_jacobian(&foot_leg)
+                    .map_err(|source| WorldError::Kinematics {
+                        leg: leg.number(),
+                        source,
+                    })?;
+            // The ground pushes the foot up; in the leg frame.
+            let to_leg: Matrix3<f64> =
+                (self.body.orientation.rotation() * hip.rotation()).transpose();
+            let force_leg = to_leg * Vector3::new(0.0, 0.0, forces[i]);
+            if let Some(tau) = jacobian.transpose().lu().solve(&force_leg) {
+                // Pushing the foot towards the hip compresses the screws.
+                loads[i] = [-tau.x, -tau.y, -tau.z];
+            }
+        }
+        Ok(loads)
+    }
+
+    fn check(
+        &self,
+        screws: &Screws,
+        feet_m: &[Vector3<f64>; 6],
+        touched: &[bool; 6],
+    ) -> Result<Checks, WorldError> {
+        let mut checks = Checks::default();
+        let leg_geometry = &self.model.leg;
+        for leg in LegId::all() {
+            let i = leg.index();
+            let n = leg.number();
+            for (s, &length) in screws[i].iter().enumerate() {
+                let (lo, hi) = (leg_geometry.screw_min_m[s], leg_geometry.screw_max_m[s]);
+                if !(lo - 1e-6..=hi + 1e-6).contains(&length) {
+                    checks.screw_violations.push(format!(
+                        "leg {n} L{} {length:.4} m outside [{lo}, {hi}]",
+                        s + 1
+                    ));
+                }
+            }
+            let foot = feet_m[i];
+            let below = height(&self.terrain, foot.x, foot.y) - foot.z;
+            checks.penetration_m = checks.penetration_m.max(below);
+            if touched[i] && self.spread_under(&foot) > EDGE_SPREAD_M {
+                checks.edge_touchdowns.push(n);
+            }
+            // The true leg: the shin (hip universal joint to the foot) and the two actuators
+            // (their hip joints to their shin joints), as the model's joint centres give them.
+            let foot_leg = self
+                .model
+                .hip(leg)
+                .body_to_leg(&self.body.ground_to_body(&foot));
+            let joints = self
+                .model
+                .joint_points_body(leg, &foot_leg)
+                .map_err(|source| WorldError::Kinematics { leg: n, source })?
+                .map(|p| self.body.body_to_ground(&p));
+            let radius = self.model.shin_radius_m;
+            let segments = [
+                ("shin", joints[0], joints[5], SHIN_FOOT_CLEARANCE_M),
+                ("actuator 2", joints[1], joints[3], 0.0),
+                ("actuator 3", joints[2], joints[4], 0.0),
+            ];
+            for (part, from, to, spare_end) in segments {
+                let depth = self.deepest_on_segment(&from, &to, spare_end) + radius;
+                if depth > COLLISION_TOLERANCE_M {
+                    checks
+                        .collisions
+                        .push(format!("leg {n} {part} {depth:.3} m into the terrain"));
+                }
+            }
+        }
+        // The body: its underside on a grid.
+        let b = &self.model.body;
+        let mut deepest = f64::NEG_INFINITY;
+        for u in 0..=8 {
+            for v in 0..=4 {
+                let p = Vector3::new(
+                    (f64::from(u) / 8.0 - 0.5) * b.length_m,
+                    (f64::from(v) / 4.0 - 0.5) * b.width_m,
+                    -0.5 * b.height_m,
+                );
+                let g = self.body.body_to_ground(&p);
+                deepest = deepest.max(height(&self.terrain, g.x, g.y) - g.z);
+            }
+        }
+        if deepest > COLLISION_TOLERANCE_M {
+            checks
+                .collisions
+                .push(format!("body {deepest:.3} m into the terrain"));
+        }
+        Ok(checks)
+    }
+
+    /// How deep a segment reaches below the terrain (negative: clear), ignoring its last
+    /// `spare_end` metres.
+    fn deepest_on_segment(&self, from: &Vector3<f64>, to: &Vector3<f64>, spare_end: f64) -> f64 {
+        let length = (to - from).norm();
+        let usable = (length - spare_end).max(0.0);
+        let samples = (usable / SAMPLE_SPACING_M).ceil().max(1.0) as usize;
+        let mut deepest = f64::NEG_INFINITY;
+        for k in 0..=samples {
+            let t = usable * k as f64 / samples as f64 / length.max(1e-9);
+            let p = from + (to - from) * t;
+            deepest = deepest.max(height(&self.terrain, p.x, p.y) - p.z);
+        }
+        deepest
+    }
+
+    /// Height spread of the terrain under a foot tip.
+    fn spread_under(&self, foot: &Vector3<f64>) -> f64 {
+        let r = (0.5 * self.model.foot_tip_diameter_m).max(0.02);
+        let heights: Vec<f64> = [(0.0, 0.0), (r, 0.0), (-r, 0.0), (0.0, r), (0.0, -r)]
+            .iter()
+            .map(|(dx, dy)| height(&self.terrain, foot.x + dx, foot.y + dy))
+            .collect();
+        let max = heights.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let min = heights.iter().copied().fold(f64::INFINITY, f64::min);
+        max - min
+    }
+}
+
+/// Terrain height, or minus infinity off the terrain (no ground there).
+fn height(terrain: &HeightField, x: f64, y: f64) -> f64 {
+    terrain.height_at(x, y).unwrap_or(f64::NEG_INFINITY)
+}
+
+fn feet_body(model: &RobotModel, screws: &Screws) -> Result<[Vector3<f64>; 6], WorldError> {
+    let mut feet = [Vector3::zeros(); 6];
+    for leg in LegId::all() {
+        feet[leg.index()] = model
+            .foot_body_from_screws(leg, &screws[leg.index()])
+            .map_err(|source| WorldError::Kinematics {
+                leg: leg.number(),
+                source,
+            })?;
+    }
+    Ok(feet)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hexapod_model::config::{load_file, RobotConfig};
+
+    fn model() -> RobotModel {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot.toml");
+        let config: RobotConfig = load_file(&path).unwrap();
+        RobotModel::from_config(&config).unwrap()
+    }
+
+    fn flat() -> HeightField {
+        HeightField::from_fn(-2.0, -2.0, 0.025, 160, 160, |_, _| 0.0).unwrap()
+    }
+
+    fn standstill(model: &RobotModel) -> Screws {
+        let s = model.screws_from_leg(&model.rcmkm_leg_m).unwrap();
+        [s; 6]
+    }
+
+    #[test]
+    fn standing_on_flat_ground_all_six_feet_carry_the_weight() {
+        let m = model();
+        let screws = standstill(&m);
+        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        let o = world.observe(&screws).unwrap();
+        assert_eq!(o.contacts, [true; 6]);
+        assert!((o.body.position_m[2] - m.standstill_height_m()).abs() < 1e-6);
+        for f in &o.feet_m {
+            assert!(f.z.abs() < 1e-6, "foot at {f}");
+        }
+        // The COG over the six feet: its margin is that of the hexagon (hand check: the
+        // nearest edge is the front or rear pair's, or a side pair's).
+        let feet: Vec<Vector2<f64>> = o.feet_m.iter().map(|f| Vector2::new(f.x, f.y)).collect();
+        let expected = margin_in_hull(&Vector2::new(0.0, 0.0), &feet);
+        assert!((o.stability_margin_m - expected).abs() < 1e-6);
+        assert!(o.stability_margin_m > 0.2);
+        // Loads: compressive, the same on mirrored legs, and the vertical forces they balance
+        // carry the weight.
+        for leg in LegId::all() {
+            let (a, b) = (
+                o.screw_loads_n[leg.index()],
+                o.screw_loads_n[leg.mirror().index()],
+            );
+            assert!(a[0] > 0.0, "leg {} L1 {}", leg.number(), a[0]);
+            for s in 0..3 {
+                assert!((a[s] - b[s]).abs() < 1e-6 * a[0].abs().max(1.0));
+            }
+        }
+        assert!(o.checks.collisions.is_empty(), "{:?}", o.checks.collisions);
+        assert!(o.checks.screw_violations.is_empty());
+        assert!(o.checks.penetration_m < 1e-6);
+    }
+
+    #[test]
+    fn lifting_a_tripod_leaves_three_contacts_and_the_body_in_place() {
+        let m = model();
+        let mut screws = standstill(&m);
+        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        let before = *world.body();
+        for leg in LegId::tripod_legs(0) {
+            // 5 cm up: the foot position's L1 is its distance from the hip plus the offset.
+            let mut foot = m.rcmkm_leg_m;
+            foot.z += 0.05;
+            screws[leg.index()] = m.screws_from_leg(&foot).unwrap();
+        }
+        let o = world.observe(&screws).unwrap();
+        let up: Vec<bool> = LegId::all().map(|l| !o.contacts[l.index()]).collect();
+        let expected: Vec<bool> = LegId::all().map(|l| l.tripod() == 0).collect();
+        assert_eq!(up, expected);
+        assert!((o.body.position() - before.position()).norm() < 1e-9);
+        for leg in LegId::tripod_legs(0) {
+            assert!((o.feet_m[leg.index()].z - 0.05).abs() < 1e-6);
+            assert_eq!(o.screw_loads_n[leg.index()], [0.0; 3]);
+        }
+        // Three legs now carry the weight: more load each than when six did.
+        assert!(o.stability_margin_m > 0.0 && o.stability_margin_m < 0.3);
+    }
+
+    #[test]
+    fn extending_the_stance_legs_raises_the_body() {
+        let m = model();
+        let mut screws = standstill(&m);
+        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        for s in &mut screws {
+            let mut foot = m.rcmkm_leg_m;
+            foot.z -= 0.03;
+            *s = m.screws_from_leg(&foot).unwrap();
+        }
+        let o = world.observe(&screws).unwrap();
+        assert_eq!(o.contacts, [true; 6]);
+        assert!((o.body.position_m[2] - (m.standstill_height_m() + 0.03)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn standing_with_one_foot_on_a_block_is_a_fall() {
+        let m = model();
+        let screws = standstill(&m);
+        let leg = LegId::new(1).unwrap();
+        let foot = m.rcmkm_body_m(leg);
+        // A 5 cm block under leg 1's foot only (the left front corner of the ground).
+        let terrain = HeightField::from_fn(-2.0, -2.0, 0.01, 400, 400, |x, y| {
+            if x > foot.x - 0.05 && y > foot.y - 0.05 {
+                0.05
+            } else {
+                0.0
+            }
+        })
+        .unwrap();
+        let world = World::standing(m.clone(), terrain, 0.0, 0.0, 0.0, &screws);
+        // The foot on the block holds the body up: five feet float above the floor and the
+        // robot stands on one foot only: it falls.
+        assert!(
+            matches!(world, Err(WorldError::Falling { feet: 1 })),
+            "{world:?}"
+        );
+    }
+}
