@@ -262,6 +262,59 @@ impl ElevationMap {
         }
     }
 
+    /// The ground a standing robot stands on: every cell never observed within `margin_m` of
+    /// the polygon of the feet in contact (ground frame) gets the plane through those feet, at
+    /// `variance_m2`. A front camera never sees the ground under and behind the robot, yet the
+    /// first steps need it; observed cells keep what the camera measured. Returns the cells
+    /// filled.
+    pub fn fill_footprint(
+        &mut self,
+        feet_m: &[nalgebra::Vector3<f64>],
+        margin_m: f64,
+        variance_m2: f32,
+        stamp_ns: u64,
+    ) -> usize {
+        use hexapod_model::geometry::{margin_in_hull, plane_through};
+        let Some([a, b, c]) = plane_through(feet_m) else {
+            return 0;
+        };
+        let polygon: Vec<nalgebra::Vector2<f64>> = feet_m
+            .iter()
+            .map(|f| nalgebra::Vector2::new(f.x, f.y))
+            .collect();
+        let (x0, x1) = feet_m
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), f| {
+                (lo.min(f.x), hi.max(f.x))
+            });
+        let (y0, y1) = feet_m
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), f| {
+                (lo.min(f.y), hi.max(f.y))
+            });
+        let (i0, j0) = self.world_index(x0 - margin_m, y0 - margin_m);
+        let (i1, j1) = self.world_index(x1 + margin_m, y1 + margin_m);
+        let mut filled = 0;
+        for i in i0..=i1 {
+            for j in j0..=j1 {
+                if self.cell(i, j).is_some() {
+                    continue;
+                }
+                let Some(slot) = self.slot(i, j) else {
+                    continue;
+                };
+                let (x, y) = self.cell_centre_m(i, j);
+                if margin_in_hull(&nalgebra::Vector2::new(x, y), &polygon) < -margin_m {
+                    continue;
+                }
+                self.updated_ns[slot] = stamp_ns;
+                self.fuse_slot(slot, (a + b * x + c * y) as f32, variance_m2);
+                filled += 1;
+            }
+        }
+        filled
+    }
+
     /// The transform of sensor-frame points (`p_ground = rotation p + translation`) into this
     /// window's grid units, for [`Self::fuse_block`].
     pub fn grid_transform(
@@ -598,6 +651,34 @@ mod tests {
             mahalanobis_gate: 3.0,
             min_variance_m2: 1e-8,
         }
+    }
+
+    #[test]
+    fn the_footprint_prior_fills_only_unseen_cells_near_the_feet_with_their_plane() {
+        // A 1 m window of 0.1 m cells centred on the origin; feet on the plane z = 0.1 + 0.2 x
+        // at the corners of a 0.4 m square.
+        let mut m = ElevationMap::new(settings(), 0.0, 0.0);
+        assert_eq!(m.fuse(0.05, 0.05, 0.5, 0.01, 1), FuseOutcome::Initialised);
+        let feet: Vec<nalgebra::Vector3<f64>> =
+            [(-0.2, -0.2), (0.2, -0.2), (0.2, 0.2), (-0.2, 0.2)]
+                .iter()
+                .map(|&(x, y)| nalgebra::Vector3::new(x, y, 0.1 + 0.2 * x))
+                .collect();
+        let filled = m.fill_footprint(&feet, 0.1, 1e-4, 7);
+        // Cells whose centres lie within 0.1 m of the square [-0.2, 0.2]^2: centres at
+        // -0.25..0.25 each way (6 x 6; the corner ones are 0.071 m off), less the observed one.
+        assert_eq!(filled, 35);
+        let (h, v) = m.cell_at(-0.25, 0.15).unwrap();
+        assert!((h - (0.1 + 0.2 * -0.25)).abs() < 1e-6 && (v - 1e-4).abs() < 1e-9);
+        assert_eq!(m.updated_ns(-3, 1), Some(7));
+        // The camera's cell is kept; cells beyond the margin stay unknown.
+        assert_eq!(m.cell_at(0.05, 0.05).unwrap().0, 0.5);
+        assert_eq!(m.cell_at(0.35, 0.05), None);
+        assert_eq!(m.cell_at(-0.45, -0.45), None);
+        // Fewer than three feet fix no plane: nothing is invented.
+        let mut empty = ElevationMap::new(settings(), 0.0, 0.0);
+        assert_eq!(empty.fill_footprint(&feet[..2], 0.1, 1e-4, 7), 0);
+        assert_eq!(empty.observed_cells(), 0);
     }
 
     #[test]

@@ -7,6 +7,12 @@ use anyhow::{Context, Result};
 use hexapod_model::config::{ConfigArgs, ConfigSet};
 use hexapod_model::keys::{Keys, Process, Topic};
 use hexapod_model::messages::{self, PointCloud, RobotState};
+
+/// How far around the standing feet the footprint prior reaches: the foothold search box and
+/// the concave-corner box behind a rear foot (Table I).
+const FOOTPRINT_MARGIN_M: f64 = 0.3;
+/// Its variance: a centimetre, well inside the planner's limit.
+const FOOTPRINT_VARIANCE_M2: f32 = 1e-4;
 use hexapod_node::{declare_alive, decode_sample, JsonPublisher, SessionArgs};
 use tracing::{info, warn};
 
@@ -85,6 +91,20 @@ pub async fn run(args: Args) -> Result<()> {
                         if !mapper.poses.push(stamp, state.body_pose) {
                             stale_poses += 1;
                             warn!(count = stale_poses, stamp, "robot state out of order or not finite");
+                        } else if state.contacts == [true; 6] {
+                            // Standing: the ground under the robot, which the camera cannot
+                            // see, is where its feet are.
+                            let feet: Vec<nalgebra::Vector3<f64>> = state
+                                .feet_body_m
+                                .iter()
+                                .map(|f| state.body_pose.body_to_ground(&nalgebra::Vector3::from(*f)))
+                                .collect();
+                            mapper.map.fill_footprint(
+                                &feet,
+                                FOOTPRINT_MARGIN_M,
+                                FOOTPRINT_VARIANCE_M2,
+                                stamp,
+                            );
                         }
                     }
                     Err(e) => {
