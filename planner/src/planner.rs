@@ -210,7 +210,7 @@ impl Planner {
         let p = &config.program;
         let shin_fraction = p.shin_point_height_m / model.rcmkm_leg_m.norm();
         let program_settings = ProgramSettings {
-            stability_margin_m: p.stability_margin_m,
+            stability_margin_m: p.stability_margin_m + p.execution_margin_m,
             omega_leg: p.omega_leg,
             omega_body: p.omega_leg * p.omega_body_ratio,
             workspace_margin_m: p.workspace_margin_m,

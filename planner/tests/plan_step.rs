@@ -323,11 +323,11 @@ fn validation_catches_injected_violations() {
         "{:?}",
         check(&t)
     );
-    // The body shifted sideways 0.08 m at Cf1 and Cf2 (slowly, so the screws keep their
+    // The body shifted sideways 0.12 m at Cf1 and Cf2 (slowly, so the screws keep their
     // speed limit): the COG leaves the shrunk triangle.
     let mut t = outcome.trajectory.clone();
-    t.configurations[1].body_m.y += 0.08;
-    t.configurations[2].body_m.y += 0.08;
+    t.configurations[1].body_m.y += 0.12;
+    t.configurations[2].body_m.y += 0.12;
     t.durations_s = t.durations_s.map(|d| d * 2.0);
     assert!(
         matches!(check(&t), Err(ValidationError::Stability { .. })),

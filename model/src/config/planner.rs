@@ -54,6 +54,9 @@ pub struct TerrainReferenceConfig {
 pub struct ProgramConfig {
     /// D_stab of eq. (16).
     pub stability_margin_m: f64,
+    /// Added to D_stab in the program (not in validation): a step executed with touchdown a
+    /// few millimetres off its plan still ends above D_stab, so the next step can start.
+    pub execution_margin_m: f64,
     /// omega_leg of eq. (22).
     pub omega_leg: f64,
     /// omega_body / omega_leg (10 in the paper).
@@ -101,6 +104,10 @@ impl Validate for PlannerConfig {
         p.non_negative(
             at.key("stability_margin_m"),
             self.program.stability_margin_m,
+        );
+        p.non_negative(
+            at.key("execution_margin_m"),
+            self.program.execution_margin_m,
         );
         p.positive(at.key("omega_leg"), self.program.omega_leg);
         p.positive(at.key("omega_body_ratio"), self.program.omega_body_ratio);
