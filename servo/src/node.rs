@@ -48,7 +48,12 @@ pub struct Args {
     #[arg(long)]
     pub cpu: Option<usize>,
     /// Where the robot stands at start, X,Y,YAW (metres, metres, degrees).
-    #[arg(long, default_value = "0,0,0", value_delimiter = ',', num_args = 3)]
+    #[arg(
+        long,
+        default_value = "0,0,0",
+        value_delimiter = ',',
+        allow_hyphen_values = true
+    )]
     pub start: Vec<f64>,
 }
 
@@ -70,6 +75,19 @@ struct Shared {
     cycle_us: Vec<f64>,
     misses: u64,
     fault: Option<String>,
+}
+
+/// Quick stop to every drive on every bus, then the SYNC that makes it take effect (RPDO1 is
+/// synchronous). Best effort: a bus that fails to send is already the fault being handled.
+fn quick_stop_all(buses: &mut BTreeMap<String, Bus>) {
+    for bus in buses.values_mut() {
+        for n in bus.drives.keys() {
+            let _ = bus
+                .transport
+                .send(&command_frame(*n, controlword::QUICK_STOP, 0));
+        }
+        let _ = bus.transport.send(&sync_frame());
+    }
 }
 
 fn now_ns() -> u64 {
@@ -124,7 +142,10 @@ pub async fn run(args: Args) -> Result<()> {
     let imu = Arc::new(Mutex::new(None::<YawPitchRoll>));
     let shared = Arc::new(Mutex::new(Shared::default()));
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let [x, y, yaw_deg] = [args.start[0], args.start[1], args.start[2]];
+    let [x, y, yaw_deg] = <[f64; 3]>::try_from(args.start.as_slice())
+        .ok()
+        .filter(|v| v.iter().all(|x| x.is_finite()))
+        .context("--start: give X,Y,YAW (three finite numbers)")?;
     let control = {
         let (shared, imu, stop) = (shared.clone(), imu.clone(), stop.clone());
         std::thread::Builder::new()
@@ -415,15 +436,11 @@ fn control_loop(
                 if !stopped_drives {
                     error!("quick stop: {fault}");
                     shared.lock().expect("shared lock").fault = Some(fault.to_string());
-                    for bus in buses.values_mut() {
-                        for n in bus.drives.keys() {
-                            let _ =
-                                bus.transport
-                                    .send(&command_frame(*n, controlword::QUICK_STOP, 0));
-                        }
-                    }
                     stopped_drives = true;
                 }
+                // Every cycle: quick stop to every drive, and the SYNC that makes synchronous
+                // RPDOs take effect.
+                quick_stop_all(&mut buses);
             }
         }
         // The robot state from the measured screws.
@@ -478,5 +495,8 @@ fn control_loop(
         }
         deadline += period;
     }
+    // Leaving (SIGTERM, SIGINT): every drive quick-stops and holds where it is.
+    quick_stop_all(&mut buses);
+    info!("drives quick-stopped: holding");
     Ok(())
 }
