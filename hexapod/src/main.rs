@@ -1,6 +1,7 @@
 //! The `hexapod` command: configuration checks and kinematics tools (more tools arrive with the
 //! stack: sim, record, replay, monitor, plot, bench).
 
+mod launch;
 mod mapping;
 mod planning;
 
@@ -51,6 +52,15 @@ enum Command {
         config: ConfigArgs,
         #[command(flatten)]
         args: planning::PlanArgs,
+    },
+    /// The whole stack walking: the simulated robot, servo, perception and planner as separate
+    /// processes over Zenoh on loopback; progress on stderr, the report as JSON on stdout.
+    /// Exits non-zero unless the goal was reached.
+    Sim {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: launch::SimArgs,
     },
     /// Leg kinematics of the configured robot.
     ///
@@ -300,6 +310,17 @@ fn run(cli: Cli) -> Result<()> {
             let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
             let report = planning::run(&set, &args)?;
             println!("{report}");
+        }
+        Command::Sim { config, args } => {
+            let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
+            let report = launch::run(&set, &args)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            if report["reached_goal"] != serde_json::Value::Bool(true) {
+                anyhow::bail!(
+                    "the goal was not reached: {}",
+                    report["failure"].as_str().unwrap_or("max steps")
+                );
+            }
         }
         Command::Kin { config, command } => {
             let model = load_model(&config)?;

@@ -1,0 +1,464 @@
+//! `hexapod sim`: the whole stack walking. Starts the simulated robot (`hexapod-sim`), the
+//! servo, perception and planner as separate processes connected over Zenoh on loopback,
+//! supervises them, shows progress, and ends with a summary and a JSON report.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use hexapod_model::config::ConfigSet;
+use hexapod_model::keys::{Keys, Topic};
+use hexapod_model::messages::{
+    PlannerState, PlannerStatus, RobotState, ServoStatus, SimTruth, StepComplete,
+};
+use hexapod_node::{decode_sample, SessionArgs};
+use serde_json::{json, Value};
+use zenoh::handlers::RingChannel;
+
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Terrain: stairs | obstacles | rough | flat | slope | FILE.asc.
+    #[arg(long, default_value = "stairs")]
+    pub terrain: String,
+    /// Standing start X,Y,YAW (metres, metres, degrees) [default: 1 m in from the terrain's
+    /// low-x edge, centred in y, facing +x].
+    #[arg(long, allow_hyphen_values = true)]
+    pub start: Option<String>,
+    /// Walk this far along the start heading, metres.
+    #[arg(long, default_value_t = 3.0)]
+    pub goal_distance: f64,
+    /// Stop after this many steps.
+    #[arg(long, default_value_t = 40)]
+    pub max_steps: u64,
+    /// Write the report here as JSON (it is printed either way).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Give up when no step completes for this long, seconds.
+    #[arg(long, default_value_t = 90.0)]
+    pub stall_s: f64,
+    /// Control cycle rate of the run (robot.toml's `drives.cycle_hz` in a copy of the
+    /// configuration). The drives here are on the Zenoh virtual bus, which on a two-core
+    /// machine carries 250 Hz of six buses' traffic besides the stack, not 1 kHz.
+    #[arg(long, default_value_t = 250.0)]
+    pub cycle_hz: f64,
+    /// Drive heartbeat period of the run (robot.toml's `drives.heartbeat_ms`; the time-out stays
+    /// its number of periods). The virtual bus's latency spikes under load exceed 150 ms.
+    #[arg(long, default_value_t = 100)]
+    pub heartbeat_ms: u16,
+}
+
+/// A copy of the configuration directory for this run, with the cycle rate and heartbeat
+/// period replaced.
+fn run_config(set: &ConfigSet, cycle_hz: f64, heartbeat_ms: u16) -> Result<PathBuf> {
+    if !(cycle_hz.is_finite() && (10.0..=1000.0).contains(&cycle_hz)) {
+        bail!("--cycle-hz {cycle_hz}: give 10-1000 Hz");
+    }
+    let dir = std::env::temp_dir().join(format!("hexapod-sim-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    for entry in std::fs::read_dir(&set.dir)? {
+        let path = entry?.path();
+        if path.is_file() {
+            std::fs::copy(&path, dir.join(path.file_name().context("file name")?))?;
+        }
+    }
+    let robot = dir.join("robot.toml");
+    let text = std::fs::read_to_string(&robot)?;
+    let mut replaced = [false; 2];
+    let patched: Vec<String> = text
+        .lines()
+        .map(|line| {
+            let key = line.trim_start();
+            if key.starts_with("cycle_hz") && !replaced[0] {
+                replaced[0] = true;
+                format!("cycle_hz = {cycle_hz:.1}")
+            } else if key.starts_with("heartbeat_ms") && !replaced[1] {
+                replaced[1] = true;
+                format!("heartbeat_ms = {heartbeat_ms}")
+            } else {
+                line.to_string()
+            }
+        })
+        .collect();
+    if replaced != [true; 2] {
+        bail!(
+            "{}: no drives.cycle_hz or heartbeat_ms to set",
+            robot.display()
+        );
+    }
+    std::fs::write(&robot, patched.join("\n") + "\n")?;
+    // The copy must still be a valid configuration.
+    ConfigSet::load(&dir).map_err(anyhow::Error::new)?;
+    Ok(dir)
+}
+
+/// A child process of the stack.
+struct Member {
+    name: &'static str,
+    child: Child,
+}
+
+fn binary(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("the hexapod executable's path")?;
+    let path = exe.with_file_name(name);
+    if !path.exists() {
+        bail!(
+            "{} is missing: build the workspace's binaries (cargo build --release)",
+            path.display()
+        );
+    }
+    Ok(path)
+}
+
+fn percentiles(mut v: Vec<f64>) -> Value {
+    if v.is_empty() {
+        return json!(null);
+    }
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    json!({ "p50": at(0.5), "p99": at(0.99), "max": v[v.len() - 1] })
+}
+
+/// What the walk has seen so far.
+#[derive(Default)]
+struct Tally {
+    steps: u64,
+    distance_m: f64,
+    min_margin_m: Option<f64>,
+    min_planned_margin_m: Option<f64>,
+    collisions: u64,
+    penetrations: u64,
+    screw_violations: u64,
+    screw_range_m: Option<[[[f64; 2]; 3]; 6]>,
+    infeasible: std::collections::BTreeSet<u64>,
+    plan_ms: Vec<f64>,
+    qp_ms: Vec<f64>,
+    planned_steps: std::collections::BTreeSet<u64>,
+    deadline_misses: u64,
+    can_transport: String,
+    reached_goal: bool,
+    failure: Option<String>,
+    in_collision: bool,
+    in_penetration: bool,
+    in_violation: bool,
+}
+
+impl Tally {
+    fn truth(&mut self, t: &SimTruth, start: (f64, f64, f64)) {
+        let p = t.body_pose.position_m;
+        let (x0, y0, yaw) = start;
+        self.distance_m = (p[0] - x0) * yaw.cos() + (p[1] - y0) * yaw.sin();
+        self.min_margin_m = Some(
+            self.min_margin_m
+                .map_or(t.stability_margin_m, |m| m.min(t.stability_margin_m)),
+        );
+        // Events, counted at their onset.
+        let colliding = !t.collisions.is_empty();
+        if colliding && !self.in_collision {
+            self.collisions += 1;
+            eprintln!("sim: collision: {}", t.collisions.join("; "));
+        }
+        self.in_collision = colliding;
+        let penetrating = t.penetration_m > 0.01;
+        if penetrating && !self.in_penetration {
+            self.penetrations += 1;
+            eprintln!("sim: a foot {:.3} m into the terrain", t.penetration_m);
+        }
+        self.in_penetration = penetrating;
+        let violating = !t.screw_violations.is_empty();
+        if violating && !self.in_violation {
+            self.screw_violations += 1;
+            eprintln!("sim: {}", t.screw_violations.join("; "));
+        }
+        self.in_violation = violating;
+        let range = self
+            .screw_range_m
+            .get_or_insert(t.screws_m.map(|l| l.map(|s| [s, s])));
+        for (leg, screws) in t.screws_m.iter().enumerate() {
+            for (k, s) in screws.iter().enumerate() {
+                range[leg][k][0] = range[leg][k][0].min(*s);
+                range[leg][k][1] = range[leg][k][1].max(*s);
+            }
+        }
+        if let Some(f) = &t.failure {
+            self.failure.get_or_insert(format!("sim: {f}"));
+        }
+    }
+
+    fn planner(&mut self, s: &PlannerStatus) {
+        match s.state {
+            PlannerState::Planned if self.planned_steps.insert(s.step_index) => {
+                self.plan_ms.push(s.plan_ms);
+                self.qp_ms.push(s.qp_ms);
+                if let Some(plan) = &s.plan {
+                    let m = plan.min_stability_margin_m;
+                    self.min_planned_margin_m =
+                        Some(self.min_planned_margin_m.map_or(m, |x| x.min(m)));
+                }
+            }
+            PlannerState::Failed if self.infeasible.insert(s.step_index) => {
+                eprintln!("planner: step {}: {}", s.step_index, s.message);
+            }
+            PlannerState::GoalReached => self.reached_goal = true,
+            _ => {}
+        }
+    }
+}
+
+pub fn run(set: &ConfigSet, args: &SimArgs) -> Result<Value> {
+    if !(args.goal_distance.is_finite() && args.goal_distance > 0.0) {
+        bail!("--goal-distance must be a positive number of metres");
+    }
+    let terrain = hexapod_terrain::named_or_file(&args.terrain, set.sim.terrain.seed)?;
+    let (tx0, _, ty0, ty1) = terrain.extent_m();
+    let start = match &args.start {
+        Some(s) => hexapod_sim::node::parse_start(s)?,
+        None => (tx0 + 1.0, (ty0 + ty1) / 2.0, 0.0),
+    };
+    let goal = (
+        start.0 + args.goal_distance * start.2.cos(),
+        start.1 + args.goal_distance * start.2.sin(),
+    );
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(walk(set, args, start, goal))
+}
+
+async fn walk(
+    set: &ConfigSet,
+    args: &SimArgs,
+    start: (f64, f64, f64),
+    goal: (f64, f64),
+) -> Result<Value> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let robot_id = format!("sim{}", std::process::id());
+    let session = SessionArgs {
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    }
+    .open(&set.dir)
+    .await?;
+    let keys = Keys::new(&robot_id)?;
+    let ring = || RingChannel::new(256);
+    let truths = session
+        .declare_subscriber(keys.topic(Topic::SimTruth))
+        .with(ring())
+        .await
+        .map_err(anyhow::Error::msg)?;
+    let planner_statuses = session
+        .declare_subscriber(keys.topic(Topic::PlannerStatus))
+        .with(ring())
+        .await
+        .map_err(anyhow::Error::msg)?;
+    let servo_statuses = session
+        .declare_subscriber(keys.topic(Topic::ServoStatus))
+        .with(ring())
+        .await
+        .map_err(anyhow::Error::msg)?;
+    let completions = session
+        .declare_subscriber(keys.topic(Topic::StepComplete))
+        .with(ring())
+        .await
+        .map_err(anyhow::Error::msg)?;
+    let states = session
+        .declare_subscriber(keys.topic(Topic::RobotState))
+        .with(RingChannel::new(4))
+        .await
+        .map_err(anyhow::Error::msg)?;
+
+    let run_dir = run_config(set, args.cycle_hz, args.heartbeat_ms)?;
+    let dir = run_dir.to_str().context("config dir path")?.to_string();
+    let start_arg = format!("{},{},{}", start.0, start.1, start.2.to_degrees());
+    let common = |cmd: &mut Command| {
+        cmd.args(["--config-dir", &dir])
+            .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
+            .args(["--robot-id", &robot_id])
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or("warn".into()),
+            )
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit());
+    };
+    let spawn = |name: &'static str, extra: &[&str]| -> Result<Member> {
+        let mut cmd = Command::new(binary(name)?);
+        common(&mut cmd);
+        cmd.args(extra);
+        let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
+        Ok(Member { name, child })
+    };
+    let mut members = Vec::new();
+    // The hardware first: the servo's bring-up needs the drives.
+    members.push(spawn(
+        "hexapod-sim",
+        &[
+            "--terrain",
+            &args.terrain,
+            "--start",
+            &start_arg,
+            "--transport",
+            "virtual",
+        ],
+    )?);
+    members.push(spawn(
+        "hexapod-servo",
+        &["--transport", "virtual", "--start", &start_arg],
+    )?);
+    members.push(spawn("hexapod-perception", &[])?);
+    let goal_arg = format!("{},{}", goal.0, goal.1);
+    members.push(spawn("hexapod-planner", &["--goal", &goal_arg])?);
+    eprintln!(
+        "sim: {} from ({:.2}, {:.2}) heading {:.0} deg, goal {:.1} m ahead; robot {robot_id} on {endpoint}",
+        args.terrain,
+        start.0,
+        start.1,
+        start.2.to_degrees(),
+        args.goal_distance
+    );
+
+    let began = Instant::now();
+    let mut tally = Tally::default();
+    let mut last_progress = Instant::now();
+    let mut step_margin: Option<f64> = None;
+    let mut seen_state = false;
+    loop {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        for m in members.iter_mut() {
+            if let Ok(Some(status)) = m.child.try_wait() {
+                tally
+                    .failure
+                    .get_or_insert(format!("{} exited ({status})", m.name));
+            }
+        }
+        while let Ok(Some(s)) = truths.try_recv() {
+            if let Ok(t) = decode_sample::<SimTruth>(&s) {
+                tally.truth(&t, start);
+                step_margin =
+                    Some(step_margin.map_or(t.stability_margin_m, |m| m.min(t.stability_margin_m)));
+            }
+        }
+        while let Ok(Some(s)) = planner_statuses.try_recv() {
+            if let Ok(p) = decode_sample::<PlannerStatus>(&s) {
+                tally.planner(&p);
+            }
+        }
+        while let Ok(Some(s)) = servo_statuses.try_recv() {
+            if let Ok(st) = decode_sample::<ServoStatus>(&s) {
+                tally.deadline_misses = st.deadline_misses;
+                tally.can_transport = st.can_transport.clone();
+                if let Some(f) = st.fault {
+                    tally.failure.get_or_insert(format!("servo: {f}"));
+                }
+            }
+        }
+        while let Ok(Some(s)) = states.try_recv() {
+            seen_state |= decode_sample::<RobotState>(&s).is_ok();
+        }
+        while let Ok(Some(s)) = completions.try_recv() {
+            if let Ok(c) = decode_sample::<StepComplete>(&s) {
+                tally.steps = tally.steps.max(c.step_index + 1);
+                last_progress = Instant::now();
+                eprintln!(
+                    "step {:>3}: {:5.2} m, margin {:.3} m (min this step), plan {:.1} ms",
+                    c.step_index,
+                    tally.distance_m,
+                    step_margin.unwrap_or(f64::NAN),
+                    tally.plan_ms.last().copied().unwrap_or(f64::NAN)
+                );
+                step_margin = None;
+            }
+        }
+        if tally.distance_m >= args.goal_distance - 0.05 {
+            tally.reached_goal = true;
+        }
+        if tally.reached_goal || tally.failure.is_some() || tally.steps >= args.max_steps {
+            break;
+        }
+        let limit = if seen_state {
+            args.stall_s
+        } else {
+            args.stall_s + 60.0
+        };
+        if last_progress.elapsed().as_secs_f64() > limit {
+            tally.failure = Some(format!("no step completed for {limit:.0} s"));
+            break;
+        }
+    }
+    // Stop: the planner and perception, then the servo (it quick-stops and holds its drives),
+    // then the hardware.
+    for name in [
+        "hexapod-planner",
+        "hexapod-perception",
+        "hexapod-servo",
+        "hexapod-sim",
+    ] {
+        if let Some(m) = members.iter_mut().find(|m| m.name == name) {
+            stop(m).await;
+        }
+    }
+    let duration_s = began.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&run_dir);
+    let t = tally;
+    let report = json!({
+        "terrain": args.terrain,
+        "reached_goal": t.reached_goal,
+        "steps": t.steps,
+        "distance_m": t.distance_m,
+        "duration_s": duration_s,
+        "min_stability_margin_m": t.min_margin_m,
+        "min_planned_margin_m": t.min_planned_margin_m,
+        "collisions": t.collisions,
+        "penetrations": t.penetrations,
+        "screw_violations": t.screw_violations,
+        "screw_range_m": t.screw_range_m,
+        "infeasible_steps": t.infeasible.len(),
+        "failure": t.failure,
+        "plan_ms": percentiles(t.plan_ms),
+        "qp_ms": percentiles(t.qp_ms),
+        "servo_deadline_misses": t.deadline_misses,
+        "can_transport": t.can_transport,
+        "cycle_hz": args.cycle_hz,
+        "heartbeat_ms": args.heartbeat_ms,
+    });
+    eprintln!(
+        "sim: {} after {} steps, {:.2} m in {:.0} s; min margin {:.3} m; {} collisions, {} penetrations, {} screw violations{}",
+        if t.reached_goal { "goal reached" } else { "stopped" },
+        t.steps,
+        t.distance_m,
+        duration_s,
+        t.min_margin_m.unwrap_or(f64::NAN),
+        t.collisions,
+        t.penetrations,
+        t.screw_violations,
+        t.failure.as_ref().map(|f| format!("; {f}")).unwrap_or_default()
+    );
+    if let Some(path) = &args.report {
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(report)
+}
+
+/// SIGTERM, then SIGKILL after 5 s.
+async fn stop(m: &mut Member) {
+    if let Ok(Some(_)) = m.child.try_wait() {
+        return;
+    }
+    let pid = nix::unistd::Pid::from_raw(m.child.id() as i32);
+    let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+    for _ in 0..50 {
+        if let Ok(Some(_)) = m.child.try_wait() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    eprintln!("sim: {} ignored SIGTERM: killed", m.name);
+    let _ = m.child.kill();
+    let _ = m.child.wait();
+}
