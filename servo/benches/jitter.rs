@@ -42,6 +42,21 @@ fn main() {
         .map_or(if quick { 0.5 } else { 60.0 }, |s| {
             s.parse().expect("seconds")
         });
+    // `--rt-priority N` (and `--cpu N`): the loop under SCHED_FIFO, pinned, where permitted.
+    let number = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|k| args.get(k + 1))
+            .map(|v| v.parse().expect("a number"))
+    };
+    let (rt_priority, cpu): (Option<i32>, Option<usize>) = (
+        number("--rt-priority"),
+        number("--cpu").map(|c: i32| c as usize),
+    );
+    if rt_priority.is_some() || cpu.is_some() {
+        hexapod_node::process::init_tracing();
+        hexapod_node::process::apply_realtime("bench loop", rt_priority, cpu);
+    }
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../config"));
     let robot: RobotConfig = load_file(&dir.join("robot.toml")).unwrap();
     let planner_config: PlannerConfig = load_file(&dir.join("planner.toml")).unwrap();

@@ -21,9 +21,9 @@ fn shipped_config() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
 }
 
-/// The shipped configuration with a longer heartbeat time-out: seven processes share two cores
-/// on the test machine, and a scheduling hiccup must not read as a lost drive here (heartbeat
-/// loss has its own tests).
+/// The shipped configuration with a longer heartbeat time-out and a 250 Hz cycle: seven
+/// processes share two cores on the test machine, and a scheduling hiccup must not read as a
+/// lost drive here (heartbeat loss has its own tests, on vcan).
 fn config_dir() -> PathBuf {
     static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     DIR.get_or_init(|| {
@@ -35,10 +35,14 @@ fn config_dir() -> PathBuf {
             std::fs::copy(&path, dir.join(path.file_name().unwrap())).unwrap();
         }
         let robot = std::fs::read_to_string(dir.join("robot.toml")).unwrap();
-        let patched = robot.replace(
-            "heartbeat_timeout_periods = 3",
-            "heartbeat_timeout_periods = 40",
-        );
+        // And 250 Hz: six buses of 1 kHz traffic over the Zenoh virtual bus besides seven
+        // processes do not fit two cores (a drive process stalled for 2 s once in CI).
+        let patched = robot
+            .replace(
+                "heartbeat_timeout_periods = 3",
+                "heartbeat_timeout_periods = 40",
+            )
+            .replace("cycle_hz = 1000.0", "cycle_hz = 250.0");
         assert_ne!(
             robot, patched,
             "robot.toml's heartbeat_timeout_periods moved"
