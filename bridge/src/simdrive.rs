@@ -23,6 +23,24 @@ pub struct DriveSettings {
     pub rated_force_n: f64,
 }
 
+impl DriveSettings {
+    /// A drive of the robot in `robot.toml`: its scaling, screw limits and rated force.
+    pub fn of_robot(
+        robot: &hexapod_model::config::RobotConfig,
+        node: NodeId,
+        initial_position_m: f64,
+    ) -> Self {
+        Self {
+            node,
+            metres_per_count: robot.drives.metres_per_count,
+            max_speed_m_s: robot.leg.screw_max_speed_m_s,
+            max_accel_m_s2: robot.leg.screw_max_accel_m_s2,
+            initial_position_m,
+            rated_force_n: robot.drives.rated_force_n,
+        }
+    }
+}
+
 /// One PDO's state in the drive.
 #[derive(Debug, Clone, PartialEq)]
 struct Pdo {

@@ -211,11 +211,7 @@ pub fn run(set: &ConfigSet, args: &SimArgs) -> Result<Value> {
         bail!("--goal-distance must be a positive number of metres");
     }
     let terrain = hexapod_terrain::named_or_file(&args.terrain, set.sim.terrain.seed)?;
-    let (tx0, _, ty0, ty1) = terrain.extent_m();
-    let start = match &args.start {
-        Some(s) => hexapod_sim::node::parse_start(s)?,
-        None => (tx0 + 1.0, (ty0 + ty1) / 2.0, 0.0),
-    };
+    let start = hexapod_sim::node::start_pose(args.start.as_deref(), &terrain)?;
     let goal = (
         start.0 + args.goal_distance * start.2.cos(),
         start.1 + args.goal_distance * start.2.sin(),

@@ -15,7 +15,7 @@ use hexapod_sim::DepthCamera;
 use hexapod_terrain::HeightField;
 use serde_json::{json, Value};
 
-use crate::mapping::{map_along, parse_numbers, parse_point};
+use crate::mapping::{map_along, parse_point};
 
 #[derive(Debug, clap::Args)]
 pub struct PlanArgs {
@@ -46,11 +46,6 @@ pub struct PlanArgs {
     pub true_map: bool,
 }
 
-fn parse_start(text: &str) -> Result<(f64, f64, f64)> {
-    let [x, y, yaw_deg] = parse_numbers(text, "X,Y,YAW")?;
-    Ok((x, y, yaw_deg.to_radians()))
-}
-
 /// The terrain named by `--terrain`.
 pub fn terrain_from_arg(set: &ConfigSet, name: &str) -> Result<HeightField> {
     Ok(hexapod_terrain::named_or_file(name, set.sim.terrain.seed)?)
@@ -60,11 +55,7 @@ pub fn terrain_from_arg(set: &ConfigSet, name: &str) -> Result<HeightField> {
 pub fn run(set: &ConfigSet, args: &PlanArgs) -> Result<Value> {
     let terrain = terrain_from_arg(set, &args.terrain)?;
     let model = RobotModel::from_config(&set.robot).context("robot model")?;
-    let (tx0, _, ty0, ty1) = terrain.extent_m();
-    let (x, y, yaw) = match &args.start {
-        Some(s) => parse_start(s)?,
-        None => (tx0 + 1.0, (ty0 + ty1) / 2.0, 0.0),
-    };
+    let (x, y, yaw) = hexapod_sim::node::start_pose(args.start.as_deref(), &terrain)?;
     let cell = set.perception.map.cell_size_m;
     let size = set.perception.map.size_m;
     let truth = TerrainMap::from_height_field(&terrain, (x, y), size, cell)?;

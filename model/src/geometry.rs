@@ -4,67 +4,75 @@
 use nalgebra::Vector2;
 
 /// Signed distance of `p` inside the convex hull of `points` (negative outside, minus infinity
-/// for fewer than three points).
+/// for fewer than three points). To test many points against one polygon, build a
+/// [`ConvexPolygon`] once.
 pub fn margin_in_hull(p: &Vector2<f64>, points: &[Vector2<f64>]) -> f64 {
-    let hull = convex_hull(points);
-    if hull.len() < 3 {
-        return f64::NEG_INFINITY;
-    }
-    let mut inside = f64::INFINITY;
-    let mut outside: f64 = 0.0;
-    let mut is_inside = true;
-    for k in 0..hull.len() {
-        let (a, b) = (hull[k], hull[(k + 1) % hull.len()]);
-        let edge = b - a;
-        // Counter-clockwise hull: inside is to the left of every edge.
-        let cross = edge.x * (p.y - a.y) - edge.y * (p.x - a.x);
-        let signed = cross / edge.norm();
-        inside = inside.min(signed);
-        if signed < 0.0 {
-            is_inside = false;
-            // Distance to the edge segment.
-            let t = ((p - a).dot(&edge) / edge.norm_squared()).clamp(0.0, 1.0);
-            let d = (p - (a + edge * t)).norm();
-            outside = if outside == 0.0 { d } else { outside.min(d) };
-        }
-    }
-    if is_inside {
-        inside
-    } else {
-        -outside
-    }
+    ConvexPolygon::hull_of(points).margin(p)
 }
 
-/// Counter-clockwise convex hull (Andrew's monotone chain), without collinear points.
-fn convex_hull(points: &[Vector2<f64>]) -> Vec<Vector2<f64>> {
-    let mut pts: Vec<Vector2<f64>> = points.to_vec();
-    pts.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
-    pts.dedup();
-    if pts.len() < 3 {
-        return pts;
-    }
-    let cross = |o: &Vector2<f64>, a: &Vector2<f64>, b: &Vector2<f64>| {
-        (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
-    };
-    let mut hull: Vec<Vector2<f64>> = Vec::with_capacity(2 * pts.len());
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &Vector2<f64>>> = if pass == 0 {
-            Box::new(pts.iter())
-        } else {
-            Box::new(pts.iter().rev())
-        };
-        for p in iter {
-            while hull.len() >= start + 2
-                && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0
-            {
-                hull.pop();
-            }
-            hull.push(*p);
+/// A convex polygon, counter-clockwise, without collinear vertices.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConvexPolygon {
+    vertices: Vec<Vector2<f64>>,
+}
+
+impl ConvexPolygon {
+    /// The convex hull of `points` (Andrew's monotone chain).
+    pub fn hull_of(points: &[Vector2<f64>]) -> Self {
+        let mut pts: Vec<Vector2<f64>> = points.to_vec();
+        pts.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+        pts.dedup();
+        if pts.len() < 3 {
+            return Self { vertices: pts };
         }
-        hull.pop();
+        fn chain<'a>(hull: &mut Vec<Vector2<f64>>, points: impl Iterator<Item = &'a Vector2<f64>>) {
+            let start = hull.len();
+            for p in points {
+                while hull.len() >= start + 2 {
+                    let (o, a) = (hull[hull.len() - 2], hull[hull.len() - 1]);
+                    if (a.x - o.x) * (p.y - o.y) - (a.y - o.y) * (p.x - o.x) > 0.0 {
+                        break;
+                    }
+                    hull.pop();
+                }
+                hull.push(*p);
+            }
+            // The last point starts the other chain.
+            hull.pop();
+        }
+        let mut vertices = Vec::with_capacity(2 * pts.len());
+        chain(&mut vertices, pts.iter());
+        chain(&mut vertices, pts.iter().rev());
+        Self { vertices }
     }
-    hull
+
+    /// Signed distance of `p` inside (negative outside: the distance to the polygon); minus
+    /// infinity for a polygon of fewer than three vertices.
+    pub fn margin(&self, p: &Vector2<f64>) -> f64 {
+        let hull = &self.vertices;
+        if hull.len() < 3 {
+            return f64::NEG_INFINITY;
+        }
+        let mut inside = f64::INFINITY;
+        let mut outside = f64::INFINITY;
+        for k in 0..hull.len() {
+            let (a, b) = (hull[k], hull[(k + 1) % hull.len()]);
+            let edge = b - a;
+            // Counter-clockwise: inside is to the left of every edge.
+            let signed = (edge.x * (p.y - a.y) - edge.y * (p.x - a.x)) / edge.norm();
+            inside = inside.min(signed);
+            if signed < 0.0 {
+                // Distance to the edge segment.
+                let t = ((p - a).dot(&edge) / edge.norm_squared()).clamp(0.0, 1.0);
+                outside = outside.min((p - (a + edge * t)).norm());
+            }
+        }
+        if inside >= 0.0 {
+            inside
+        } else {
+            -outside
+        }
+    }
 }
 
 /// The least-squares plane `z = a + b x + c y` through three or more points, or `None` when

@@ -274,14 +274,16 @@ impl ElevationMap {
         variance_m2: f32,
         stamp_ns: u64,
     ) -> usize {
-        use hexapod_model::geometry::{margin_in_hull, plane_through};
+        use hexapod_model::geometry::{plane_through, ConvexPolygon};
         let Some([a, b, c]) = plane_through(feet_m) else {
             return 0;
         };
-        let polygon: Vec<nalgebra::Vector2<f64>> = feet_m
+        let xy: Vec<nalgebra::Vector2<f64>> = feet_m
             .iter()
             .map(|f| nalgebra::Vector2::new(f.x, f.y))
             .collect();
+        // Built once: thousands of cells are tested against it.
+        let polygon = ConvexPolygon::hull_of(&xy);
         let (x0, x1) = feet_m
             .iter()
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), f| {
@@ -304,7 +306,7 @@ impl ElevationMap {
                     continue;
                 };
                 let (x, y) = self.cell_centre_m(i, j);
-                if margin_in_hull(&nalgebra::Vector2::new(x, y), &polygon) < -margin_m {
+                if polygon.margin(&nalgebra::Vector2::new(x, y)) < -margin_m {
                     continue;
                 }
                 self.updated_ns[slot] = stamp_ns;

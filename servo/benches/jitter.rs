@@ -92,14 +92,11 @@ fn main() {
         .map(|i| {
             (0..3)
                 .map(|s| {
-                    let mut d = SimDrive::new(DriveSettings {
-                        node: NodeId::new(robot.legs[i].node_ids[s]).unwrap(),
-                        metres_per_count: robot.drives.metres_per_count,
-                        max_speed_m_s: robot.leg.screw_max_speed_m_s,
-                        max_accel_m_s2: robot.leg.screw_max_accel_m_s2,
-                        initial_position_m: screws[i][s],
-                        rated_force_n: robot.drives.rated_force_n,
-                    });
+                    let mut d = SimDrive::new(DriveSettings::of_robot(
+                        &robot,
+                        NodeId::new(robot.legs[i].node_ids[s]).unwrap(),
+                        screws[i][s],
+                    ));
                     d.boot(0);
                     d
                 })

@@ -67,14 +67,11 @@ impl Rig {
                     .unwrap();
                 (0..3)
                     .map(|s| {
-                        SimDrive::new(DriveSettings {
-                            node: NodeId::new(c.legs[i].node_ids[s]).unwrap(),
-                            metres_per_count: c.drives.metres_per_count,
-                            max_speed_m_s: c.leg.screw_max_speed_m_s,
-                            max_accel_m_s2: c.leg.screw_max_accel_m_s2,
-                            initial_position_m: screws[s],
-                            rated_force_n: c.drives.rated_force_n,
-                        })
+                        SimDrive::new(DriveSettings::of_robot(
+                            c,
+                            NodeId::new(c.legs[i].node_ids[s]).unwrap(),
+                            screws[s],
+                        ))
                     })
                     .collect()
             })

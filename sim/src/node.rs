@@ -60,8 +60,16 @@ enum Outgoing {
     Truth(Box<SimTruth>),
 }
 
-/// Parse `X,Y,YAW_DEG`.
-pub fn parse_start(text: &str) -> Result<(f64, f64, f64)> {
+/// The standing start: `X,Y,YAW` (metres, metres, degrees) when given, else 1 m in from the
+/// terrain's low-x edge, centred in y, facing +x. Yaw in radians.
+pub fn start_pose(
+    text: Option<&str>,
+    terrain: &hexapod_terrain::HeightField,
+) -> Result<(f64, f64, f64)> {
+    let Some(text) = text else {
+        let (x0, _, y0, y1) = terrain.extent_m();
+        return Ok((x0 + 1.0, (y0 + y1) / 2.0, 0.0));
+    };
     let parts: Vec<f64> = text
         .split(',')
         .map(|p| p.trim().parse::<f64>())
@@ -92,11 +100,7 @@ pub fn main(args: Args) -> Result<()> {
     let model = RobotModel::from_config(&set.robot).context("robot model")?;
     let terrain_spec = args.terrain.clone().unwrap_or(set.sim.terrain.kind.clone());
     let terrain = hexapod_terrain::named_or_file(&terrain_spec, set.sim.terrain.seed)?;
-    let (tx0, _, ty0, ty1) = terrain.extent_m();
-    let (x, y, yaw) = match &args.start {
-        Some(s) => parse_start(s)?,
-        None => (tx0 + 1.0, (ty0 + ty1) / 2.0, 0.0),
-    };
+    let (x, y, yaw) = start_pose(args.start.as_deref(), &terrain)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -134,14 +138,7 @@ pub fn main(args: Args) -> Result<()> {
             }
         };
         for (s, n) in hip.node_ids.iter().enumerate() {
-            let drive = SimDrive::new(DriveSettings {
-                node: NodeId::new(*n)?,
-                metres_per_count: c.drives.metres_per_count,
-                max_speed_m_s: c.leg.screw_max_speed_m_s,
-                max_accel_m_s2: c.leg.screw_max_accel_m_s2,
-                initial_position_m: standstill[s],
-                rated_force_n: c.drives.rated_force_n,
-            });
+            let drive = SimDrive::new(DriveSettings::of_robot(c, NodeId::new(*n)?, standstill[s]));
             buses[k].1.drives.push((drive, leg.index(), s));
         }
     }
@@ -192,6 +189,17 @@ pub fn main(args: Args) -> Result<()> {
         Ok(result) => result,
         Err(_) => bail!("the simulation thread panicked"),
     }
+}
+
+/// Every drive's screw length, by leg and screw.
+fn screw_lengths(buses: &[(String, Bus)]) -> Screws {
+    let mut screws = [[0.0; 3]; 6];
+    for (_, bus) in buses {
+        for (d, leg, s) in &bus.drives {
+            screws[*leg][*s] = d.position_m();
+        }
+    }
+    screws
 }
 
 /// The simulation loop at the drives' cycle rate on absolute deadlines.
@@ -284,13 +292,7 @@ fn simulate(
             }
         }
         if cycle % world_every == 0 && failure.is_none() {
-            let mut screws: Screws = [[0.0; 3]; 6];
-            for (_, bus) in &buses {
-                for (d, leg, s) in &bus.drives {
-                    screws[*leg][*s] = d.position_m();
-                }
-            }
-            match world.observe(&screws) {
+            match world.observe(&screw_lengths(&buses)) {
                 Ok(o) => {
                     for (_, bus) in buses.iter_mut() {
                         for (d, leg, s) in bus.drives.iter_mut() {
@@ -328,12 +330,7 @@ fn simulate(
             }
             if cycle % truth_every == 0 {
                 seq += 1;
-                let mut screws_m = [[0.0; 3]; 6];
-                for (_, bus) in &buses {
-                    for (d, leg, s) in &bus.drives {
-                        screws_m[*leg][*s] = d.position_m();
-                    }
-                }
+                let screws_m = screw_lengths(&buses);
                 let truth = SimTruth {
                     timestamp: Time::from_nanos(stamp),
                     seq,

@@ -286,13 +286,9 @@ fn controlword_of(f: &LoggedFrame) -> u16 {
     u16::from_le_bytes([f.data[0], f.data[1]])
 }
 
-/// Frames between consecutive SYNCs of one bus, from the `skip`th SYNC on: each window is a
-/// SYNC and everything after it until the next.
-fn cycles<'a>(
-    frames: &'a [LoggedFrame],
-    interface: &'a str,
-    skip: usize,
-) -> Vec<Vec<&'a LoggedFrame>> {
+/// Frames between consecutive SYNCs of one bus: each window is a SYNC and everything after it
+/// until the next.
+fn cycles<'a>(frames: &'a [LoggedFrame], interface: &'a str) -> Vec<Vec<&'a LoggedFrame>> {
     let mut windows: Vec<Vec<&LoggedFrame>> = Vec::new();
     for f in on(frames, interface) {
         if f.id == 0x080 {
@@ -302,7 +298,7 @@ fn cycles<'a>(
         }
     }
     windows.pop(); // the last may be cut by the capture's end
-    windows.into_iter().skip(skip).collect()
+    windows
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -477,7 +473,7 @@ async fn bring_up_a_step_and_the_bus_traffic_on_vcan() {
         // operation) and one TPDO1 per drive. Counted over the whole period, not per SYNC
         // window: a drive's answer to one SYNC may come after the next when its process is
         // descheduled.
-        let windows = cycles(&frames, iface, 0);
+        let windows = cycles(&frames, iface);
         let windows: Vec<_> = windows
             .into_iter()
             .filter(|w| w[0].t_s > enabled_at + 0.1)

@@ -98,14 +98,11 @@ fn run(args: Args) -> Result<()> {
         .iter()
         .zip(&rcmkm)
         .map(|(n, screw)| -> Result<SimDrive> {
-            Ok(SimDrive::new(DriveSettings {
-                node: NodeId::new(*n).with_context(|| format!("node id {n}"))?,
-                metres_per_count: c.drives.metres_per_count,
-                max_speed_m_s: c.leg.screw_max_speed_m_s,
-                max_accel_m_s2: c.leg.screw_max_accel_m_s2,
-                initial_position_m: args.initial_position_m.unwrap_or(*screw),
-                rated_force_n: c.drives.rated_force_n,
-            }))
+            Ok(SimDrive::new(DriveSettings::of_robot(
+                c,
+                NodeId::new(*n).with_context(|| format!("node id {n}"))?,
+                args.initial_position_m.unwrap_or(*screw),
+            )))
         })
         .collect::<Result<_>>()?;
     if !args.load_force_n.is_finite() {
