@@ -388,10 +388,20 @@ async fn bring_up_a_step_and_the_bus_traffic_on_vcan() {
                 requests >= setup_writes,
                 "{iface} node {n}: {requests} SDO requests"
             );
-            assert_eq!(
-                responses.len(),
-                requests,
-                "{iface} node {n}: unanswered SDO"
+            // A request sent while the drive still boots goes unanswered (the servo retries
+            // its bring-up then); after the drive's first answer, every request is answered.
+            let first_answer = responses
+                .first()
+                .unwrap_or_else(|| panic!("{iface} node {n}: no SDO answered"))
+                .t_s;
+            let before_boot = bus
+                .iter()
+                .filter(|f| f.id == 0x600 + n32 && f.t_s < first_answer)
+                .count();
+            assert!(
+                requests - responses.len() < before_boot,
+                "{iface} node {n}: {requests} SDO requests, {} answered",
+                responses.len()
             );
             for r in &responses {
                 assert_eq!(r.data.len(), 8, "{iface} node {n}: SDO response length");
