@@ -47,6 +47,14 @@ pub struct SimArgs {
     /// its number of periods). The virtual bus's latency spikes under load exceed 150 ms.
     #[arg(long, default_value_t = 100)]
     pub heartbeat_ms: u16,
+    /// Record every sample of the run's topics (all but the virtual CAN frames) into this MCAP
+    /// file, as `hexapod record` does.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Write the walk's figures (as `hexapod plot`) into this directory; records the run into
+    /// DIR/run.mcap unless --record names a file.
+    #[arg(long)]
+    pub plots: Option<PathBuf>,
 }
 
 /// A copy of the configuration directory for this run, with the cycle rate and heartbeat
@@ -206,6 +214,11 @@ impl Tally {
     }
 }
 
+/// A walk that takes this many steps without moving the body this far has stalled (stepping in
+/// place in front of an obstacle it cannot pass).
+const STALL_STEPS: u64 = 6;
+const STALL_DISTANCE_M: f64 = 0.02;
+
 pub fn run(set: &ConfigSet, args: &SimArgs) -> Result<Value> {
     if !(args.goal_distance.is_finite() && args.goal_distance > 0.0) {
         bail!("--goal-distance must be a positive number of metres");
@@ -268,6 +281,39 @@ async fn walk(
         .await
         .map_err(anyhow::Error::msg)?;
 
+    // The recorder subscribes before anything starts, so the recording holds the whole run.
+    let (stop_recording, recording_stopped) = tokio::sync::watch::channel(false);
+    let record_path = args
+        .record
+        .clone()
+        .or_else(|| args.plots.as_ref().map(|dir| dir.join("run.mcap")));
+    if let (Some(dir), None) = (&args.plots, &args.record) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+    }
+    let recorder = match &record_path {
+        Some(path) => {
+            let model = hexapod_model::RobotModel::from_config(&set.robot)?;
+            let session = session.clone();
+            // The stack's topics; not the virtual CAN buses' frames (thousands a second).
+            let keys: Vec<String> = Topic::ALL.iter().map(|t| keys.topic(*t)).collect();
+            let path = path.clone();
+            Some(tokio::spawn(async move {
+                crate::recording::record_until(
+                    &session,
+                    &keys,
+                    &path,
+                    Some(model),
+                    recording_stopped,
+                    false,
+                )
+                .await
+                .with_context(|| format!("recording {}", path.display()))
+            }))
+        }
+        None => None,
+    };
+
     let run_dir = run_config(set, args.cycle_hz, args.heartbeat_ms)?;
     let dir = run_dir.to_str().context("config dir path")?.to_string();
     let start_arg = format!("{},{},{}", start.0, start.1, start.2.to_degrees());
@@ -322,6 +368,8 @@ async fn walk(
     let mut tally = Tally::default();
     let mut last_progress = Instant::now();
     let mut step_margin: Option<f64> = None;
+    // Where the walk last made headway: (step count, distance).
+    let mut headway = (0u64, 0.0f64);
     let mut seen_state = false;
     loop {
         tokio::time::sleep(Duration::from_millis(100)).await;
@@ -373,6 +421,13 @@ async fn walk(
         if tally.distance_m >= args.goal_distance - 0.05 {
             tally.reached_goal = true;
         }
+        if tally.distance_m > headway.1 + STALL_DISTANCE_M {
+            headway = (tally.steps, tally.distance_m);
+        } else if tally.steps >= headway.0 + STALL_STEPS {
+            tally.failure.get_or_insert(format!(
+                "no headway: {STALL_STEPS} steps moved the body less than {STALL_DISTANCE_M} m"
+            ));
+        }
         if tally.reached_goal || tally.failure.is_some() || tally.steps >= args.max_steps {
             break;
         }
@@ -400,6 +455,24 @@ async fn walk(
     }
     let duration_s = began.elapsed().as_secs_f64();
     let _ = std::fs::remove_dir_all(&run_dir);
+    if let Some(task) = recorder {
+        let _ = stop_recording.send(true);
+        let stats = task.await??;
+        eprintln!(
+            "sim: recorded {} messages ({:.1} MB) on {} channels to {}",
+            stats.messages,
+            stats.bytes as f64 / 1e6,
+            stats.channels,
+            record_path
+                .as_ref()
+                .map_or("?".into(), |p| p.display().to_string())
+        );
+        if let (Some(dir), Some(path)) = (&args.plots, &record_path) {
+            for figure in crate::plot_recording(set, path, dir)? {
+                eprintln!("sim: wrote {}", figure.display());
+            }
+        }
+    }
     let t = tally;
     let report = json!({
         "terrain": args.terrain,

@@ -73,6 +73,31 @@ impl ConvexPolygon {
             -outside
         }
     }
+
+    /// Distance of `p` from the polygon: zero inside, else to the nearest boundary point. Unlike
+    /// [`Self::margin`] it is defined for a hull of one or two points (a point, a segment).
+    pub fn distance(&self, p: &Vector2<f64>) -> f64 {
+        match self.vertices.as_slice() {
+            [] => f64::INFINITY,
+            [a] => (p - a).norm(),
+            [a, b] => {
+                let edge = b - a;
+                let t = ((p - a).dot(&edge) / edge.norm_squared()).clamp(0.0, 1.0);
+                (p - (a + edge * t)).norm()
+            }
+            _ => (-self.margin(p)).max(0.0),
+        }
+    }
+
+    /// The axis-aligned bounds `(min, max)` of the vertices; `None` for an empty polygon.
+    pub fn bounds(&self) -> Option<(Vector2<f64>, Vector2<f64>)> {
+        let first = *self.vertices.first()?;
+        Some(
+            self.vertices
+                .iter()
+                .fold((first, first), |(lo, hi), v| (lo.inf(v), hi.sup(v))),
+        )
+    }
 }
 
 /// The least-squares plane `z = a + b x + c y` through three or more points, or `None` when
@@ -114,6 +139,30 @@ mod tests {
             margin_in_hull(&Vector2::new(0.0, 0.0), &square[..2]),
             f64::NEG_INFINITY
         );
+    }
+
+    #[test]
+    fn distances_to_hulls_of_one_two_and_four_points() {
+        let p = Vector2::new(3.0, 4.0);
+        let point = ConvexPolygon::hull_of(&[Vector2::new(0.0, 0.0)]);
+        assert!((point.distance(&p) - 5.0).abs() < 1e-12);
+        // A segment on the x axis from 0 to 2: (3, 4) is nearest its end (2, 0).
+        let segment = ConvexPolygon::hull_of(&[Vector2::new(2.0, 0.0), Vector2::new(0.0, 0.0)]);
+        assert!((segment.distance(&p) - 17f64.sqrt()).abs() < 1e-12);
+        assert!((segment.distance(&Vector2::new(1.0, -0.5)) - 0.5).abs() < 1e-12);
+        let square = ConvexPolygon::hull_of(&[
+            Vector2::new(0.0, 0.0),
+            Vector2::new(1.0, 0.0),
+            Vector2::new(1.0, 1.0),
+            Vector2::new(0.0, 1.0),
+        ]);
+        assert_eq!(square.distance(&Vector2::new(0.3, 0.6)), 0.0);
+        assert!((square.distance(&Vector2::new(1.0, 3.0)) - 2.0).abs() < 1e-12);
+        assert_eq!(
+            square.bounds(),
+            Some((Vector2::new(0.0, 0.0), Vector2::new(1.0, 1.0)))
+        );
+        assert_eq!(ConvexPolygon::hull_of(&[]).bounds(), None);
     }
 
     #[test]

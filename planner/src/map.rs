@@ -2,8 +2,10 @@
 //! frame, NaN where unknown, built from the perception's map message (validated) or, for offline
 //! tools and tests, sampled from a true terrain.
 
+use hexapod_model::geometry::ConvexPolygon;
 use hexapod_model::messages::{ElevationMap, Message};
 use hexapod_terrain::HeightField;
+use nalgebra::Vector2;
 use thiserror::Error;
 
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -229,6 +231,38 @@ impl TerrainMap {
         self.height(c, r)
     }
 
+    /// Highest cell whose centre lies within `radius_m` of the convex hull of `points` (the
+    /// cells holding the points always count). `Err` with the first unknown cell's centre if any
+    /// cell there is unknown.
+    pub fn max_height_near_hull(
+        &self,
+        points: &[Vector2<f64>],
+        radius_m: f64,
+    ) -> Result<f64, (f64, f64)> {
+        let hull = ConvexPolygon::hull_of(points);
+        let Some((lo, hi)) = hull.bounds() else {
+            return Ok(f64::NEG_INFINITY);
+        };
+        let (c0, r0) = self.index_of(lo.x - radius_m, lo.y - radius_m);
+        let (c1, r1) = self.index_of(hi.x + radius_m, hi.y + radius_m);
+        let holding: Vec<(i64, i64)> = points.iter().map(|p| self.index_of(p.x, p.y)).collect();
+        let mut best = f64::NEG_INFINITY;
+        for row in r0..=r1 {
+            for col in c0..=c1 {
+                let (cx, cy) = self.cell_centre_m(col, row);
+                let near = hull.distance(&Vector2::new(cx, cy)) <= radius_m;
+                if !(near || holding.contains(&(col, row))) {
+                    continue;
+                }
+                match self.height(col, row) {
+                    Some(h) => best = best.max(h),
+                    None => return Err((cx, cy)),
+                }
+            }
+        }
+        Ok(best)
+    }
+
     /// Highest cell whose centre lies within `radius_m` of `(x, y)` (the cell holding the point
     /// always counts). `Err` with the first unknown cell's centre if any cell there is unknown.
     pub fn max_height_in_disc(&self, x: f64, y: f64, radius_m: f64) -> Result<f64, (f64, f64)> {
@@ -279,6 +313,37 @@ mod tests {
         assert_eq!(map.cell_centre_m(1, 2), (-0.25, 3.25));
         // The disc of radius 0.5 around cell (1, 1)'s centre holds (1, 1) and its 4 neighbours.
         assert_eq!(map.max_height_in_disc(-0.25, 2.75, 0.5), Ok(9.0));
+    }
+
+    #[test]
+    fn the_hull_query_takes_the_cells_near_the_hull_and_no_others() {
+        // A 10 x 10 grid of 0.1 m cells: height 1 everywhere but a 5 m spike at cell (7, 2) and
+        // an unknown cell at (2, 8).
+        let mut heights = vec![1.0; 100];
+        heights[2 * 10 + 7] = 5.0;
+        heights[8 * 10 + 2] = f64::NAN;
+        let map = TerrainMap::new((0.0, 0.0), 0.1, 10, heights, vec![0.0; 100]).unwrap();
+        // The segment from (0.25, 0.25) to (0.55, 0.25). The spike's centre (0.75, 0.25) is 0.2 m
+        // from its end, and within 0.21 m no cell off the grid is reached.
+        let segment = [Vector2::new(0.25, 0.25), Vector2::new(0.55, 0.25)];
+        assert_eq!(map.max_height_near_hull(&segment, 0.15), Ok(1.0));
+        assert_eq!(map.max_height_near_hull(&segment, 0.21), Ok(5.0));
+        // A triangle reaching up to (0.25, 0.85): the unknown cell's centre is inside.
+        let triangle = [
+            Vector2::new(0.05, 0.05),
+            Vector2::new(0.45, 0.05),
+            Vector2::new(0.25, 0.85),
+        ];
+        let (x, y) = map.max_height_near_hull(&triangle, 0.0).unwrap_err();
+        assert!(
+            (x - 0.25).abs() < 1e-9 && (y - 0.85).abs() < 1e-9,
+            "({x}, {y})"
+        );
+        // A point off the grid: its own cell counts and is unknown.
+        assert_eq!(
+            map.max_height_near_hull(&[Vector2::new(1.05, 0.05)], 0.0),
+            Err((1.05, 0.05))
+        );
     }
 
     #[test]

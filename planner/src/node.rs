@@ -17,7 +17,7 @@ use hexapod_model::messages::{
 };
 use hexapod_model::RobotModel;
 use hexapod_node::{declare_alive, decode_sample, encoding_of, JsonPublisher, SessionArgs};
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 
 use crate::map::TerrainMap;
 use crate::planner::{PlanError, Planner, RobotSnapshot};
@@ -234,6 +234,18 @@ pub async fn run(args: Args) -> Result<()> {
                     status.state = PlannerState::Planned;
                     status.qp_ms = outcome.solution.solve_time_s * 1e3;
                     status.attempts = outcome.failed_attempts.len() as u32 + 1;
+                    let c = &outcome.trajectory.configurations;
+                    debug!(
+                        step = r.step_index,
+                        swing = ?outcome.swing.map(|l| l.number()),
+                        body_start_m = ?c[0].body_m.as_slice(),
+                        body_end_m = ?c[3].body_m.as_slice(),
+                        footholds_m = ?outcome.footholds_m.map(|f| [f.x, f.y, f.z]),
+                        "plan"
+                    );
+                    for failure in &outcome.failed_attempts {
+                        debug!(step = r.step_index, "attempt failed: {failure}");
+                    }
                     status.message = format!(
                         "step {} of {:.2} m, margin {:.3} m, {:.1} s",
                         r.step_index,
@@ -266,6 +278,12 @@ pub async fn run(args: Args) -> Result<()> {
                     _ => 1,
                 };
                 warn!(step = r.step_index, plan_ms, "no plan: {e}");
+                if let PlanError::Exhausted(attempts) = &e {
+                    for failure in attempts {
+                        debug!(step = r.step_index, "attempt failed: {failure}");
+                    }
+                }
+                debug!(step = r.step_index, feet_m = ?r.feet_m, body = ?r.body, "robot state");
             }
         }
         out.status.put(&status).await?;

@@ -9,7 +9,7 @@ use hexapod_model::messages::{
     FeaturedConfiguration, LegFootholds, RobotState, StepPlan, Time, Trapezoid as TrapezoidMsg,
 };
 use hexapod_model::{BodyPose, LegId, RobotModel, YawPitchRoll};
-use nalgebra::Vector3;
+use nalgebra::{Vector2, Vector3};
 use thiserror::Error;
 
 use crate::cost::FootstepCost;
@@ -148,6 +148,10 @@ pub enum PlanError {
     Exhausted(Vec<AttemptFailure>),
 }
 
+/// How far (m) the solved body may stray horizontally from the RCMKM fit of the step's footholds
+/// before the shin floors stop bounding the terrain under the shin (the validation still checks).
+const SHIN_BODY_ALLOWANCE_M: f64 = 0.10;
+
 /// Why one attempt (a step length and a choice of footholds) failed.
 #[derive(Debug, Clone, PartialEq, Error)]
 #[error("step {length_m:.2} m, {choice}: {reason}")]
@@ -165,8 +169,14 @@ pub enum AttemptReason {
     Orientation,
     #[error("leg {leg}: {error}")]
     Terrain { leg: u8, error: ProfileError },
-    #[error("leg {leg}: unknown terrain around ({x_m:.3}, {y_m:.3}) near its shin")]
-    ShinTerrain { leg: u8, x_m: f64, y_m: f64 },
+    #[error("leg {leg}: unknown terrain around ({x_m:.3}, {y_m:.3}) near its shin (foot at ({:.3}, {:.3}), hip over ({:.3}, {:.3}))", foot_m[0], foot_m[1], hip_m[0], hip_m[1])]
+    ShinTerrain {
+        leg: u8,
+        x_m: f64,
+        y_m: f64,
+        foot_m: [f64; 2],
+        hip_m: [f64; 2],
+    },
     #[error(transparent)]
     Program(#[from] ProgramError),
     #[error("validation: {0}")]
@@ -286,11 +296,13 @@ impl Planner {
         let swing = robot.swing_legs();
         let mut failures = Vec::new();
         let mut last_no_foothold = None;
+        let body = robot.body.position();
+        let (_, _, remaining_m) = path.advance([body.x, body.y], f64::MAX);
+        if remaining_m <= self.config.step.goal_tolerance_m {
+            return Err(PlanError::GoalReached);
+        }
         for length in self.step_lengths() {
             let (end_pose, achieved) = estimated_end_pose(&robot.body, path, length);
-            if achieved < 1e-3 {
-                return Err(PlanError::GoalReached);
-            }
             let searches: [SearchResult; 3] = swing.map(|leg| {
                 let centre = search_centre(&self.model, leg, &end_pose, achieved);
                 search_box(map, &cost, &centre)
@@ -370,7 +382,7 @@ impl Planner {
             after[leg.index()] = footholds[k];
         }
         let body_points: Vec<Vector3<f64>> = LegId::all().map(|l| model.rcmkm_body_m(l)).collect();
-        let (rotation, _) =
+        let (rotation, fitted_body_m) =
             fit_rigid(&body_points, &after, &[1.0; 6]).ok_or(AttemptReason::Orientation)?;
         let end_orientation = YawPitchRoll::from_rotation(&rotation);
         let start_orientation = robot.body.orientation;
@@ -405,48 +417,43 @@ impl Planner {
             profiles.push(profile);
             trapezoids.push(trapezoid);
         }
-        // Shin floors: the highest terrain the shin point can be over, plus the clearance. Its
-        // horizontal offset from the foot is the shin fraction of the hip-foot offset, which
-        // grows by at most the step.
+        // Shin floors: the highest terrain the shin point can be over, plus the clearance. The
+        // shin point is the shin fraction of the way from the foot to the hip, so it lies over
+        // the hull of the foot's path and the shin points with the hip where it is now and where
+        // the RCMKM fit puts it after the step, widened by the shin's radius and by how far the
+        // solved body may stray from that fit. Terrain outward of the foot, where the shin never
+        // goes, does not count. The 1 ms validation checks the shin itself afterwards.
         let lambda = self.program_settings.shin_fraction;
-        let step = (0..3).map(|k| profiles[k].length_m).fold(0.0f64, f64::max);
+        let widening_m = model.shin_radius_m + lambda * SHIN_BODY_ALLOWANCE_M;
         let mut shin_floor_m = [0.0; 6];
         for leg in LegId::all() {
-            let foot = robot.feet_m[leg.index()];
-            let hip = robot.body.body_to_ground(&model.hip(leg).position_m);
-            let reach = lambda * ((hip - foot).xy().norm() + step) + model.shin_radius_m;
-            let floor = match swing.iter().position(|l| *l == leg) {
-                // Over the swing: the strip from the old to the new foothold.
-                Some(k) => TerrainProfile::sample(
-                    map,
-                    &foot,
-                    &footholds[k],
-                    tr.profile_step_m,
-                    reach,
-                    0.0,
-                    heading_rad,
-                )
-                .map(|p| {
-                    p.samples
-                        .iter()
-                        .map(|s| s[1])
-                        .fold(f64::NEG_INFINITY, f64::max)
-                })
-                .map_err(|ProfileError::UnknownTerrain { x_m, y_m }| {
-                    AttemptReason::ShinTerrain {
-                        leg: leg.number(),
-                        x_m,
-                        y_m,
-                    }
-                })?,
-                None => map
-                    .max_height_in_disc(foot.x, foot.y, reach)
-                    .map_err(|(x_m, y_m)| AttemptReason::ShinTerrain {
-                        leg: leg.number(),
-                        x_m,
-                        y_m,
-                    })?,
+            let hip_body = model.hip(leg).position_m;
+            let hip_now = robot.body.body_to_ground(&hip_body).xy();
+            let hip_after = (rotation * hip_body + fitted_body_m).xy();
+            let start = robot.feet_m[leg.index()].xy();
+            let end = match swing.iter().position(|l| *l == leg) {
+                Some(k) => footholds[k].xy(),
+                None => start,
             };
+            let shin_over = |foot: Vector2<f64>, hip: Vector2<f64>| foot + (hip - foot) * lambda;
+            let region = [
+                start,
+                end,
+                shin_over(start, hip_now),
+                shin_over(end, hip_now),
+                shin_over(start, hip_after),
+                shin_over(end, hip_after),
+            ];
+            let hip = hip_now;
+            let floor = map
+                .max_height_near_hull(&region, widening_m)
+                .map_err(|(x_m, y_m)| AttemptReason::ShinTerrain {
+                    leg: leg.number(),
+                    x_m,
+                    y_m,
+                    foot_m: start.into(),
+                    hip_m: hip.into(),
+                })?;
             shin_floor_m[leg.index()] = floor + tr.clearance_m;
         }
 

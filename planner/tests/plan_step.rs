@@ -167,6 +167,31 @@ fn a_sequence_of_steps_climbs_the_paper_stairs() {
 }
 
 #[test]
+fn the_goal_is_reached_within_its_tolerance_and_not_before() {
+    let mut planner = planner();
+    let ground = terrain(Generator::Flat, 2.0);
+    let map = true_map(&ground, 1.0);
+    let robot = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
+    let tolerance = planner.config.step.goal_tolerance_m;
+    let goal_at = |x: f64| ReferencePath::Waypoints {
+        points_m: vec![[robot.body.position_m[0], 0.0], [x, 0.0]],
+    };
+    let at = robot.body.position_m[0];
+    // Just inside the tolerance: nothing to do.
+    let near = planner.plan_step(&robot, &map, &goal_at(at + tolerance * 0.9));
+    assert!(matches!(near, Err(PlanError::GoalReached)), "{near:?}");
+    // Just outside it: a step towards the goal, and no further than it.
+    let far = planner
+        .plan_step(&robot, &map, &goal_at(at + tolerance * 1.5))
+        .unwrap();
+    let end_x = far.trajectory.configurations[3].body_m.x;
+    assert!(
+        end_x > at && end_x <= at + tolerance * 1.5 + 0.02,
+        "{at} -> {end_x}"
+    );
+}
+
+#[test]
 fn a_wall_leaves_no_foothold_and_says_where() {
     let mut planner = planner();
     // A 1 m wall from x = 1.7: every search box ahead is on its face or its top edge... and

@@ -25,6 +25,9 @@ pub struct StepConfig {
     pub min_length_m: f64,
     /// How much shorter each retry is.
     pub length_decrement_m: f64,
+    /// The goal counts as reached once the body is within this distance of the path's end
+    /// (a tripod step moves the body by a step length at most, so it cannot land exactly there).
+    pub goal_tolerance_m: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -74,6 +77,7 @@ impl Validate for PlannerConfig {
         p.positive(at.key("length_m"), self.step.length_m);
         p.positive(at.key("min_length_m"), self.step.min_length_m);
         p.positive(at.key("length_decrement_m"), self.step.length_decrement_m);
+        p.positive(at.key("goal_tolerance_m"), self.step.goal_tolerance_m);
         if self.step.min_length_m > self.step.length_m {
             p.push(
                 at.key("min_length_m"),
