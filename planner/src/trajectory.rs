@@ -58,6 +58,19 @@ impl StepTrajectory {
         self.durations_s.iter().sum()
     }
 
+    /// The trajectory of a step-plan message (the servo runs it; displays draw it).
+    pub fn from_plan(plan: &hexapod_model::messages::StepPlan) -> Self {
+        Self {
+            configurations: plan.configurations.clone().map(|c| Configuration {
+                body_m: Vector3::from(c.body_m),
+                feet_m: c.feet_m.map(Vector3::from),
+            }),
+            start_orientation: plan.start_orientation,
+            end_orientation: plan.end_orientation,
+            durations_s: plan.segment_durations_s,
+        }
+    }
+
     /// The configuration at time `t` (clamped to the step).
     pub fn sample(&self, t_s: f64) -> Sample {
         let total = self.duration_s();

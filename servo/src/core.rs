@@ -10,7 +10,7 @@
 use hexapod_model::config::TouchdownConfig;
 use hexapod_model::messages::{Message, StepPhase, StepPlan};
 use hexapod_model::{BodyPose, LegId, RobotModel};
-use hexapod_planner::trajectory::{Configuration, StepTrajectory};
+use hexapod_planner::trajectory::StepTrajectory;
 use nalgebra::Vector3;
 use thiserror::Error;
 
@@ -66,6 +66,8 @@ struct Active {
     descent_s: f64,
     touched: [bool; 3],
     stopped: [bool; 3],
+    /// Where each stopped swing foot stands, ground frame: held there while the body moves on.
+    planted_m: [Vector3<f64>; 3],
     extension_m: [f64; 3],
 }
 
@@ -173,16 +175,7 @@ impl ServoCore {
                 expected,
             });
         }
-        let configurations = plan.configurations.clone().map(|c| Configuration {
-            body_m: Vector3::from(c.body_m),
-            feet_m: c.feet_m.map(Vector3::from),
-        });
-        let trajectory = StepTrajectory {
-            configurations,
-            start_orientation: plan.start_orientation,
-            end_orientation: plan.end_orientation,
-            durations_s: plan.segment_durations_s,
-        };
+        let trajectory = StepTrajectory::from_plan(plan);
         // Cf0 must be where the robot is: its screws within a few millimetres of the commands.
         let start = trajectory.sample(0.0);
         let body = BodyPose::new(start.body_m, start.orientation);
@@ -211,6 +204,7 @@ impl ServoCore {
             descent_s: d[0] + d[1],
             touched: [false; 3],
             stopped: [false; 3],
+            planted_m: [Vector3::zeros(); 3],
             extension_m: [0.0; 3],
         });
         for leg in swing {
@@ -261,7 +255,9 @@ impl ServoCore {
                 );
             }
             if active.stopped[k] {
-                next[i] = self.command_m[i];
+                // On the ground: the foot stays where it stopped while the body moves on (held
+                // screws would drag it along with the body).
+                next[i] = ik(leg, &active.planted_m[k])?;
             } else if active.touched[k] {
                 // Decelerate every screw at the maximum deceleration to a stop.
                 let mut all_still = true;
@@ -271,7 +267,17 @@ impl ServoCore {
                     next[i][s] = self.command_m[i][s] + v_next * dt;
                     all_still &= v_next == 0.0;
                 }
-                active.stopped[k] = all_still;
+                if all_still {
+                    let foot = self
+                        .model
+                        .foot_body_from_screws(leg, &next[i])
+                        .map_err(|e| ServoFault::Kinematics {
+                            leg: leg.number(),
+                            reason: e.to_string(),
+                        })?;
+                    active.planted_m[k] = body.body_to_ground(&foot);
+                    active.stopped[k] = true;
+                }
             } else if active.t_s <= total {
                 next[i] = ik(leg, &sample.feet_m[i])?;
             } else {

@@ -320,18 +320,52 @@ fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
     let mut rig = Rig::new(&robot, uneven);
     rig.bring_up();
     let mut servo = servo_for(&robot, &rig);
-    run_step(&mut rig, &mut servo, &plan);
+    // Cycle by cycle: once leg 1 is on the raised ground, its commanded foot stays put in the
+    // ground frame while the body finishes the step (held screws would drag it along).
+    servo.accept_plan(&plan).unwrap();
+    let commanded_foot = |servo: &ServoCore, leg: usize| {
+        servo.planned_body().body_to_ground(
+            &model()
+                .foot_body_from_screws(LegId::new(leg as u8).unwrap(), &servo.commands_m()[leg - 1])
+                .unwrap(),
+        )
+    };
+    let mut planted: Option<(nalgebra::Vector3<f64>, u32)> = None;
+    let mut worst_drag = 0.0f64;
+    for _ in 0..20_000 {
+        rig.cycle(&mut servo).unwrap();
+        if servo.phase() == StepPhase::Holding {
+            break;
+        }
+        let at = commanded_foot(&servo, 1);
+        match &mut planted {
+            // The deceleration to a stop takes a few cycles after the contact.
+            Some((_, wait)) if *wait > 0 => {
+                *wait -= 1;
+                planted = Some((at, *wait));
+            }
+            Some((p, _)) => worst_drag = worst_drag.max((at - *p).norm()),
+            None if servo.contacts()[0] => planted = Some((at, 100)),
+            None => {}
+        }
+    }
+    assert_eq!(servo.phase(), StepPhase::Holding, "the step did not end");
+    assert!(planted.is_some(), "leg 1 never touched the raised ground");
+    assert!(
+        worst_drag < 1e-4,
+        "leg 1's planted foot moved {worst_drag} m"
+    );
     let (screws, _) = rig.measured();
     let end = servo.planned_body();
-    let foot_z = |leg: u8| {
+    let foot = |leg: u8| {
         let leg = LegId::new(leg).unwrap();
         end.body_to_ground(
             &model()
                 .foot_body_from_screws(leg, &screws[leg.index()])
                 .unwrap(),
         )
-        .z
     };
+    let foot_z = |leg: u8| foot(leg).z;
     // Stopped on the raised ground (within the deceleration distance), extended to the low.
     assert!((foot_z(1) - 0.03).abs() < 0.01, "leg 1 at {}", foot_z(1));
     assert!((foot_z(5) + 0.03).abs() < 0.01, "leg 5 at {}", foot_z(5));
