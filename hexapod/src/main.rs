@@ -1,9 +1,13 @@
 //! The `hexapod` command: configuration checks and kinematics tools (more tools arrive with the
 //! stack: sim, record, replay, monitor, plot, bench).
 
+mod foxglove;
 mod launch;
 mod mapping;
 mod planning;
+mod plot;
+mod record;
+mod recording;
 
 use std::process::ExitCode;
 
@@ -71,6 +75,31 @@ enum Command {
         config: ConfigArgs,
         #[command(subcommand)]
         command: KinCommand,
+    },
+    /// Record samples into an MCAP file (openable in Foxglove) until SIGINT or SIGTERM.
+    Record {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: recording::RecordArgs,
+    },
+    /// PNG figures of a recorded walk like the paper's: body COG (Figs. 9, 10), legs in side
+    /// view over the terrain, screw lengths with bounds (Fig. 12), stability margin (Fig. 13).
+    Plot {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// The recording (from `hexapod record` or `hexapod sim --record`).
+        recording: std::path::PathBuf,
+        /// Directory for the figures.
+        #[arg(short = 'o', long = "out")]
+        out: std::path::PathBuf,
+    },
+    /// Publish a recording's samples again with their original timing.
+    Replay {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: recording::ReplayArgs,
     },
 }
 
@@ -230,6 +259,23 @@ fn leg_id(number: u8) -> Result<LegId> {
     LegId::new(number).with_context(|| format!("leg {number} does not exist: legs are 1-6"))
 }
 
+/// The figures of a recording, with the configured screw bounds and D_stab.
+pub(crate) fn plot_recording(
+    set: &ConfigSet,
+    recording: &std::path::Path,
+    out: &std::path::Path,
+) -> Result<Vec<std::path::PathBuf>> {
+    let samples = record::read_samples(recording)?;
+    let (series, map) = plot::series_of(&samples)?;
+    plot::plot(
+        &series,
+        map.as_ref(),
+        (set.robot.leg.screw_min_m, set.robot.leg.screw_max_m),
+        set.planner.program.stability_margin_m,
+        out,
+    )
+}
+
 fn load_model(args: &ConfigArgs) -> Result<RobotModel> {
     let path = args.config_dir.join(config::ROBOT_FILE);
     let robot: RobotConfig = config::load_file(&path).map_err(anyhow::Error::new)?;
@@ -322,6 +368,22 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
+        Command::Record { config, args } => {
+            // The robot drawn in the recording's scene, when the configuration loads.
+            let model = load_model(&config).ok();
+            recording::record(&config.config_dir, model, &args)?;
+        }
+        Command::Plot {
+            config,
+            recording,
+            out,
+        } => {
+            let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
+            for path in plot_recording(&set, &recording, &out)? {
+                println!("{}", path.display());
+            }
+        }
+        Command::Replay { config, args } => recording::replay(&config.config_dir, &args)?,
         Command::Kin { config, command } => {
             let model = load_model(&config)?;
             let output = match command {

@@ -1,0 +1,186 @@
+//! The Zenoh side of `hexapod record` and `hexapod replay` (and `hexapod sim --record`): samples
+//! in from subscribers into a [`Recorder`], recorded samples out with their original timing.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use hexapod_model::RobotModel;
+use hexapod_node::SessionArgs;
+use tokio::sync::{mpsc, watch};
+use zenoh::bytes::Encoding;
+
+use crate::record::{read_samples, RecordStats, Recorder};
+
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// The MCAP file to write.
+    #[arg(short = 'o', long = "output")]
+    pub output: PathBuf,
+    /// Key expressions to record.
+    #[arg(default_value = "hexapod/**")]
+    pub keys: Vec<String>,
+    #[command(flatten)]
+    pub session: SessionArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The MCAP file to play.
+    pub input: PathBuf,
+    /// Playback speed: 2 plays twice as fast as recorded.
+    #[arg(long, default_value_t = 1.0)]
+    pub rate: f64,
+    #[command(flatten)]
+    pub session: SessionArgs,
+}
+
+/// A sample as it arrives: key, encoding, payload, receipt time.
+type Incoming = (String, String, Vec<u8>, u64);
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Record every sample on `keys` into `path` until `stop` turns true; progress on stderr
+/// every few seconds when `progress` is set.
+pub async fn record_until(
+    session: &zenoh::Session,
+    keys: &[String],
+    path: &Path,
+    model: Option<RobotModel>,
+    mut stop: watch::Receiver<bool>,
+    progress: bool,
+) -> Result<RecordStats> {
+    let mut recorder = Recorder::create(path, model)?;
+    let (tx, mut rx) = mpsc::unbounded_channel::<Incoming>();
+    let mut subscribers = Vec::new();
+    for key in keys {
+        let tx = tx.clone();
+        let subscriber = session
+            .declare_subscriber(key.as_str())
+            .callback(move |sample| {
+                let _ = tx.send((
+                    sample.key_expr().to_string(),
+                    sample.encoding().to_string(),
+                    sample.payload().to_bytes().into_owned(),
+                    now_ns(),
+                ));
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+        subscribers.push(subscriber);
+    }
+    drop(tx);
+    let mut report = tokio::time::interval(Duration::from_secs(5));
+    let started = Instant::now();
+    loop {
+        tokio::select! {
+            sample = rx.recv() => {
+                let Some((key, encoding, payload, t)) = sample else { break };
+                recorder.record(&key, &encoding, &payload, t)?;
+            }
+            _ = report.tick(), if progress => {
+                let s = recorder.stats;
+                eprintln!(
+                    "record: {:.0} s, {} messages, {:.1} MB on {} channels",
+                    started.elapsed().as_secs_f64(),
+                    s.messages,
+                    s.bytes as f64 / 1e6,
+                    s.channels
+                );
+            }
+            changed = stop.changed() => {
+                if changed.is_err() || *stop.borrow() {
+                    break;
+                }
+            }
+        }
+    }
+    drop(subscribers);
+    // What already arrived still goes in.
+    while let Ok((key, encoding, payload, t)) = rx.try_recv() {
+        recorder.record(&key, &encoding, &payload, t)?;
+    }
+    recorder
+        .finish()
+        .with_context(|| format!("{}: finishing the recording", path.display()))
+}
+
+/// The tools' runtime: two worker threads (the machine's cores).
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?)
+}
+
+/// `hexapod record`: until SIGINT or SIGTERM.
+pub fn record(config_dir: &Path, model: Option<RobotModel>, args: &RecordArgs) -> Result<()> {
+    let runtime = runtime()?;
+    runtime.block_on(async {
+        let session = args.session.open(config_dir).await?;
+        let (stop_tx, stop_rx) = watch::channel(false);
+        tokio::spawn(async move {
+            let mut terminate =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    .expect("a SIGTERM handler");
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = terminate.recv() => {}
+            }
+            let _ = stop_tx.send(true);
+        });
+        eprintln!(
+            "record: {} into {} (SIGINT or SIGTERM finishes the file)",
+            args.keys.join(" "),
+            args.output.display()
+        );
+        let stats = record_until(&session, &args.keys, &args.output, model, stop_rx, true).await?;
+        eprintln!(
+            "record: wrote {} messages ({:.1} MB) on {} channels to {}",
+            stats.messages,
+            stats.bytes as f64 / 1e6,
+            stats.channels,
+            args.output.display()
+        );
+        session.close().await.map_err(anyhow::Error::msg)?;
+        Ok(())
+    })
+}
+
+/// `hexapod replay`: publish the recorded samples with their original spacing divided by the
+/// rate.
+pub fn replay(config_dir: &Path, args: &ReplayArgs) -> Result<()> {
+    if !(args.rate.is_finite() && args.rate > 0.0) {
+        bail!("--rate must be a positive number, not {}", args.rate);
+    }
+    let samples = read_samples(&args.input)?;
+    let runtime = runtime()?;
+    runtime.block_on(async {
+        let session = args.session.open(config_dir).await?;
+        let t0 = samples[0].log_time_ns;
+        let span_s = (samples[samples.len() - 1].log_time_ns - t0) as f64 / 1e9;
+        eprintln!(
+            "replay: {} samples over {:.1} s at rate {}",
+            samples.len(),
+            span_s,
+            args.rate
+        );
+        let start = tokio::time::Instant::now();
+        for sample in &samples {
+            let offset_s = (sample.log_time_ns - t0) as f64 / 1e9 / args.rate;
+            tokio::time::sleep_until(start + Duration::from_secs_f64(offset_s)).await;
+            session
+                .put(sample.topic.as_str(), sample.payload.clone())
+                .encoding(Encoding::from(sample.encoding.as_str()))
+                .await
+                .map_err(|e| anyhow::anyhow!("publishing {}: {e}", sample.topic))?;
+        }
+        session.close().await.map_err(anyhow::Error::msg)?;
+        Ok(())
+    })
+}
