@@ -10,7 +10,8 @@
   would move the binary and break UML's memory layout).
 - can-utils (candump, canbusload) for the host's own Debian release.
 - A Python virtual environment with python-can and canopen (the independent CANopen stack of
-  the interoperation tests) and patchelf.
+  the interoperation tests), patchelf, and mcap (the independent MCAP reader of the walk
+  tests; `--python-only` provisions just this environment).
 
 Every download is verified: the suite's InRelease signature by gpgv against the host's Debian
 archive keyring, Packages.xz by its SHA256 in InRelease, each .deb by its SHA256 in
@@ -33,7 +34,16 @@ KEYRING = "/usr/share/keyrings/debian-archive-keyring.gpg"
 # Suites searched, in order, for a kernel that runs on large-XSAVE hosts.
 UML_SUITES = os.environ.get("HEXAPOD_UML_SUITES", "testing unstable").split()
 UML_MIN_MAJOR = 7
-PYTHON_PACKAGES = ["python-can==4.6.1", "canopen==2.4.1", "patchelf==0.17.2.4"]
+# mcap (with the decompressors it reads chunks with) is the independent reader of the walk
+# tests' recordings (tests/walk/run).
+PYTHON_PACKAGES = [
+    "python-can==4.6.1",
+    "canopen==2.4.1",
+    "patchelf==0.17.2.4",
+    "mcap==1.6.0",
+    "zstandard==0.26.0",
+    "lz4==4.4.5",
+]
 
 
 class ProvisionError(Exception):
@@ -203,11 +213,17 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cache", required=True, type=pathlib.Path)
     parser.add_argument("--no-kernel", action="store_true", help="host has vcan: skip UML")
+    parser.add_argument(
+        "--python-only", action="store_true", help="only the virtual environment (walk tests)"
+    )
     args = parser.parse_args()
     cache = args.cache.resolve()
     cache.mkdir(parents=True, exist_ok=True)
     try:
         env_dir = provision_python(cache)
+        if args.python_only:
+            print(f"VENV='{env_dir}'")
+            return 0
         host = Suite(host_codename(), cache)
         utils = cache / "can-utils"
         host.unpack("can-utils", utils)

@@ -1,0 +1,301 @@
+//! End to end: `hexapod sim` walks the whole stack (sim, servo, perception, planner as separate
+//! processes over Zenoh) over the paper's terrains, and the checks come from the simulator's own
+//! measurements in the report. Ignored by a plain `cargo test` (minutes each, and the MCAP check
+//! needs the Python reader); `tests/walk/run` builds the release binaries, provisions the
+//! reader and runs them.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hexapod_model::config::{load_file, RobotConfig};
+use hexapod_system_tests::{binary, shipped_config};
+use serde_json::Value;
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hexapod-walk-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+/// Run `hexapod sim` to its end; the report and the progress lines.
+fn walk(terrain: &str, extra: &[&str]) -> (Value, String, Option<i32>) {
+    let report = scratch(&format!("{terrain}.json"));
+    let output = Command::new(binary("hexapod"))
+        .args(["sim", "--config-dir"])
+        .arg(shipped_config())
+        .args(["--terrain", terrain, "--report"])
+        .arg(&report)
+        .args(extra)
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .output()
+        .expect("hexapod sim runs");
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    let text = std::fs::read_to_string(&report)
+        .unwrap_or_else(|e| panic!("no report ({e}); stderr:\n{stderr}"));
+    (
+        serde_json::from_str(&text).unwrap(),
+        stderr,
+        output.status.code(),
+    )
+}
+
+/// The paper's claims for a walk (section 5): the goal reached in at least six steps with the
+/// sim-measured margin at 0.10 m or more, nothing in the terrain, every screw in its bounds.
+fn assert_safe_walk(report: &Value, stderr: &str, code: Option<i32>) {
+    let context = format!("report {report:#}\nstderr:\n{stderr}");
+    assert_eq!(code, Some(0), "{context}");
+    assert_eq!(report["reached_goal"], true, "{context}");
+    assert!(report["failure"].is_null(), "{context}");
+    let steps = report["steps"].as_u64().unwrap();
+    assert!(steps >= 6, "{steps} steps: {context}");
+    let margin = report["min_stability_margin_m"].as_f64().unwrap();
+    assert!(margin >= 0.10, "margin {margin}: {context}");
+    for count in ["collisions", "penetrations", "screw_violations"] {
+        assert_eq!(report[count], 0, "{count}: {context}");
+    }
+    // The sim's screw ranges against the configured bounds, independently of its own check.
+    let robot: RobotConfig = load_file(&shipped_config().join("robot.toml")).unwrap();
+    let (lo, hi) = (robot.leg.screw_min_m, robot.leg.screw_max_m);
+    let ranges = report["screw_range_m"].as_array().unwrap();
+    assert_eq!(ranges.len(), 6);
+    for (leg, screws) in ranges.iter().enumerate() {
+        for (k, range) in screws.as_array().unwrap().iter().enumerate() {
+            let (min, max) = (range[0].as_f64().unwrap(), range[1].as_f64().unwrap());
+            assert!(
+                min >= lo[k] - 1e-9 && max <= hi[k] + 1e-9 && min < max,
+                "leg {} L{}: {min}..{max} outside {}..{}",
+                leg + 1,
+                k + 1,
+                lo[k],
+                hi[k]
+            );
+        }
+    }
+    assert!(report["distance_m"].as_f64().unwrap() > 2.5, "{context}");
+    assert!(report["plan_ms"]["p50"].as_f64().unwrap() > 0.0);
+}
+
+fn python() -> PathBuf {
+    PathBuf::from(
+        std::env::var("HEXAPOD_PYTHON").expect(
+            "HEXAPOD_PYTHON: a Python with the mcap package (tests/walk/run provisions one)",
+        ),
+    )
+}
+
+/// The recording as the independent reader sees it.
+fn read_recording(path: &Path) -> Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("walk/read_mcap.py");
+    let output = Command::new(python())
+        .arg(script)
+        .arg(path)
+        .output()
+        .expect("python runs");
+    assert!(
+        output.status.success(),
+        "the mcap reader failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).unwrap()
+}
+
+#[test]
+#[ignore = "minutes of walking; run by tests/walk/run"]
+fn the_stack_climbs_the_paper_stairs_and_the_recording_reads_back() {
+    let recording = scratch("stairs.mcap");
+    let record = recording.to_str().unwrap();
+    let (report, stderr, code) = walk("stairs", &["--record", record]);
+    assert_safe_walk(&report, &stderr, code);
+    // The robot climbed: the paper's stairs rise 0.15 m a step.
+    assert_eq!(report["terrain"], "stairs");
+
+    let read = read_recording(&recording);
+    let channels = read["channels"].as_object().unwrap();
+    let schema_of = |suffix: &str| -> (&str, &Value) {
+        let (topic, channel) = channels
+            .iter()
+            .find(|(topic, _)| topic.ends_with(suffix))
+            .unwrap_or_else(|| panic!("no channel {suffix} in {:?}", channels.keys()));
+        (topic.as_str(), channel)
+    };
+    let expected = [
+        ("sensors/depth/points", "foxglove.PointCloud"),
+        ("sensors/imu", "hexapod.Imu"),
+        ("perception/elevation_map", "foxglove.Grid"),
+        ("planner/step_plan", "hexapod.StepPlan"),
+        ("planner/debug/cost_map", "foxglove.Grid"),
+        ("planner/debug/footholds", "hexapod.Footholds"),
+        ("planner/debug/terrain_profiles", "hexapod.TerrainProfiles"),
+        ("planner/status", "hexapod.PlannerStatus"),
+        ("servo/state", "hexapod.RobotState"),
+        ("servo/status", "hexapod.ServoStatus"),
+        ("servo/step_complete", "hexapod.StepComplete"),
+        ("sim/truth", "hexapod.SimTruth"),
+        ("/tf", "foxglove.FrameTransform"),
+        ("/scene/robot", "foxglove.SceneUpdate"),
+        ("/scene/plan", "foxglove.SceneUpdate"),
+    ];
+    assert_eq!(channels.len(), expected.len(), "{:?}", channels.keys());
+    let steps = report["steps"].as_u64().unwrap();
+    for (suffix, schema) in expected {
+        let (topic, channel) = schema_of(suffix);
+        assert_eq!(channel["schema"], schema, "{topic}");
+        assert_eq!(channel["schema_encoding"], "jsonschema", "{topic}");
+        assert_eq!(channel["message_encoding"], "json", "{topic}");
+        assert_eq!(channel["json_errors"], 0, "{topic}");
+        assert!(channel["messages"].as_u64().unwrap() > 0, "{topic}");
+        if !suffix.starts_with('/') {
+            // Raw channels keep the Zenoh encoding that replay publishes again.
+            let encoding = channel["metadata"]["zenoh_encoding"].as_str().unwrap();
+            assert!(encoding.starts_with("application/json;hexapod."), "{topic}");
+        }
+    }
+    // One plan and one completion per step; the map at about 10 Hz over the walk.
+    let duration_s = report["duration_s"].as_f64().unwrap();
+    assert!(
+        schema_of("servo/step_complete").1["messages"]
+            .as_u64()
+            .unwrap()
+            >= steps
+    );
+    let maps = schema_of("perception/elevation_map").1["messages"]
+        .as_u64()
+        .unwrap() as f64;
+    assert!(
+        maps > 5.0 * duration_s * 0.5,
+        "{maps} maps in {duration_s} s"
+    );
+    // Foxglove reads the cloud and grid fields from the root object.
+    let cloud = &schema_of("sensors/depth/points").1["first_fields"];
+    for field in [
+        "timestamp",
+        "frame_id",
+        "pose",
+        "point_stride",
+        "fields",
+        "data",
+    ] {
+        assert!(
+            cloud.as_array().unwrap().iter().any(|f| f == field),
+            "{field}"
+        );
+    }
+    assert!(read["chunks"].as_u64().unwrap() > 1);
+    let total: u64 = channels
+        .values()
+        .map(|c| c["messages"].as_u64().unwrap())
+        .sum();
+    assert_eq!(read["statistics_messages"].as_u64().unwrap(), total);
+}
+
+#[test]
+#[ignore = "minutes of walking; run by tests/walk/run"]
+fn the_stack_crosses_clustered_obstacles() {
+    let (report, stderr, code) = walk("obstacles", &[]);
+    assert_safe_walk(&report, &stderr, code);
+}
+
+#[test]
+#[ignore = "a walk of its own; run by tests/walk/run"]
+fn a_process_killed_mid_walk_stops_the_stack_with_the_drives_holding() {
+    let report = scratch("killed.json");
+    let mut launcher = Command::new(binary("hexapod"))
+        .args(["sim", "--config-dir"])
+        .arg(shipped_config())
+        .args(["--terrain", "flat", "--report"])
+        .arg(&report)
+        .env("RUST_LOG", "info")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = launcher.stderr.take().unwrap();
+    // Read the progress lines on a thread; kill the planner once the first step is done.
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let reader = std::thread::spawn(move || {
+        use std::io::BufRead;
+        let mut all = String::new();
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            let _ = tx.send(line.clone());
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    let deadline = Instant::now() + Duration::from_secs(180);
+    loop {
+        let line = rx
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            .expect("the first step completes within 3 minutes");
+        if line.starts_with("step   0:") {
+            break;
+        }
+    }
+    // Mid-step: the next plan is being executed now.
+    std::thread::sleep(Duration::from_secs(2));
+    let planner = children_named(launcher.id(), "hexapod-planner");
+    assert_eq!(planner.len(), 1, "one planner process under the launcher");
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(planner[0] as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    let status = launcher.wait().unwrap();
+    let log = reader.join().unwrap();
+    assert!(!status.success(), "the walk must fail:\n{log}");
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let failure = report["failure"].as_str().unwrap_or_default();
+    assert!(
+        failure.contains("hexapod-planner exited"),
+        "failure {failure:?}:\n{log}"
+    );
+    assert_eq!(report["reached_goal"], false);
+    // The servo stopped after the kill, quick-stopping its drives (they hold position), and
+    // the robot stood throughout.
+    assert!(log.contains("drives quick-stopped: holding"), "{log}");
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
+    assert_eq!(report["collisions"], 0);
+    // No process of the run is left.
+    std::thread::sleep(Duration::from_millis(500));
+    for name in ["hexapod-sim", "hexapod-servo", "hexapod-perception"] {
+        assert!(
+            children_named(launcher.id(), name).is_empty(),
+            "{name} outlived the launcher"
+        );
+    }
+}
+
+/// Processes of the run `hexapod sim` (process `launcher`) started whose program is `name`:
+/// they carry the run's robot id `sim<launcher pid>` on their command lines (an orphan would
+/// no longer have the launcher as its parent).
+fn children_named(launcher: u32, name: &str) -> Vec<u32> {
+    let robot_id = format!("sim{launcher}");
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmdline
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        let program = args.first().map(|a| a.rsplit('/').next().unwrap_or(""));
+        if program == Some(name)
+            && args
+                .windows(2)
+                .any(|w| w[0] == "--robot-id" && w[1] == robot_id)
+        {
+            found.push(pid);
+        }
+    }
+    found
+}
