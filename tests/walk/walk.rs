@@ -112,6 +112,8 @@ fn the_stack_climbs_the_paper_stairs_and_the_recording_reads_back() {
     assert_eq!(report["terrain"], "stairs");
 
     let read = read_recording(&recording);
+    // A walk's recording is over a gigabyte: keep it only when the reader failed.
+    let _ = std::fs::remove_file(&recording);
     let channels = read["channels"].as_object().unwrap();
     let schema_of = |suffix: &str| -> (&str, &Value) {
         let (topic, channel) = channels
