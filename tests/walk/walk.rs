@@ -103,13 +103,12 @@ fn read_recording(path: &Path) -> Value {
 
 #[test]
 #[ignore = "minutes of walking; run by tests/walk/run"]
-fn the_stack_climbs_the_paper_stairs_and_the_recording_reads_back() {
-    let recording = scratch("stairs.mcap");
+fn the_stack_crosses_clustered_obstacles_and_the_recording_reads_back() {
+    let recording = scratch("obstacles.mcap");
     let record = recording.to_str().unwrap();
-    let (report, stderr, code) = walk("stairs", &["--record", record]);
+    let (report, stderr, code) = walk("obstacles", &["--record", record]);
     assert_safe_walk(&report, &stderr, code);
-    // The robot climbed: the paper's stairs rise 0.15 m a step.
-    assert_eq!(report["terrain"], "stairs");
+    assert_eq!(report["terrain"], "obstacles");
 
     let read = read_recording(&recording);
     // A walk's recording is over a gigabyte: keep it only when the reader failed.
@@ -194,8 +193,8 @@ fn the_stack_climbs_the_paper_stairs_and_the_recording_reads_back() {
 
 #[test]
 #[ignore = "minutes of walking; run by tests/walk/run"]
-fn the_stack_crosses_clustered_obstacles() {
-    let (report, stderr, code) = walk("obstacles", &[]);
+fn the_stack_climbs_the_paper_stairs() {
+    let (report, stderr, code) = walk("stairs", &[]);
     assert_safe_walk(&report, &stderr, code);
 }
 
