@@ -211,14 +211,16 @@ fn identity() -> Pose {
 
 /// The body's pose as the transform from the ground frame to `child_frame`.
 pub fn body_transform(body: &BodyPose, timestamp: Time, child_frame: &str) -> FrameTransform {
-    let rotation = UnitQuaternion::from_matrix(&body.orientation.rotation());
-    let p = body.position();
+    let pose = pose_msg(
+        &body.position(),
+        &UnitQuaternion::from_matrix(&body.orientation.rotation()),
+    );
     FrameTransform {
         timestamp,
         parent_frame_id: GROUND_FRAME.into(),
         child_frame_id: child_frame.into(),
-        translation: vector(&p),
-        rotation: pose_msg(&p, &rotation).orientation,
+        translation: pose.position,
+        rotation: pose.orientation,
     }
 }
 

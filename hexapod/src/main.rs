@@ -265,7 +265,8 @@ pub(crate) fn plot_recording(
     recording: &std::path::Path,
     out: &std::path::Path,
 ) -> Result<Vec<std::path::PathBuf>> {
-    let samples = record::read_samples(recording)?;
+    let bytes = record::read_file(recording)?;
+    let samples = record::read_samples(&bytes, recording)?;
     let (series, map) = plot::series_of(&samples)?;
     plot::plot(
         &series,

@@ -40,21 +40,18 @@ pub fn series_of(samples: &[Recorded]) -> Result<(Series, Option<TerrainMap>)> {
         truth: has_truth,
         ..Series::default()
     };
-    let mut t0 = None;
+    let t0 = samples.first().map_or(0, |s| s.log_time_ns);
     let mut map = None;
     for sample in samples {
         let name = schema(sample);
-        let t = |t0: &mut Option<u64>| {
-            let start = *t0.get_or_insert(sample.log_time_ns);
-            sample.log_time_ns.saturating_sub(start) as f64 / 1e9
-        };
+        let t_s = sample.log_time_ns.saturating_sub(t0) as f64 / 1e9;
         match name.as_deref() {
             Some(SimTruth::SCHEMA) => {
                 let Ok(truth) = messages::decode::<SimTruth>(&sample.payload, name.as_deref())
                 else {
                     continue;
                 };
-                series.t_s.push(t(&mut t0));
+                series.t_s.push(t_s);
                 series.body_m.push(truth.body_pose.position_m);
                 series.feet_m.push(truth.feet_m);
                 series.screws_m.push(truth.screws_m);
@@ -65,7 +62,7 @@ pub fn series_of(samples: &[Recorded]) -> Result<(Series, Option<TerrainMap>)> {
                 else {
                     continue;
                 };
-                series.t_s.push(t(&mut t0));
+                series.t_s.push(t_s);
                 series.body_m.push(state.body_pose.position_m);
                 series.screws_m.push(state.screws_m);
             }

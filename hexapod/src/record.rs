@@ -218,22 +218,27 @@ impl<W: Write + Seek> Recorder<W> {
     }
 }
 
-/// One message of a recording, as replay needs it.
+/// One message of a recording, as replay needs it; the payload borrows the file's bytes (a
+/// walk's recording is gigabytes: it is read once, not copied per message).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Recorded {
+pub struct Recorded<'a> {
     pub topic: String,
     /// The Zenoh encoding it was published with.
     pub encoding: String,
     pub log_time_ns: u64,
-    pub payload: Vec<u8>,
+    pub payload: std::borrow::Cow<'a, [u8]>,
 }
 
-/// The samples of a recording as they were published (its Foxglove views left out), in log
-/// time order.
-pub fn read_samples(path: &Path) -> Result<Vec<Recorded>> {
-    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+/// The bytes of a recording file.
+pub fn read_file(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))
+}
+
+/// The samples of a recording (`bytes`, read from `path`) as they were published (its Foxglove
+/// views left out), in log time order.
+pub fn read_samples<'a>(bytes: &'a [u8], path: &Path) -> Result<Vec<Recorded<'a>>> {
     let mut out = Vec::new();
-    for message in mcap::MessageStream::new(&bytes)
+    for message in mcap::MessageStream::new(bytes)
         .with_context(|| format!("{}: not an MCAP file", path.display()))?
     {
         let message = match message {
@@ -252,7 +257,7 @@ pub fn read_samples(path: &Path) -> Result<Vec<Recorded>> {
             topic: message.channel.topic.clone(),
             encoding: encoding.clone(),
             log_time_ns: message.log_time,
-            payload: message.data.into_owned(),
+            payload: message.data,
         });
     }
     out.sort_by_key(|m| m.log_time_ns);

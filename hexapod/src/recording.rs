@@ -11,7 +11,7 @@ use hexapod_node::SessionArgs;
 use tokio::sync::{mpsc, watch};
 use zenoh::bytes::Encoding;
 
-use crate::record::{read_samples, RecordStats, Recorder};
+use crate::record::{read_file, read_samples, RecordStats, Recorder};
 
 #[derive(Debug, Args)]
 pub struct RecordArgs {
@@ -158,7 +158,8 @@ pub fn replay(config_dir: &Path, args: &ReplayArgs) -> Result<()> {
     if !(args.rate.is_finite() && args.rate > 0.0) {
         bail!("--rate must be a positive number, not {}", args.rate);
     }
-    let samples = read_samples(&args.input)?;
+    let bytes = read_file(&args.input)?;
+    let samples = read_samples(&bytes, &args.input)?;
     let runtime = runtime()?;
     runtime.block_on(async {
         let session = args.session.open(config_dir).await?;
@@ -175,7 +176,7 @@ pub fn replay(config_dir: &Path, args: &ReplayArgs) -> Result<()> {
             let offset_s = (sample.log_time_ns - t0) as f64 / 1e9 / args.rate;
             tokio::time::sleep_until(start + Duration::from_secs_f64(offset_s)).await;
             session
-                .put(sample.topic.as_str(), sample.payload.clone())
+                .put(sample.topic.as_str(), sample.payload.to_vec())
                 .encoding(Encoding::from(sample.encoding.as_str()))
                 .await
                 .map_err(|e| anyhow::anyhow!("publishing {}: {e}", sample.topic))?;

@@ -297,8 +297,7 @@ impl Planner {
         let mut failures = Vec::new();
         let mut last_no_foothold = None;
         let body = robot.body.position();
-        let (_, _, remaining_m) = path.advance([body.x, body.y], f64::MAX);
-        if remaining_m <= self.config.step.goal_tolerance_m {
+        if path.remaining_m([body.x, body.y]) <= self.config.step.goal_tolerance_m {
             return Err(PlanError::GoalReached);
         }
         for length in self.step_lengths() {
@@ -444,7 +443,6 @@ impl Planner {
                 shin_over(start, hip_after),
                 shin_over(end, hip_after),
             ];
-            let hip = hip_now;
             let floor = map
                 .max_height_near_hull(&region, widening_m)
                 .map_err(|(x_m, y_m)| AttemptReason::ShinTerrain {
@@ -452,7 +450,7 @@ impl Planner {
                     x_m,
                     y_m,
                     foot_m: start.into(),
-                    hip_m: hip.into(),
+                    hip_m: hip_now.into(),
                 })?;
             shin_floor_m[leg.index()] = floor + tr.clearance_m;
         }

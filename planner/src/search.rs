@@ -38,6 +38,16 @@ impl ReferencePath {
     }
 }
 
+impl ReferencePath {
+    /// How far the path goes on from the point nearest `from` (infinite for a heading).
+    pub fn remaining_m(&self, from: [f64; 2]) -> f64 {
+        match self {
+            Self::Heading { .. } => f64::INFINITY,
+            Self::Waypoints { .. } => self.advance(from, f64::INFINITY).2,
+        }
+    }
+}
+
 fn advance_polyline(points: &[[f64; 2]], from: [f64; 2], distance_m: f64) -> ([f64; 2], f64, f64) {
     let heading = |a: [f64; 2], b: [f64; 2]| (b[1] - a[1]).atan2(b[0] - a[0]);
     match points.len() {
@@ -72,6 +82,8 @@ fn advance_polyline(points: &[[f64; 2]], from: [f64; 2], distance_m: f64) -> ([f
     }
     let (_, mut k, mut t) = best;
     let mut left = distance_m;
+    // Counted up, not as `distance_m - left`, so that an infinite distance measures the rest.
+    let mut travelled = 0.0;
     loop {
         let (a, b) = (points[k], points[k + 1]);
         let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
@@ -80,9 +92,10 @@ fn advance_polyline(points: &[[f64; 2]], from: [f64; 2], distance_m: f64) -> ([f
             let step = left.min(remaining);
             let t_end = if len > 0.0 { t + step / len } else { 1.0 };
             let p = [a[0] + t_end * (b[0] - a[0]), a[1] + t_end * (b[1] - a[1])];
-            return (p, heading(a, b), distance_m - left + step);
+            return (p, heading(a, b), travelled + step);
         }
         left -= remaining;
+        travelled += remaining;
         k += 1;
         t = 0.0;
     }
@@ -206,6 +219,10 @@ mod tests {
             (p[1] - 1.0).abs() < 1e-12 && (d - 0.1).abs() < 1e-12,
             "{p:?} {d}"
         );
+        // What is left: 0.2 to the corner and 1.0 up; a heading never ends.
+        assert!((path.remaining_m([0.8, -0.1]) - 1.2).abs() < 1e-12);
+        let heading = ReferencePath::Heading { yaw_rad: 0.0 };
+        assert_eq!(heading.remaining_m([0.0, 0.0]), f64::INFINITY);
     }
 
     #[test]
