@@ -308,9 +308,20 @@ impl SimDrive {
     }
 
     /// Advance the plant by `dt_s`; returns the frames the drive sends meanwhile (EMCY on a
-    /// fault, event-driven TPDOs on a state change, heartbeats).
+    /// fault, event-driven TPDOs on a state change, heartbeats). A `dt_s` of zero (or not a
+    /// positive number) moves nothing but still checks faults and sends what is due.
     pub fn step(&mut self, dt_s: f64, now_ms: u64) -> Vec<CanFrame> {
         let mut out = Vec::new();
+        if dt_s > 0.0 {
+            self.integrate(dt_s);
+        }
+        self.check_faults(&mut out);
+        self.send_due(now_ms, &mut out);
+        out
+    }
+
+    /// Move the screw for `dt_s` (positive) towards what the state commands.
+    fn integrate(&mut self, dt_s: f64) {
         let state = self.machine.state();
         let (v_max, a_max) = (self.settings.max_speed_m_s, self.settings.max_accel_m_s2);
         // Where the screw is driven to: the latched target when enabled in CSP, a stop when
@@ -336,7 +347,10 @@ impl SimDrive {
             }
             _ => {}
         }
-        // Faults: injected, following error, position limit.
+    }
+
+    /// Injected faults, following error, position limit: EMCY and the fault reaction.
+    fn check_faults(&mut self, out: &mut Vec<CanFrame>) {
         let fault = if let Some(code) = self.injected_fault.take() {
             Some(code)
         } else if self.machine.state().is_enabled() {
@@ -369,6 +383,10 @@ impl SimDrive {
                 );
             }
         }
+    }
+
+    /// Event-driven TPDOs on a state change, and the heartbeat when its period is up.
+    fn send_due(&mut self, now_ms: u64, out: &mut Vec<CanFrame>) {
         if self.nmt == NmtState::Operational {
             out.extend(self.transmit_pdos(false));
         }
@@ -378,7 +396,6 @@ impl SimDrive {
             self.last_heartbeat_ms = now_ms;
             out.push(self.nmt.heartbeat(self.node()));
         }
-        out
     }
 
     /// SDO read of an object.

@@ -2,7 +2,10 @@
 //! leg's planned foot into screw lengths (eqs. 2-4), never command a length outside the screw
 //! bounds, and handle touchdown: a swing leg loaded early in its descent decelerates at the
 //! maximum deceleration to a stop; one not loaded at the end of its descent is extended further
-//! down, up to a limit. The step ends when all three swing legs have stopped.
+//! down, up to a limit. The step ends when all three swing legs have stopped. A plan starts
+//! from the robot state it was made from, a few millimetres from the commands at most (the
+//! drives trail, the state is a moment old); that difference is blended out over the lift, so
+//! the drives never see a jump in their targets (a following error, or worse, on a real drive).
 
 // Legs and screws index several parallel arrays at once (commands, rates, measurements).
 #![allow(clippy::needless_range_loop)]
@@ -69,6 +72,19 @@ struct Active {
     /// Where each stopped swing foot stands, ground frame: held there while the body moves on.
     planted_m: [Vector3<f64>; 3],
     extension_m: [f64; 3],
+    /// The commands less the plan's start (within [`START_TOLERANCE_M`]), blended out over
+    /// `blend_s`: the drives join the plan without a jump.
+    start_offset_m: Screws,
+    blend_s: f64,
+}
+
+impl Active {
+    /// How much of the start offset is left at `t_s`: from 1 to 0 with zero slope at both
+    /// ends (smoothstep), so the blend adds no step in speed.
+    fn offset_weight(&self) -> f64 {
+        let u = (self.t_s / self.blend_s).clamp(0.0, 1.0);
+        1.0 - u * u * (3.0 - 2.0 * u)
+    }
 }
 
 /// Screw lengths of six legs.
@@ -179,6 +195,7 @@ impl ServoCore {
         // Cf0 must be where the robot is: its screws within a few millimetres of the commands.
         let start = trajectory.sample(0.0);
         let body = BodyPose::new(start.body_m, start.orientation);
+        let mut start_offset_m = [[0.0; 3]; 6];
         for leg in LegId::all() {
             let i = leg.index();
             let screws = self
@@ -186,7 +203,8 @@ impl ServoCore {
                 .screws_from_ground(leg, &body, &start.feet_m[i])
                 .map_err(|e| PlanRejected::Invalid(format!("leg {}: {e}", leg.number())))?;
             for k in 0..3 {
-                let error_m = (screws[k] - self.command_m[i][k]).abs();
+                start_offset_m[i][k] = self.command_m[i][k] - screws[k];
+                let error_m = start_offset_m[i][k].abs();
                 if error_m > START_TOLERANCE_M {
                     return Err(PlanRejected::NotFromHere {
                         leg: leg.number(),
@@ -206,6 +224,9 @@ impl ServoCore {
             stopped: [false; 3],
             planted_m: [Vector3::zeros(); 3],
             extension_m: [0.0; 3],
+            start_offset_m,
+            // Over the lift, which ends before touchdown can count.
+            blend_s: d[0].clamp(self.dt_s, (d[0] + d[1]).max(self.dt_s)),
         });
         for leg in swing {
             self.detectors[leg.index()].reset();
@@ -232,13 +253,20 @@ impl ServoCore {
         let mut next = self.command_m;
         let td = &self.touchdown;
         let a_max = self.model.screw_max_accel_m_s2;
+        let weight = active.offset_weight();
+        let offset = active.start_offset_m;
         let ik = |leg: LegId, foot: &Vector3<f64>| {
-            self.model
+            let mut screws = self
+                .model
                 .screws_from_ground(leg, &body, foot)
                 .map_err(|e| ServoFault::Kinematics {
                     leg: leg.number(),
                     reason: e.to_string(),
-                })
+                })?;
+            for (s, o) in screws.iter_mut().zip(offset[leg.index()]) {
+                *s += o * weight;
+            }
+            Ok(screws)
         };
         for leg in LegId::all() {
             let i = leg.index();

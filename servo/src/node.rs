@@ -201,7 +201,8 @@ pub async fn run(args: Args) -> Result<()> {
                 }
             }
             _ = state_tick.tick() => {
-                let state = shared.lock().expect("shared lock").state.clone();
+                // Each state once: a control thread running late has not made a new one.
+                let state = shared.lock().expect("shared lock").state.take();
                 if let Some(state) = state { state_out.put(&state).await?; }
             }
             _ = status_tick.tick() => {

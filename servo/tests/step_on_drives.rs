@@ -15,7 +15,7 @@ use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
 use hexapod_model::messages::{StepPhase, StepPlan};
 use hexapod_model::{LegId, RobotModel};
 use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
-use hexapod_servo::{ServoCore, ServoFault};
+use hexapod_servo::{PlanRejected, ServoCore, ServoFault};
 use hexapod_terrain::HeightField;
 
 fn config_dir() -> &'static Path {
@@ -297,6 +297,69 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
             (foot - planned).norm() < 0.005,
             "leg {}: {foot} vs {planned}",
             leg.number()
+        );
+    }
+}
+
+/// The plan with stance leg 2's foot moved `dz_m` up in every configuration, as if the
+/// robot state it was made from had been a little off.
+fn with_leg2_shifted(plan: &StepPlan, dz_m: f64) -> StepPlan {
+    let mut shifted = plan.clone();
+    for c in shifted.configurations.iter_mut() {
+        c.feet_m[1][2] += dz_m;
+    }
+    shifted
+}
+
+#[test]
+fn a_plan_a_little_off_the_commands_is_joined_without_a_jump_and_one_far_off_is_refused() {
+    let ground = flat(|_, _| 0.0);
+    let (robot, plan) = planned_step(&ground);
+    let mut rig = Rig::new(&robot, ground);
+    rig.bring_up();
+    let mut servo = servo_for(&robot, &rig);
+    match servo.accept_plan(&with_leg2_shifted(&plan, 0.02)) {
+        Err(PlanRejected::NotFromHere {
+            leg: 2, error_m, ..
+        }) => assert!(error_m > 0.005),
+        other => panic!("a plan 20 mm off was not refused as not from here: {other:?}"),
+    }
+    // 3 mm off: taken, and the offset blended out with the commands never moving faster
+    // than a screw can.
+    let shifted = with_leg2_shifted(&plan, 0.003);
+    servo.accept_plan(&shifted).unwrap();
+    let c = robot_config();
+    let max_step_m = model().screw_max_speed_m_s / c.drives.cycle_hz;
+    let mut last = *servo.commands_m();
+    let mut biggest_m = 0.0f64;
+    while servo.phase() != StepPhase::Holding {
+        let commands = rig.cycle(&mut servo).unwrap();
+        for s in 0..3 {
+            biggest_m = biggest_m.max((commands[1][s] - last[1][s]).abs());
+        }
+        last = commands;
+    }
+    assert!(
+        biggest_m <= max_step_m,
+        "leg 2 moved {biggest_m} m in a cycle, more than the {max_step_m} m a screw can"
+    );
+    assert!(rig.emcy.is_empty(), "{:?}", rig.emcy);
+    // At the end leg 2 stands where the shifted plan puts it: the offset is gone.
+    let end = &shifted.configurations[3];
+    let planned = model()
+        .screws_from_ground(
+            LegId::new(2).unwrap(),
+            &servo.planned_body(),
+            &end.feet_m[1].into(),
+        )
+        .unwrap();
+    for s in 0..3 {
+        assert!(
+            (last[1][s] - planned[s]).abs() < 1e-9,
+            "L{}: {} vs {}",
+            s + 1,
+            last[1][s],
+            planned[s]
         );
     }
 }

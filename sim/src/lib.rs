@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod node;
+pub mod plant;
 pub mod world;
 
 pub use camera::DepthCamera;

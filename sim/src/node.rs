@@ -27,7 +27,8 @@ use tokio::sync::mpsc;
 use tracing::{error, info, warn};
 
 use crate::camera::DepthCamera;
-use crate::world::{Observation, Screws, World};
+use crate::plant::{BusDrives, Plant};
+use crate::world::World;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -88,11 +89,10 @@ fn now_ns() -> u64 {
         .unwrap_or(0)
 }
 
-/// The drives of one bus.
+/// One CAN bus of the robot: its name and transport.
 struct Bus {
+    name: String,
     transport: Box<dyn CanTransport>,
-    /// Drive, leg index, screw index.
-    drives: Vec<(SimDrive, usize, usize)>,
 }
 
 pub fn main(args: Args) -> Result<()> {
@@ -111,10 +111,11 @@ pub fn main(args: Args) -> Result<()> {
     // The drives, at the RCMKM standstill, on their buses.
     let standstill = model.screws_from_leg(&model.rcmkm_leg_m)?;
     let c = &set.robot;
-    let mut buses: Vec<(String, Bus)> = Vec::new();
+    let mut buses: Vec<Bus> = Vec::new();
+    let mut drives: Vec<BusDrives> = Vec::new();
     for leg in LegId::all() {
         let hip = &c.legs[leg.index()];
-        let k = match buses.iter().position(|(i, _)| *i == hip.can_interface) {
+        let k = match buses.iter().position(|b| b.name == hip.can_interface) {
             Some(k) => k,
             None => {
                 let transport = args
@@ -127,27 +128,26 @@ pub fn main(args: Args) -> Result<()> {
                             args.transport.hint()
                         )
                     })?;
-                buses.push((
-                    hip.can_interface.clone(),
-                    Bus {
-                        transport,
-                        drives: Vec::new(),
-                    },
-                ));
+                buses.push(Bus {
+                    name: hip.can_interface.clone(),
+                    transport,
+                });
+                drives.push(Vec::new());
                 buses.len() - 1
             }
         };
         for (s, n) in hip.node_ids.iter().enumerate() {
             let drive = SimDrive::new(DriveSettings::of_robot(c, NodeId::new(*n)?, standstill[s]));
-            buses[k].1.drives.push((drive, leg.index(), s));
+            drives[k].push((drive, leg.index(), s));
         }
     }
     let world = World::standing(model.clone(), terrain, x, y, yaw, &[standstill; 6])
         .context("placing the robot at its start")?;
+    let plant = Plant::new(drives, world, 1.0 / set.robot.drives.cycle_hz);
     info!(
         terrain = %terrain_spec,
         x, y, yaw_deg = yaw.to_degrees(),
-        transport = %buses[0].1.transport.kind(),
+        transport = %buses[0].transport.kind(),
         buses = buses.len(),
         "sim: robot standing"
     );
@@ -159,7 +159,7 @@ pub fn main(args: Args) -> Result<()> {
     let loop_stop = stop.clone();
     let sim = std::thread::Builder::new()
         .name("sim".into())
-        .spawn(move || simulate(&loop_set, world, buses, camera, out_tx, &loop_stop))?;
+        .spawn(move || simulate(&loop_set, plant, buses, camera, out_tx, &loop_stop))?;
 
     runtime.block_on(async {
         let _alive = declare_alive(&session, &keys, Process::Sim).await?;
@@ -191,22 +191,11 @@ pub fn main(args: Args) -> Result<()> {
     }
 }
 
-/// Every drive's screw length, by leg and screw.
-fn screw_lengths(buses: &[(String, Bus)]) -> Screws {
-    let mut screws = [[0.0; 3]; 6];
-    for (_, bus) in buses {
-        for (d, leg, s) in &bus.drives {
-            screws[*leg][*s] = d.position_m();
-        }
-    }
-    screws
-}
-
 /// The simulation loop at the drives' cycle rate on absolute deadlines.
 fn simulate(
     set: &ConfigSet,
-    mut world: World,
-    mut buses: Vec<(String, Bus)>,
+    mut plant: Plant,
+    mut buses: Vec<Bus>,
     camera: DepthCamera,
     out: mpsc::UnboundedSender<Outgoing>,
     stop: &AtomicBool,
@@ -221,7 +210,7 @@ fn simulate(
     // The camera renders on its own thread: a frame takes longer than a cycle.
     let (frame_tx, frame_rx) =
         std::sync::mpsc::sync_channel::<(hexapod_model::BodyPose, u64, u64)>(1);
-    let terrain = world.terrain().clone();
+    let terrain = plant.world().terrain().clone();
     let cloud_out = out.clone();
     std::thread::Builder::new()
         .name("camera".into())
@@ -236,39 +225,27 @@ fn simulate(
 
     let start = Instant::now();
     let ms = |at: Instant| at.duration_since(start).as_millis() as u64;
-    for (_, bus) in buses.iter_mut() {
-        for (d, _, _) in bus.drives.iter_mut() {
-            for f in d.boot(0) {
-                bus.transport.send(&f)?;
-            }
-        }
-    }
-    let mut observation: Option<Observation> = None;
-    let mut failure: Option<String> = None;
-    let mut edge_touchdowns: Vec<u8> = Vec::new();
+    send_all(&mut buses, plant.boot(0))?;
     let mut deadline = start + period;
     let mut plant_clock = crate::PlantClock::new(start, period);
     let mut cycle: u64 = 0;
     let mut seq = 0u64;
+    let mut failure_logged = false;
+    let mut received: Vec<Vec<hexapod_bridge::CanFrame>> = vec![Vec::new(); buses.len()];
     while !stop.load(Ordering::Relaxed) {
-        // Frames until the deadline, from every bus.
+        // Frames until the deadline, from every bus; the cycle applies them SYNC by SYNC.
         loop {
             let mut any = false;
-            for (name, bus) in buses.iter_mut() {
+            for (b, bus) in buses.iter_mut().enumerate() {
                 loop {
                     match bus.transport.recv(Duration::ZERO) {
                         Ok(Some(r)) => {
                             any = true;
-                            let now = ms(Instant::now());
-                            for (d, _, _) in bus.drives.iter_mut() {
-                                for f in d.on_frame(&r.frame, now) {
-                                    bus.transport.send(&f)?;
-                                }
-                            }
+                            received[b].push(r.frame);
                         }
                         Ok(None) => break,
                         Err(e) => {
-                            warn!(bus = %name, "{e}");
+                            warn!(bus = %bus.name, "{e}");
                             break;
                         }
                     }
@@ -282,32 +259,21 @@ fn simulate(
                 std::thread::sleep(left.min(Duration::from_micros(200)));
             }
         }
-        let dt_s = plant_clock.step_s();
+        let elapsed_s = plant_clock.step_s();
         let now = ms(deadline);
-        for (_, bus) in buses.iter_mut() {
-            for (d, _, _) in bus.drives.iter_mut() {
-                for f in d.step(dt_s, now) {
-                    bus.transport.send(&f)?;
-                }
+        let output = plant.cycle(&received, now, elapsed_s, cycle % world_every == 0);
+        for r in received.iter_mut() {
+            r.clear();
+        }
+        send_all(&mut buses, output.frames)?;
+        if let Some(e) = plant.failure() {
+            if !failure_logged {
+                error!("the simulated robot: {e}");
+                failure_logged = true;
             }
         }
-        if cycle % world_every == 0 && failure.is_none() {
-            match world.observe(&screw_lengths(&buses)) {
-                Ok(o) => {
-                    for (_, bus) in buses.iter_mut() {
-                        for (d, leg, s) in bus.drives.iter_mut() {
-                            d.set_load_force(o.screw_loads_n[*leg][*s]);
-                        }
-                    }
-                    edge_touchdowns.extend(&o.checks.edge_touchdowns);
-                    observation = Some(o);
-                }
-                Err(e) => {
-                    error!("the simulated robot: {e}");
-                    failure = Some(e.to_string());
-                }
-            }
-        }
+        let failure = plant.failure().map(|e| e.to_string());
+        let observation = plant.observation().cloned();
         let stamp = now_ns();
         if let Some(o) = &observation {
             if cycle % imu_every == 0 {
@@ -330,7 +296,7 @@ fn simulate(
             }
             if cycle % truth_every == 0 {
                 seq += 1;
-                let screws_m = screw_lengths(&buses);
+                let screws_m = plant.screw_lengths();
                 let truth = SimTruth {
                     timestamp: Time::from_nanos(stamp),
                     seq,
@@ -348,8 +314,8 @@ fn simulate(
                     collisions: o.checks.collisions.clone(),
                     penetration_m: o.checks.penetration_m.max(0.0),
                     screw_violations: o.checks.screw_violations.clone(),
-                    edge_touchdowns: std::mem::take(&mut edge_touchdowns),
-                    failure: failure.clone(),
+                    edge_touchdowns: plant.take_edge_touchdowns(),
+                    failure,
                 };
                 let _ = out.send(Outgoing::Truth(Box::new(truth)));
             }
@@ -359,6 +325,18 @@ fn simulate(
         let lag = Instant::now().saturating_duration_since(deadline);
         if lag > period {
             deadline = Instant::now() + period;
+        }
+    }
+    Ok(())
+}
+
+/// Send each bus its frames, in order.
+fn send_all(buses: &mut [Bus], frames: Vec<Vec<hexapod_bridge::CanFrame>>) -> Result<()> {
+    for (bus, frames) in buses.iter_mut().zip(frames) {
+        for f in &frames {
+            bus.transport
+                .send(f)
+                .with_context(|| format!("bus {}", bus.name))?;
         }
     }
     Ok(())
