@@ -105,6 +105,38 @@ fn run_config(set: &ConfigSet, cycle_hz: f64, heartbeat_ms: u16) -> Result<PathB
 struct Member {
     name: &'static str,
     child: Child,
+    started: Instant,
+}
+
+/// `/proc` reports CPU times in USER_HZ ticks, which Linux fixes at 100 for user space.
+const USER_HZ: f64 = 100.0;
+
+/// User plus system CPU seconds from the text of `/proc/<pid>/stat` (fields 14 and 15; the
+/// command name in field 2 may hold spaces and parentheses, so fields count from its last `)`).
+fn cpu_seconds_from_stat(stat: &str) -> Option<f64> {
+    let after_name = &stat[stat.rfind(')')? + 1..];
+    let fields: Vec<&str> = after_name.split_whitespace().collect();
+    // After the name: field 3 (state) is index 0, so fields 14 and 15 are indices 11 and 12.
+    let utime: u64 = fields.get(11)?.parse().ok()?;
+    let stime: u64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) as f64 / USER_HZ)
+}
+
+/// CPU seconds a process has used so far (`"self"` for this one).
+fn process_cpu_s(pid: &str) -> Option<f64> {
+    cpu_seconds_from_stat(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// The header of a message, for its timestamp without decoding the rest.
+#[derive(serde::Deserialize)]
+struct Stamped {
+    timestamp: hexapod_model::messages::Time,
 }
 
 fn binary(name: &str) -> Result<PathBuf> {
@@ -142,6 +174,9 @@ struct Tally {
     infeasible: std::collections::BTreeSet<u64>,
     plan_ms: Vec<f64>,
     qp_ms: Vec<f64>,
+    /// From a cloud's timestamp to the elevation map with it arriving here.
+    perception_latency_ms: Vec<f64>,
+    last_map_stamp_ns: u64,
     planned_steps: std::collections::BTreeSet<u64>,
     deadline_misses: u64,
     can_transport: String,
@@ -275,6 +310,11 @@ async fn walk(
         .with(ring())
         .await
         .map_err(anyhow::Error::msg)?;
+    let maps = session
+        .declare_subscriber(keys.topic(Topic::ElevationMap))
+        .with(RingChannel::new(16))
+        .await
+        .map_err(anyhow::Error::msg)?;
     let states = session
         .declare_subscriber(keys.topic(Topic::RobotState))
         .with(RingChannel::new(4))
@@ -333,7 +373,11 @@ async fn walk(
         common(&mut cmd);
         cmd.args(extra);
         let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
-        Ok(Member { name, child })
+        Ok(Member {
+            name,
+            child,
+            started: Instant::now(),
+        })
     };
     let mut members = Vec::new();
     // The hardware first: the servo's bring-up needs the drives.
@@ -401,6 +445,20 @@ async fn walk(
                 }
             }
         }
+        while let Ok(Some(s)) = maps.try_recv() {
+            // A map is stamped with its newest cloud; one republished without a new cloud
+            // says nothing of latency.
+            let stamp = serde_json::from_slice::<Stamped>(&s.payload().to_bytes())
+                .map(|m| m.timestamp.as_nanos());
+            if let Ok(stamp) = stamp {
+                if stamp > tally.last_map_stamp_ns {
+                    tally.last_map_stamp_ns = stamp;
+                    tally
+                        .perception_latency_ms
+                        .push(now_ns().saturating_sub(stamp) as f64 / 1e6);
+                }
+            }
+        }
         while let Ok(Some(s)) = states.try_recv() {
             seen_state |= decode_sample::<RobotState>(&s).is_ok();
         }
@@ -441,6 +499,23 @@ async fn walk(
             break;
         }
     }
+    // Each process's CPU use over its life, as a share of one core.
+    let cpu_share: serde_json::Map<String, Value> = members
+        .iter()
+        .filter_map(|m| {
+            let cpu_s = process_cpu_s(&m.child.id().to_string())?;
+            Some((
+                m.name.to_string(),
+                json!(cpu_s / m.started.elapsed().as_secs_f64()),
+            ))
+        })
+        .chain(process_cpu_s("self").map(|cpu_s| {
+            (
+                "hexapod".to_string(),
+                json!(cpu_s / began.elapsed().as_secs_f64()),
+            )
+        }))
+        .collect();
     // Stop: the planner and perception, then the servo (it quick-stops and holds its drives),
     // then the hardware.
     for name in [
@@ -490,6 +565,9 @@ async fn walk(
         "failure": t.failure,
         "plan_ms": percentiles(t.plan_ms),
         "qp_ms": percentiles(t.qp_ms),
+        "perception_latency_ms": percentiles(t.perception_latency_ms),
+        "cpu_share": cpu_share,
+        "speed_m_s": t.distance_m / duration_s,
         "servo_deadline_misses": t.deadline_misses,
         "can_transport": t.can_transport,
         "cycle_hz": args.cycle_hz,
@@ -530,4 +608,27 @@ async fn stop(m: &mut Member) {
     eprintln!("sim: {} ignored SIGTERM: killed", m.name);
     let _ = m.child.kill();
     let _ = m.child.wait();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cpu_seconds_count_fields_from_the_last_parenthesis() {
+        // A command name with a space and a parenthesis; utime 1234 and stime 567 ticks.
+        let stat = "4242 (hexapod (x) y) S 1 4242 4242 0 -1 4194560 1500 0 0 0 1234 567 0 0 20 0 7 0 100 0 0";
+        assert_eq!(cpu_seconds_from_stat(stat), Some(18.01));
+        assert_eq!(cpu_seconds_from_stat("garbage"), None);
+        assert_eq!(cpu_seconds_from_stat("1 (a) S 1 2"), None);
+        // Spinning shows up in this process's own figure within a few ticks.
+        let spin = Instant::now();
+        let mut x = 0u64;
+        while process_cpu_s("self").unwrap() < 0.05 && spin.elapsed() < Duration::from_secs(10) {
+            for k in 0..100_000u64 {
+                x = std::hint::black_box(x.wrapping_add(k));
+            }
+        }
+        assert!(process_cpu_s("self").unwrap() >= 0.05);
+    }
 }

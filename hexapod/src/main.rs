@@ -1,9 +1,11 @@
-//! The `hexapod` command: configuration checks and kinematics tools (more tools arrive with the
-//! stack: sim, record, replay, monitor, plot, bench).
+//! The `hexapod` command: the launcher (`hexapod sim`) and the user tools: configuration checks,
+//! kinematics, terrain, offline mapping and planning, record, replay, monitor, echo and plots.
 
 mod foxglove;
 mod launch;
+mod live;
 mod mapping;
+mod monitor;
 mod planning;
 mod plot;
 mod record;
@@ -100,6 +102,21 @@ enum Command {
         config: ConfigArgs,
         #[command(flatten)]
         args: recording::ReplayArgs,
+    },
+    /// A live table of key expressions: publisher liveliness, rate, bandwidth, last sequence
+    /// number, age and sequence gaps.
+    Monitor {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: live::MonitorArgs,
+    },
+    /// Print the messages on a key expression, decoded and validated, as JSON lines.
+    Echo {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: live::EchoArgs,
     },
 }
 
@@ -385,6 +402,8 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Replay { config, args } => recording::replay(&config.config_dir, &args)?,
+        Command::Monitor { config, args } => live::monitor(&config.config_dir, &args)?,
+        Command::Echo { config, args } => live::echo(&config.config_dir, &args)?,
         Command::Kin { config, command } => {
             let model = load_model(&config)?;
             let output = match command {

@@ -111,6 +111,29 @@ impl Topic {
             Topic::SimTruth => "sim/truth",
         }
     }
+
+    /// The process that publishes the topic (whose liveliness token says it is there).
+    pub fn publisher(self) -> Process {
+        match self {
+            Topic::DepthPoints | Topic::Imu | Topic::SimTruth => Process::Sim,
+            Topic::ElevationMap => Process::Perception,
+            Topic::StepPlan
+            | Topic::CostMap
+            | Topic::Footholds
+            | Topic::TerrainProfiles
+            | Topic::PlannerStatus => Process::Planner,
+            Topic::RobotState | Topic::ServoStatus | Topic::StepComplete => Process::Servo,
+        }
+    }
+}
+
+/// The robot id and topic of a key of any robot (`hexapod/<id>/<topic>`); `None` for keys that
+/// are not a topic (liveliness tokens, virtual CAN buses, others').
+pub fn parse_topic(key: &str) -> Option<(&str, Topic)> {
+    let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+    let (robot_id, suffix) = rest.split_once('/')?;
+    let topic = Topic::ALL.into_iter().find(|t| t.suffix() == suffix)?;
+    is_valid_chunk(robot_id).then_some((robot_id, topic))
 }
 
 /// Why a robot id cannot be used in keys.
@@ -178,6 +201,22 @@ impl Keys {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn topics_parse_back_from_their_keys_with_their_publisher() {
+        let keys = Keys::new("r-7").unwrap();
+        for topic in Topic::ALL {
+            assert_eq!(parse_topic(&keys.topic(topic)), Some(("r-7", topic)));
+        }
+        assert_eq!(Topic::Imu.publisher(), Process::Sim);
+        assert_eq!(Topic::ElevationMap.publisher(), Process::Perception);
+        assert_eq!(Topic::StepPlan.publisher(), Process::Planner);
+        assert_eq!(Topic::RobotState.publisher(), Process::Servo);
+        assert_eq!(parse_topic("hexapod/r1/alive/servo"), None);
+        assert_eq!(parse_topic("hexapod/r1/can/vcan0"), None);
+        assert_eq!(parse_topic("other/r1/servo/state"), None);
+        assert_eq!(parse_topic("hexapod/servo/state"), None);
+    }
 
     #[test]
     fn keys_have_the_documented_shape() {

@@ -184,6 +184,7 @@ pub async fn run(args: Args) -> Result<()> {
     let mut status_tick = tokio::time::interval(Duration::from_secs(1));
     let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     let mut seq = 0u64;
+    let mut state_seq = 0u64;
     loop {
         tokio::select! {
             sample = plans.recv_async() => {
@@ -203,7 +204,12 @@ pub async fn run(args: Args) -> Result<()> {
             _ = state_tick.tick() => {
                 // Each state once: a control thread running late has not made a new one.
                 let state = shared.lock().expect("shared lock").state.take();
-                if let Some(state) = state { state_out.put(&state).await?; }
+                if let Some(mut state) = state {
+                    // Numbered as published, so a subscriber can count what it missed.
+                    state_seq += 1;
+                    state.seq = state_seq;
+                    state_out.put(&state).await?;
+                }
             }
             _ = status_tick.tick() => {
                 seq += 1;
@@ -470,7 +476,7 @@ fn control_loop(
         }
         let state = RobotState {
             timestamp: Time::from_nanos(now_ns()),
-            seq: now,
+            seq: 0,
             frame_id: "ground".into(),
             screws_m: screws,
             feet_body_m,

@@ -229,7 +229,7 @@ fn simulate(
     let mut deadline = start + period;
     let mut plant_clock = crate::PlantClock::new(start, period);
     let mut cycle: u64 = 0;
-    let mut seq = 0u64;
+    let (mut seq, mut imu_seq, mut cloud_seq) = (0u64, 0u64, 0u64);
     let mut failure_logged = false;
     let mut received: Vec<Vec<hexapod_bridge::CanFrame>> = vec![Vec::new(); buses.len()];
     while !stop.load(Ordering::Relaxed) {
@@ -278,9 +278,10 @@ fn simulate(
         if let Some(o) = &observation {
             if cycle % imu_every == 0 {
                 let ypr = o.body.orientation;
+                imu_seq += 1;
                 let imu = Imu {
                     timestamp: Time::from_nanos(stamp),
-                    seq: cycle,
+                    seq: imu_seq,
                     frame_id: "body".into(),
                     orientation: YawPitchRoll::new(
                         ypr.yaw_rad + noise.sample(&mut rng),
@@ -291,8 +292,11 @@ fn simulate(
                 let _ = out.send(Outgoing::Imu(imu));
             }
             if cycle % camera_every == 0 {
-                // Dropped when the camera is still busy with the last frame.
-                let _ = frame_tx.try_send((o.body, stamp, cycle));
+                // Dropped when the camera is still busy with the last frame; the clouds are
+                // numbered as published.
+                if frame_tx.try_send((o.body, stamp, cloud_seq + 1)).is_ok() {
+                    cloud_seq += 1;
+                }
             }
             if cycle % truth_every == 0 {
                 seq += 1;

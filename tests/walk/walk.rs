@@ -75,6 +75,28 @@ fn assert_safe_walk(report: &Value, stderr: &str, code: Option<i32>) {
     }
     assert!(report["distance_m"].as_f64().unwrap() > 2.5, "{context}");
     assert!(report["plan_ms"]["p50"].as_f64().unwrap() > 0.0);
+    // The in-loop figures: every process's CPU share (of one core; two cores in all), the
+    // perception latency of the maps (a cloud takes at least its render), the speed.
+    let cpu = report["cpu_share"].as_object().unwrap();
+    for name in [
+        "hexapod-sim",
+        "hexapod-servo",
+        "hexapod-perception",
+        "hexapod-planner",
+        "hexapod",
+    ] {
+        let share = cpu[name].as_f64().unwrap();
+        assert!(share > 0.0 && share <= 2.0, "{name} CPU share {share}");
+    }
+    let latency = &report["perception_latency_ms"];
+    let (p50, max) = (
+        latency["p50"].as_f64().unwrap(),
+        latency["max"].as_f64().unwrap(),
+    );
+    assert!(p50 > 0.0 && p50 <= max, "perception latency {latency}");
+    let speed = report["speed_m_s"].as_f64().unwrap();
+    let expected = report["distance_m"].as_f64().unwrap() / report["duration_s"].as_f64().unwrap();
+    assert!((speed - expected).abs() < 1e-9 && speed > 0.0);
 }
 
 fn python() -> PathBuf {

@@ -1,0 +1,297 @@
+//! The Zenoh side of `hexapod monitor` (a live table of key expressions) and `hexapod echo`
+//! (decoded messages as JSON lines).
+
+use std::io::{IsTerminal, Write};
+use std::path::Path;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Result};
+use clap::Args;
+use hexapod_model::messages;
+use hexapod_node::SessionArgs;
+use serde_json::json;
+use tokio::sync::mpsc;
+use zenoh::sample::SampleKind;
+
+use crate::monitor::{render, Monitor};
+
+#[derive(Debug, Args)]
+pub struct MonitorArgs {
+    /// Key expression to watch.
+    #[arg(default_value = "hexapod/**")]
+    pub key: String,
+    /// Seconds between table updates.
+    #[arg(long, default_value_t = 1.0)]
+    pub interval: f64,
+    /// Seconds over which rates and bandwidths are measured.
+    #[arg(long, default_value_t = 2.0)]
+    pub window: f64,
+    /// Stop after this many seconds [default: until SIGINT or SIGTERM].
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub session: SessionArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct EchoArgs {
+    /// Key expression to print.
+    pub key: String,
+    /// Stop after this many messages.
+    #[arg(long)]
+    pub count: Option<u64>,
+    /// Stop after this many seconds [default: until SIGINT or SIGTERM, or --count].
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub session: SessionArgs,
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn positive(name: &str, value: f64) -> Result<()> {
+    if !(value.is_finite() && value > 0.0) {
+        bail!("--{name} must be a positive number of seconds, not {value}");
+    }
+    Ok(())
+}
+
+/// Resolves on SIGINT, SIGTERM, or after `duration_s` when given.
+async fn until_stopped(duration_s: Option<f64>) {
+    let mut terminate =
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(t) => t,
+            Err(_) => return,
+        };
+    let timeout = async {
+        match duration_s {
+            Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
+            None => std::future::pending().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = terminate.recv() => {}
+        _ = timeout => {}
+    }
+}
+
+/// One received sample as a JSON line: the key, the receipt time, and the message decoded and
+/// validated by the schema its encoding names; a virtual CAN frame as its id and data; anything
+/// else as its encoding and size with why it did not decode.
+pub fn echo_line(key: &str, encoding: &str, payload: &[u8], received_ns: u64) -> String {
+    let schema = encoding.split_once(';').map(|(_, s)| s);
+    let line = match schema.map(|s| messages::decode_named(s, payload)) {
+        Some(Ok(message)) => json!({
+            "key": key,
+            "received_ns": received_ns,
+            "schema": schema,
+            "message": message,
+        }),
+        Some(Err(e)) => json!({
+            "key": key,
+            "received_ns": received_ns,
+            "encoding": encoding,
+            "bytes": payload.len(),
+            "error": e.to_string(),
+        }),
+        None => match hexapod_node::virtual_can::decode(payload) {
+            Some((_, frame)) if key.contains("/can/") => json!({
+                "key": key,
+                "received_ns": received_ns,
+                "can": {
+                    "id": format!("0x{:03X}", frame.id()),
+                    "data": frame.data().iter().map(|b| format!("{b:02X}")).collect::<String>(),
+                },
+            }),
+            _ => json!({
+                "key": key,
+                "received_ns": received_ns,
+                "encoding": encoding,
+                "bytes": payload.len(),
+                "error": "no schema in the encoding",
+            }),
+        },
+    };
+    line.to_string()
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?)
+}
+
+/// `hexapod echo`.
+pub fn echo(config_dir: &Path, args: &EchoArgs) -> Result<()> {
+    if let Some(d) = args.duration {
+        positive("duration", d)?;
+    }
+    runtime()?.block_on(async {
+        let session = args.session.open(config_dir).await?;
+        let subscriber = session
+            .declare_subscriber(args.key.as_str())
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", args.key))?;
+        let mut printed = 0u64;
+        let stop = until_stopped(args.duration);
+        tokio::pin!(stop);
+        let mut stdout = std::io::stdout().lock();
+        while args.count.is_none_or(|n| printed < n) {
+            tokio::select! {
+                sample = subscriber.recv_async() => {
+                    let Ok(sample) = sample else { break };
+                    let line = echo_line(
+                        sample.key_expr().as_str(),
+                        &sample.encoding().to_string(),
+                        &sample.payload().to_bytes(),
+                        now_ns(),
+                    );
+                    // A closed pipe (`| head`) ends the echo.
+                    if writeln!(stdout, "{line}").is_err() {
+                        break;
+                    }
+                    printed += 1;
+                }
+                _ = &mut stop => break,
+            }
+        }
+        let _ = stdout.flush();
+        drop(subscriber);
+        session.close().await.map_err(anyhow::Error::msg)?;
+        Ok(())
+    })
+}
+
+enum Event {
+    Sample(String, Vec<u8>, u64),
+    Token(String, bool),
+}
+
+/// `hexapod monitor`.
+pub fn monitor(config_dir: &Path, args: &MonitorArgs) -> Result<()> {
+    positive("interval", args.interval)?;
+    positive("window", args.window)?;
+    if let Some(d) = args.duration {
+        positive("duration", d)?;
+    }
+    runtime()?.block_on(async {
+        let session = args.session.open(config_dir).await?;
+        let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
+        let samples_tx = tx.clone();
+        // Only the header is read off the payload; samples are counted on Zenoh's thread.
+        let _samples = session
+            .declare_subscriber(args.key.as_str())
+            .callback(move |sample| {
+                let _ = samples_tx.send(Event::Sample(
+                    sample.key_expr().to_string(),
+                    sample.payload().to_bytes().into_owned(),
+                    now_ns(),
+                ));
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", args.key))?;
+        let _tokens = session
+            .liveliness()
+            .declare_subscriber("hexapod/*/alive/*")
+            .history(true)
+            .callback(move |sample| {
+                let _ = tx.send(Event::Token(
+                    sample.key_expr().to_string(),
+                    sample.kind() == SampleKind::Put,
+                ));
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to liveliness: {e}"))?;
+        let mut monitor = Monitor::new(args.window);
+        let mut tick = tokio::time::interval(Duration::from_secs_f64(args.interval));
+        let stop = until_stopped(args.duration);
+        tokio::pin!(stop);
+        let tty = std::io::stdout().is_terminal();
+        loop {
+            tokio::select! {
+                event = rx.recv() => match event {
+                    Some(Event::Sample(key, payload, t)) => monitor.sample(&key, &payload, t),
+                    Some(Event::Token(token, alive)) => monitor.liveliness(&token, alive),
+                    None => break,
+                },
+                _ = tick.tick() => {
+                    let rows = monitor.rows(now_ns());
+                    let tokens: Vec<&str> = monitor.tokens().collect();
+                    let table = render(&rows, &tokens);
+                    // A terminal gets the table redrawn in place; a pipe gets each one.
+                    let mut stdout = std::io::stdout().lock();
+                    let written = if tty {
+                        write!(stdout, "\x1b[H\x1b[2J{table}")
+                    } else {
+                        writeln!(stdout, "{table}")
+                    };
+                    if written.and_then(|_| stdout.flush()).is_err() {
+                        break;
+                    }
+                }
+                _ = &mut stop => break,
+            }
+        }
+        session.close().await.map_err(anyhow::Error::msg)?;
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hexapod_model::messages::{Imu, Message, Time};
+    use hexapod_model::YawPitchRoll;
+
+    #[test]
+    fn echo_decodes_by_the_schema_in_the_encoding() {
+        let imu = Imu {
+            timestamp: Time::from_nanos(5_000_000_123),
+            seq: 7,
+            frame_id: "body".into(),
+            orientation: YawPitchRoll::new(0.1, -0.2, 0.3),
+        };
+        let payload = serde_json::to_vec(&imu).unwrap();
+        let encoding = format!("application/json;{}", Imu::SCHEMA);
+        let line: serde_json::Value = serde_json::from_str(&echo_line(
+            "hexapod/r1/sensors/imu",
+            &encoding,
+            &payload,
+            42,
+        ))
+        .unwrap();
+        assert_eq!(line["key"], "hexapod/r1/sensors/imu");
+        assert_eq!(line["received_ns"], 42);
+        assert_eq!(line["message"]["seq"], 7);
+        assert_eq!(line["message"]["orientation"]["pitch_rad"], -0.2);
+        // A message its schema refuses (here, not finite) is reported, not printed as valid.
+        let bad = String::from_utf8(payload).unwrap().replace("0.3", "1e999");
+        let line: serde_json::Value =
+            serde_json::from_str(&echo_line("k", &encoding, bad.as_bytes(), 0)).unwrap();
+        assert!(line.get("message").is_none());
+        assert!(line["error"].as_str().is_some(), "{line}");
+    }
+
+    #[test]
+    fn echo_shows_a_virtual_can_frame_as_id_and_data() {
+        let frame = sync_frame_payload();
+        let line: serde_json::Value =
+            serde_json::from_str(&echo_line("hexapod/r1/can/vcan0", "zenoh/bytes", &frame, 0))
+                .unwrap();
+        assert_eq!(line["can"]["id"], "0x080");
+        assert_eq!(line["can"]["data"], "");
+    }
+
+    /// A SYNC frame (id 0x080, no data) as the virtual bus carries it: sender id, CAN id, data.
+    fn sync_frame_payload() -> Vec<u8> {
+        let mut payload = 9u64.to_le_bytes().to_vec();
+        payload.extend(0x080u16.to_le_bytes());
+        payload
+    }
+}

@@ -1,0 +1,243 @@
+//! The core of `hexapod monitor`: per key expression, the rate, bandwidth, last sequence number,
+//! age and sequence gaps of its samples, and whether the process that publishes it holds its
+//! liveliness token. Pure: samples, tokens and times in, a table out.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+
+use hexapod_model::keys::{parse_topic, Keys};
+use serde::Deserialize;
+
+/// The header fields every message carries; the rest of the payload is skipped unread.
+#[derive(Deserialize)]
+struct Header {
+    seq: Option<u64>,
+}
+
+/// The sequence number of a JSON message payload, if it has one.
+pub fn sequence_number(payload: &[u8]) -> Option<u64> {
+    serde_json::from_slice::<Header>(payload).ok()?.seq
+}
+
+/// What is known of one key expression.
+#[derive(Debug, Clone, Default)]
+struct KeyStats {
+    samples: u64,
+    /// Receipt time and size of the samples inside the rate window, oldest first.
+    recent: VecDeque<(u64, usize)>,
+    last_ns: u64,
+    last_seq: Option<u64>,
+    /// Sequence numbers skipped (a publisher that restarts numbering is not a gap).
+    gaps: u64,
+}
+
+/// One row of the table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    pub key: String,
+    /// Whether the publishing process's liveliness token is there; `None` for keys no single
+    /// process publishes (virtual CAN buses, others').
+    pub alive: Option<bool>,
+    pub rate_hz: f64,
+    pub bandwidth_bytes_s: f64,
+    pub last_seq: Option<u64>,
+    pub age_s: f64,
+    pub gaps: u64,
+    pub samples: u64,
+}
+
+/// Statistics of every key seen, over a sliding window.
+#[derive(Debug, Clone)]
+pub struct Monitor {
+    window_ns: u64,
+    keys: BTreeMap<String, KeyStats>,
+    alive: BTreeSet<String>,
+}
+
+impl Monitor {
+    /// Rates and bandwidths over the last `window_s` seconds.
+    pub fn new(window_s: f64) -> Self {
+        Self {
+            window_ns: (window_s.max(1e-3) * 1e9) as u64,
+            keys: BTreeMap::new(),
+            alive: BTreeSet::new(),
+        }
+    }
+
+    /// A sample on `key` received at `now_ns`.
+    pub fn sample(&mut self, key: &str, payload: &[u8], now_ns: u64) {
+        let stats = self.keys.entry(key.to_owned()).or_default();
+        stats.samples += 1;
+        stats.recent.push_back((now_ns, payload.len()));
+        stats.last_ns = now_ns;
+        if let Some(seq) = sequence_number(payload) {
+            if let Some(last) = stats.last_seq {
+                if seq > last + 1 {
+                    stats.gaps += seq - last - 1;
+                }
+            }
+            stats.last_seq = Some(seq);
+        }
+    }
+
+    /// A liveliness token appeared (`alive`) or went away.
+    pub fn liveliness(&mut self, token: &str, alive: bool) {
+        if alive {
+            self.alive.insert(token.to_owned());
+        } else {
+            self.alive.remove(token);
+        }
+    }
+
+    /// The liveliness tokens held now.
+    pub fn tokens(&self) -> impl Iterator<Item = &str> {
+        self.alive.iter().map(String::as_str)
+    }
+
+    /// The table at `now_ns`, by key.
+    pub fn rows(&mut self, now_ns: u64) -> Vec<Row> {
+        let window_ns = self.window_ns;
+        let alive = &self.alive;
+        self.keys
+            .iter_mut()
+            .map(|(key, stats)| {
+                while stats
+                    .recent
+                    .front()
+                    .is_some_and(|(t, _)| now_ns.saturating_sub(*t) > window_ns)
+                {
+                    stats.recent.pop_front();
+                }
+                let window_s = window_ns as f64 / 1e9;
+                let publisher = parse_topic(key).and_then(|(robot, topic)| {
+                    Keys::new(robot).ok().map(|k| k.alive(topic.publisher()))
+                });
+                Row {
+                    key: key.clone(),
+                    alive: publisher.map(|token| alive.contains(&token)),
+                    rate_hz: stats.recent.len() as f64 / window_s,
+                    bandwidth_bytes_s: stats.recent.iter().map(|(_, b)| *b as f64).sum::<f64>()
+                        / window_s,
+                    last_seq: stats.last_seq,
+                    age_s: now_ns.saturating_sub(stats.last_ns) as f64 / 1e9,
+                    gaps: stats.gaps,
+                    samples: stats.samples,
+                }
+            })
+            .collect()
+    }
+}
+
+/// A byte rate for people: B/s, kB/s, MB/s.
+fn bytes_per_s(b: f64) -> String {
+    if b >= 1e6 {
+        format!("{:.1} MB/s", b / 1e6)
+    } else if b >= 1e3 {
+        format!("{:.1} kB/s", b / 1e3)
+    } else {
+        format!("{b:.0} B/s")
+    }
+}
+
+/// The table as text: one line per key, and the processes whose tokens are held.
+pub fn render(rows: &[Row], tokens: &[&str]) -> String {
+    let width = rows.iter().map(|r| r.key.len()).max().unwrap_or(3).max(3);
+    let mut out = format!(
+        "{:<width$}  {:>5}  {:>8}  {:>11}  {:>9}  {:>8}  {:>6}\n",
+        "key", "alive", "rate", "bandwidth", "last seq", "age", "gaps"
+    );
+    for r in rows {
+        let alive = match r.alive {
+            Some(true) => "yes",
+            Some(false) => "NO",
+            None => "-",
+        };
+        let seq = r.last_seq.map_or("-".to_owned(), |s| s.to_string());
+        out.push_str(&format!(
+            "{:<width$}  {:>5}  {:>6.1}Hz  {:>11}  {:>9}  {:>7.2}s  {:>6}\n",
+            r.key,
+            alive,
+            r.rate_hz,
+            bytes_per_s(r.bandwidth_bytes_s),
+            seq,
+            r.age_s,
+            r.gaps
+        ));
+    }
+    out.push_str(&format!("alive: {}\n", tokens.join(" ")));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: u64 = 1_000_000_000;
+
+    fn message(seq: u64, padding: usize) -> Vec<u8> {
+        format!(
+            "{{\"timestamp\":{{\"sec\":1,\"nsec\":0}},\"seq\":{seq},\"pad\":\"{}\"}}",
+            "x".repeat(padding)
+        )
+        .into_bytes()
+    }
+
+    #[test]
+    fn rate_bandwidth_age_and_gaps_over_the_window() {
+        let mut m = Monitor::new(2.0);
+        let key = "hexapod/r1/servo/state";
+        // 10 Hz for 3 s, samples of 100 bytes, numbered 1 to 34 without 5, 7, 10 and 11.
+        let seqs: Vec<u64> = (1..=34).filter(|s| ![5, 7, 10, 11].contains(s)).collect();
+        assert_eq!(seqs.len(), 30);
+        for (k, seq) in seqs.into_iter().enumerate() {
+            let payload = message(seq, 0);
+            let padded = message(seq, 100 - payload.len());
+            assert_eq!(padded.len(), 100);
+            m.sample(key, &padded, 10 * S + k as u64 * S / 10);
+        }
+        let now = 10 * S + 29 * S / 10 + S / 2;
+        let rows = m.rows(now);
+        assert_eq!(rows.len(), 1);
+        let r = &rows[0];
+        // Samples at 10.0, 10.1 .. 12.9 s; at 13.4 s the last 2 s hold those from 11.4 s on:
+        // 16 of them, so 8 Hz and 800 B/s.
+        assert!((r.rate_hz - 8.0).abs() < 1e-9, "{}", r.rate_hz);
+        assert!((r.bandwidth_bytes_s - 800.0).abs() < 1e-9);
+        assert!((r.age_s - 0.5).abs() < 1e-9);
+        assert_eq!(r.samples, 30);
+        // Four numbers skipped.
+        assert_eq!(r.last_seq, Some(34));
+        assert_eq!(r.gaps, 4);
+        // No liveliness token yet: the servo is not there.
+        assert_eq!(r.alive, Some(false));
+    }
+
+    #[test]
+    fn a_restarted_publisher_is_not_a_gap_and_liveliness_follows_the_tokens() {
+        let mut m = Monitor::new(1.0);
+        let key = "hexapod/r1/sensors/imu";
+        for (k, seq) in [100u64, 101, 1, 2].into_iter().enumerate() {
+            m.sample(key, &message(seq, 0), k as u64 * S / 100);
+        }
+        m.liveliness("hexapod/r1/alive/sim", true);
+        // Binary payloads (virtual CAN frames) have no sequence number and no single publisher.
+        m.sample("hexapod/r1/can/vcan0", &[0u8; 12], 0);
+        let rows = m.rows(S / 10);
+        let imu = rows.iter().find(|r| r.key == key).unwrap();
+        assert_eq!(imu.gaps, 0);
+        assert_eq!(imu.last_seq, Some(2));
+        assert_eq!(imu.alive, Some(true));
+        let can = rows.iter().find(|r| r.key.ends_with("vcan0")).unwrap();
+        assert_eq!((can.alive, can.last_seq), (None, None));
+        m.liveliness("hexapod/r1/alive/sim", false);
+        let rows = m.rows(S / 10);
+        assert_eq!(
+            rows.iter().find(|r| r.key == key).unwrap().alive,
+            Some(false)
+        );
+        let text = render(&rows, &m.tokens().collect::<Vec<_>>());
+        assert!(
+            text.lines().any(|l| l.starts_with(key) && l.contains("NO")),
+            "{text}"
+        );
+    }
+}
