@@ -13,6 +13,7 @@ use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{
     PlannerState, PlannerStatus, RobotState, ServoStatus, SimTruth, StepComplete,
 };
+use hexapod_node::clock::{wall_now_ns, Clock};
 use hexapod_node::{decode_sample, SessionArgs};
 use serde_json::{json, Value};
 use zenoh::handlers::RingChannel;
@@ -55,13 +56,53 @@ pub struct SimArgs {
     /// DIR/run.mcap unless --record names a file.
     #[arg(long)]
     pub plots: Option<PathBuf>,
+    /// Run simulated time this many times as fast as the wall clock, in every process alike
+    /// (sim.toml's `time_scale` in the run's copy). Every periodic loop runs that much faster
+    /// too: on two cores, lower --cycle-hz with it (e.g. `--time-scale 2 --cycle-hz 125`).
+    #[arg(long, default_value_t = 1.0)]
+    pub time_scale: f64,
 }
 
-/// A copy of the configuration directory for this run, with the cycle rate and heartbeat
-/// period replaced.
-fn run_config(set: &ConfigSet, cycle_hz: f64, heartbeat_ms: u16) -> Result<PathBuf> {
+/// `text` with the first line setting each `(key, value)` replaced by `key = value`; an error
+/// names the key that is not there.
+fn set_keys(text: &str, settings: &[(&str, String)]) -> Result<String, String> {
+    let mut replaced = vec![false; settings.len()];
+    let lines: Vec<String> = text
+        .lines()
+        .map(|line| {
+            let trimmed = line.trim_start();
+            for (k, (key, value)) in settings.iter().enumerate() {
+                let sets_key = trimmed
+                    .strip_prefix(key)
+                    .is_some_and(|rest| rest.trim_start().starts_with('='));
+                if sets_key && !replaced[k] {
+                    replaced[k] = true;
+                    return format!("{key} = {value}");
+                }
+            }
+            line.to_string()
+        })
+        .collect();
+    match replaced.iter().position(|r| !r) {
+        Some(k) => Err(format!("no `{}` to set", settings[k].0)),
+        None => Ok(lines.join("\n") + "\n"),
+    }
+}
+
+/// A copy of the configuration directory for this run, with the cycle rate, heartbeat period
+/// and clock (time scale and its origin, shared by every process) replaced.
+fn run_config(
+    set: &ConfigSet,
+    cycle_hz: f64,
+    heartbeat_ms: u16,
+    time_scale: f64,
+    time_origin_ns: u64,
+) -> Result<PathBuf> {
     if !(cycle_hz.is_finite() && (10.0..=1000.0).contains(&cycle_hz)) {
         bail!("--cycle-hz {cycle_hz}: give 10-1000 Hz");
+    }
+    if !(time_scale.is_finite() && (0.1..=10.0).contains(&time_scale)) {
+        bail!("--time-scale {time_scale}: give 0.1-10");
     }
     let dir = std::env::temp_dir().join(format!("hexapod-sim-config-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
@@ -71,31 +112,29 @@ fn run_config(set: &ConfigSet, cycle_hz: f64, heartbeat_ms: u16) -> Result<PathB
             std::fs::copy(&path, dir.join(path.file_name().context("file name")?))?;
         }
     }
-    let robot = dir.join("robot.toml");
-    let text = std::fs::read_to_string(&robot)?;
-    let mut replaced = [false; 2];
-    let patched: Vec<String> = text
-        .lines()
-        .map(|line| {
-            let key = line.trim_start();
-            if key.starts_with("cycle_hz") && !replaced[0] {
-                replaced[0] = true;
-                format!("cycle_hz = {cycle_hz:.1}")
-            } else if key.starts_with("heartbeat_ms") && !replaced[1] {
-                replaced[1] = true;
-                format!("heartbeat_ms = {heartbeat_ms}")
-            } else {
-                line.to_string()
-            }
-        })
-        .collect();
-    if replaced != [true; 2] {
-        bail!(
-            "{}: no drives.cycle_hz or heartbeat_ms to set",
-            robot.display()
-        );
+    let files = [
+        (
+            "robot.toml",
+            vec![
+                ("cycle_hz", format!("{cycle_hz:.1}")),
+                ("heartbeat_ms", heartbeat_ms.to_string()),
+            ],
+        ),
+        (
+            "sim.toml",
+            vec![
+                ("time_scale", format!("{time_scale}")),
+                ("time_origin_unix_ns", time_origin_ns.to_string()),
+            ],
+        ),
+    ];
+    for (file, settings) in files {
+        let path = dir.join(file);
+        let text = std::fs::read_to_string(&path)?;
+        let patched =
+            set_keys(&text, &settings).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        std::fs::write(&path, patched)?;
     }
-    std::fs::write(&robot, patched.join("\n") + "\n")?;
     // The copy must still be a valid configuration.
     ConfigSet::load(&dir).map_err(anyhow::Error::new)?;
     Ok(dir)
@@ -125,12 +164,6 @@ fn cpu_seconds_from_stat(stat: &str) -> Option<f64> {
 /// CPU seconds a process has used so far (`"self"` for this one).
 fn process_cpu_s(pid: &str) -> Option<f64> {
     cpu_seconds_from_stat(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
-}
-
-fn now_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// The header of a message, for its timestamp without decoding the rest.
@@ -277,17 +310,9 @@ async fn walk(
     start: (f64, f64, f64),
     goal: (f64, f64),
 ) -> Result<Value> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (listener, endpoint) = SessionArgs::loopback_listener()?;
     let robot_id = format!("sim{}", std::process::id());
-    let session = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open(&set.dir)
-    .await?;
+    let session = listener.open(&set.dir).await?;
     let keys = Keys::new(&robot_id)?;
     let ring = || RingChannel::new(256);
     let truths = session
@@ -354,7 +379,16 @@ async fn walk(
         None => None,
     };
 
-    let run_dir = run_config(set, args.cycle_hz, args.heartbeat_ms)?;
+    let origin_ns = wall_now_ns();
+    let clock = Clock::scaled(args.time_scale, origin_ns)
+        .with_context(|| format!("--time-scale {}", args.time_scale))?;
+    let run_dir = run_config(
+        set,
+        args.cycle_hz,
+        args.heartbeat_ms,
+        args.time_scale,
+        origin_ns,
+    )?;
     let dir = run_dir.to_str().context("config dir path")?.to_string();
     let start_arg = format!("{},{},{}", start.0, start.1, start.2.to_degrees());
     let common = |cmd: &mut Command| {
@@ -455,7 +489,7 @@ async fn walk(
                     tally.last_map_stamp_ns = stamp;
                     tally
                         .perception_latency_ms
-                        .push(now_ns().saturating_sub(stamp) as f64 / 1e6);
+                        .push(clock.now_ns().saturating_sub(stamp) as f64 / 1e6);
                 }
             }
         }
@@ -494,7 +528,7 @@ async fn walk(
         } else {
             args.stall_s + 60.0
         };
-        if last_progress.elapsed().as_secs_f64() > limit {
+        if clock.simulated(last_progress.elapsed()).as_secs_f64() > limit {
             tally.failure = Some(format!("no step completed for {limit:.0} s"));
             break;
         }
@@ -528,7 +562,9 @@ async fn walk(
             stop(m).await;
         }
     }
-    let duration_s = began.elapsed().as_secs_f64();
+    // Simulated seconds (the wall clock's times the time scale).
+    let wall_s = began.elapsed().as_secs_f64();
+    let duration_s = wall_s * clock.scale();
     let _ = std::fs::remove_dir_all(&run_dir);
     if let Some(task) = recorder {
         let _ = stop_recording.send(true);
@@ -571,6 +607,8 @@ async fn walk(
         "servo_deadline_misses": t.deadline_misses,
         "can_transport": t.can_transport,
         "cycle_hz": args.cycle_hz,
+        "time_scale": args.time_scale,
+        "wall_s": wall_s,
         "heartbeat_ms": args.heartbeat_ms,
     });
     eprintln!(
@@ -613,6 +651,38 @@ async fn stop(m: &mut Member) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn run_settings_replace_the_first_line_of_exactly_their_key() {
+        let text = "[drives]\ncycle_hz_note = 3\n  cycle_hz = 1000.0   # rate\ncycle_hz = 5\n";
+        let out = set_keys(text, &[("cycle_hz", "250.0".into())]).unwrap();
+        assert_eq!(
+            out,
+            "[drives]\ncycle_hz_note = 3\ncycle_hz = 250.0\ncycle_hz = 5\n"
+        );
+        assert_eq!(
+            set_keys(text, &[("time_scale", "2".into())]),
+            Err("no `time_scale` to set".to_string())
+        );
+    }
+
+    #[test]
+    fn the_run_configuration_carries_the_clock_and_still_loads() {
+        let set = ConfigSet::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config"
+        )))
+        .unwrap();
+        let dir = run_config(&set, 125.0, 80, 2.5, 1_234_567).unwrap();
+        let run = ConfigSet::load(&dir).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(run.robot.drives.cycle_hz, 125.0);
+        assert_eq!(run.robot.drives.heartbeat_ms, 80);
+        assert_eq!(run.sim.time_scale, 2.5);
+        assert_eq!(run.sim.time_origin_unix_ns, 1_234_567);
+        assert!(run_config(&set, 125.0, 80, 0.0, 0).is_err());
+        assert!(run_config(&set, 5.0, 80, 1.0, 0).is_err());
+    }
 
     #[test]
     fn cpu_seconds_count_fields_from_the_last_parenthesis() {

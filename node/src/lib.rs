@@ -4,6 +4,7 @@
 //!
 //! The pure logic of each process never sees this crate: its node module does.
 
+pub mod clock;
 pub mod process;
 pub mod virtual_can;
 
@@ -73,6 +74,22 @@ impl SessionArgs {
                 .map_err(|e| config_error(format!("--listen: {e}")))?;
         }
         Ok(config)
+    }
+
+    /// Listening on a free TCP port of 127.0.0.1 (IPv4: User-Mode Linux has no IPv6), for a
+    /// session others join (the launcher's, a test's); with the endpoint to connect them to.
+    pub fn loopback_listener() -> std::io::Result<(Self, String)> {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        Ok((
+            Self {
+                listen: vec![endpoint.clone()],
+                ..Self::default()
+            },
+            endpoint,
+        ))
     }
 
     /// Open a session with this configuration.

@@ -16,19 +16,8 @@ fn config_dir() -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_cross_between_processes_like_a_broadcast_bus() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let a = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open(&config_dir())
-    .await
-    .unwrap();
+    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
+    let a = listener.open(&config_dir()).await.unwrap();
     let b = SessionArgs {
         listen: vec!["tcp/127.0.0.1:0".into()],
         connect: vec![endpoint],

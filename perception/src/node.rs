@@ -1,7 +1,7 @@
 //! The `perception` process's I/O: clouds and robot states in over Zenoh, the map out at the
 //! configured rate, a liveliness token. All the logic lives in [`Mapper`].
 
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use anyhow::{Context, Result};
 use hexapod_model::config::{ConfigArgs, ConfigSet};
@@ -34,16 +34,11 @@ pub struct Args {
     pub robot_id: Option<String>,
 }
 
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
-}
-
 /// Run until SIGINT or SIGTERM.
 pub async fn run(args: Args) -> Result<()> {
     let set = ConfigSet::load(&args.config.config_dir).map_err(anyhow::Error::new)?;
+    // Stamps on the simulated clock when sim.toml scales it (the clouds and poses do).
+    let clock = hexapod_node::clock::Clock::of_sim(&set.sim);
     let keys = Keys::new(args.robot_id.as_deref().unwrap_or(&set.robot.id))?;
     let session = args.session.open(&set.dir).await?;
     info!(
@@ -145,7 +140,7 @@ pub async fn run(args: Args) -> Result<()> {
                 if let Some(mapper) = &mapper {
                     if last_publish.elapsed() >= period {
                         seq += 1;
-                        let stamp = data_stamp_ns.unwrap_or_else(now_ns);
+                        let stamp = data_stamp_ns.unwrap_or_else(|| clock.now_ns());
                         publisher.put(&mapper.map.to_message(stamp, seq)).await?;
                         last_publish = tokio::time::Instant::now();
                     }

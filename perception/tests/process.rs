@@ -43,20 +43,9 @@ fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let robot_id = format!("xp{}", std::process::id());
-    let session = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open(&config_dir())
-    .await
-    .unwrap();
+    let session = listener.open(&config_dir()).await.unwrap();
     let child = Command::new(env!("CARGO_BIN_EXE_hexapod-perception"))
         .args(["--config-dir", config_dir().to_str().unwrap()])
         .args([

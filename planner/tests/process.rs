@@ -30,20 +30,9 @@ impl Drop for KillOnDrop {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_state_and_a_map_over_zenoh_come_back_as_a_step_plan() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let robot_id = format!("pp{}", std::process::id());
-    let session = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open(&config_dir())
-    .await
-    .unwrap();
+    let session = listener.open(&config_dir()).await.unwrap();
     let _child = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_hexapod-planner"))
             .args(["--config-dir", config_dir().to_str().unwrap()])

@@ -18,6 +18,7 @@ use hexapod_model::config::{ConfigArgs, ConfigSet};
 use hexapod_model::keys::{Keys, Process, Topic};
 use hexapod_model::messages::{Imu, RobotState, ServoStatus, StepComplete, StepPlan, Time};
 use hexapod_model::{BodyPose, LegId, RobotModel, YawPitchRoll};
+use hexapod_node::clock::Clock;
 use hexapod_node::process::TransportChoice;
 use hexapod_node::{declare_alive, decode_sample, JsonPublisher, SessionArgs};
 use nalgebra::Vector3;
@@ -90,17 +91,19 @@ fn quick_stop_all(buses: &mut BTreeMap<String, Bus>) {
     }
 }
 
-fn now_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
-
 /// Run until SIGINT or SIGTERM (or a fault at bring-up).
 pub async fn run(args: Args) -> Result<()> {
     let set = ConfigSet::load(&args.config.config_dir).map_err(anyhow::Error::new)?;
     let model = RobotModel::from_config(&set.robot).context("robot model")?;
     let keys = Keys::new(args.robot_id.as_deref().unwrap_or(&set.robot.id))?;
+    let clock = Clock::of_sim(&set.sim);
+    if !clock.is_wall() && args.transport != TransportChoice::Virtual {
+        anyhow::bail!(
+            "{}: time_scale {} is for the simulated robot on the virtual bus; real drives run on the wall clock",
+            set.dir.join("sim.toml").display(),
+            clock.scale()
+        );
+    }
     let session = args.session.open(&set.dir).await?;
     let _alive = declare_alive(&session, &keys, Process::Servo).await?;
     let c = set.robot.clone();
@@ -161,6 +164,7 @@ pub async fn run(args: Args) -> Result<()> {
                     shared,
                     stop,
                     (x, y, yaw_deg.to_radians()),
+                    clock,
                 )
             })?
     };
@@ -180,7 +184,7 @@ pub async fn run(args: Args) -> Result<()> {
     let complete_out =
         JsonPublisher::<StepComplete>::declare(&session, keys.topic(Topic::StepComplete)).await?;
     let mut complete_rx = complete_rx;
-    let mut state_tick = tokio::time::interval(Duration::from_millis(10));
+    let mut state_tick = tokio::time::interval(clock.wall(Duration::from_millis(10)));
     let mut status_tick = tokio::time::interval(Duration::from_secs(1));
     let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     let mut seq = 0u64;
@@ -218,7 +222,7 @@ pub async fn run(args: Args) -> Result<()> {
                 let mut times = std::mem::take(&mut s.cycle_us);
                 times.sort_by(f64::total_cmp);
                     ServoStatus {
-                    timestamp: Time::from_nanos(now_ns()),
+                    timestamp: Time::from_nanos(clock.now_ns()),
                     seq,
                     frame_id: "ground".into(),
                     cycle_hz: set.robot.drives.cycle_hz,
@@ -265,6 +269,7 @@ fn control_loop(
     shared: Arc<Mutex<Shared>>,
     stop: Arc<std::sync::atomic::AtomicBool>,
     start: (f64, f64, f64),
+    clock: Clock,
 ) -> Result<()> {
     let scaling = Scaling {
         metres_per_count: c.drives.metres_per_count,
@@ -280,7 +285,8 @@ fn control_loop(
         scaling.counts(c.leg.screw_max_m.iter().fold(0.0f64, |a, b| a.max(*b)))?,
     ];
     let t0 = Instant::now();
-    let ms = |at: Instant| at.duration_since(t0).as_millis() as u64;
+    // Drive time (bring-up time-outs, heartbeats) runs on the simulated clock.
+    let ms = |at: Instant| clock.simulated(at.duration_since(t0)).as_millis() as u64;
     // Bring-up, every bus in turn (each bus's drives in parallel).
     for (name, bus) in buses.iter_mut() {
         let setups: Vec<DriveSetup> = bus
@@ -360,7 +366,7 @@ fn control_loop(
         body,
         0,
     );
-    let period = Duration::from_secs_f64(1.0 / c.drives.cycle_hz);
+    let period = clock.wall(Duration::from_secs_f64(1.0 / c.drives.cycle_hz));
     let heartbeat_timeout_ms =
         u64::from(c.drives.heartbeat_ms) * u64::from(c.drives.heartbeat_timeout_periods);
     let mut deadline = Instant::now() + period;
@@ -458,7 +464,7 @@ fn control_loop(
         if core.step_index() != step_before {
             // The touchdown configuration, for the next plan.
             let _ = complete.send(StepComplete {
-                timestamp: Time::from_nanos(now_ns()),
+                timestamp: Time::from_nanos(clock.now_ns()),
                 seq: step_before,
                 frame_id: "ground".into(),
                 step_index: step_before,
@@ -475,7 +481,7 @@ fn control_loop(
             }
         }
         let state = RobotState {
-            timestamp: Time::from_nanos(now_ns()),
+            timestamp: Time::from_nanos(clock.now_ns()),
             seq: 0,
             frame_id: "ground".into(),
             screws_m: screws,

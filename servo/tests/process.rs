@@ -75,20 +75,9 @@ fn simdrive() -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_plan_over_zenoh_is_executed_on_drives_in_other_processes() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let robot_id = format!("sv{}", std::process::id());
-    let session = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open(&config_dir())
-    .await
-    .unwrap();
+    let session = listener.open(&config_dir()).await.unwrap();
     let common = |cmd: &mut Command| {
         cmd.args(["--config-dir", config_dir().to_str().unwrap()])
             .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])

@@ -18,6 +18,7 @@ use hexapod_model::config::{ConfigArgs, ConfigSet};
 use hexapod_model::keys::{Keys, Process, Topic};
 use hexapod_model::messages::{Imu, PointCloud, SimTruth, Time};
 use hexapod_model::{LegId, RobotModel, YawPitchRoll};
+use hexapod_node::clock::Clock;
 use hexapod_node::process::TransportChoice;
 use hexapod_node::{declare_alive, JsonPublisher, SessionArgs};
 use rand::SeedableRng;
@@ -80,13 +81,6 @@ pub fn start_pose(
         [x, y, yaw] if parts.iter().all(|v| v.is_finite()) => Ok((x, y, yaw.to_radians())),
         _ => bail!("--start {text}: expected X,Y,YAW (three finite numbers)"),
     }
-}
-
-fn now_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
 }
 
 /// One CAN bus of the robot: its name and transport.
@@ -200,7 +194,10 @@ fn simulate(
     out: mpsc::UnboundedSender<Outgoing>,
     stop: &AtomicBool,
 ) -> Result<()> {
-    let period = Duration::from_secs_f64(1.0 / set.robot.drives.cycle_hz);
+    // The cycle and every time the drives see run on the simulated clock (sim.toml's time
+    // scale); the loop waits the wall-clock share of a period.
+    let clock = Clock::of_sim(&set.sim);
+    let period = clock.wall(Duration::from_secs_f64(1.0 / set.robot.drives.cycle_hz));
     let every = |hz: f64| ((set.robot.drives.cycle_hz / hz).round() as u64).max(1);
     let (world_every, imu_every, truth_every) =
         (every(200.0), every(set.sim.imu.rate_hz), every(50.0));
@@ -224,7 +221,7 @@ fn simulate(
         })?;
 
     let start = Instant::now();
-    let ms = |at: Instant| at.duration_since(start).as_millis() as u64;
+    let ms = |at: Instant| clock.simulated(at.duration_since(start)).as_millis() as u64;
     send_all(&mut buses, plant.boot(0))?;
     let mut deadline = start + period;
     let mut plant_clock = crate::PlantClock::new(start, period);
@@ -259,7 +256,7 @@ fn simulate(
                 std::thread::sleep(left.min(Duration::from_micros(200)));
             }
         }
-        let elapsed_s = plant_clock.step_s();
+        let elapsed_s = plant_clock.step_s() * clock.scale();
         let now = ms(deadline);
         let output = plant.cycle(&received, now, elapsed_s, cycle % world_every == 0);
         for r in received.iter_mut() {
@@ -274,7 +271,7 @@ fn simulate(
         }
         let failure = plant.failure().map(|e| e.to_string());
         let observation = plant.observation().cloned();
-        let stamp = now_ns();
+        let stamp = clock.now_ns();
         if let Some(o) = &observation {
             if cycle % imu_every == 0 {
                 let ypr = o.body.orientation;

@@ -45,8 +45,8 @@ pub enum WorldError {
         #[source]
         source: KinematicsError,
     },
-    #[error("only {feet} feet on the ground: the robot falls")]
-    Falling { feet: usize },
+    #[error("only {feet} feet on the ground (legs {in_contact:?}): the robot falls")]
+    Falling { feet: usize, in_contact: Vec<u8> },
     #[error("the stance feet do not fix the body pose (collinear contacts)")]
     Degenerate,
     #[error("the start pose is off the terrain")]
@@ -149,10 +149,15 @@ impl World {
     pub fn observe(&mut self, screws: &Screws) -> Result<Observation, WorldError> {
         let feet = feet_body(&self.model, screws)?;
         let mut touched = [false; 6];
-        // Contacts change a few at a time; settle them against the refitted pose.
-        for _ in 0..4 {
+        // Contacts change a few at a time; settle them against the refitted pose. Touchdowns
+        // count at once; of the feet held above their contact points only the highest lifts
+        // off before the pose is fitted again, as a rigid robot pivots off one foot at a time
+        // (a foot pressed past its contact tilts the fit, and once the highest foot is free
+        // the others may well be back on theirs).
+        for _ in 0..8 {
             self.body = self.fit(&feet)?;
             let mut changed = false;
+            let mut highest: Option<(usize, f64)> = None;
             for (i, f) in feet.iter().enumerate() {
                 let g = self.body.body_to_ground(f);
                 let ground = height(&self.terrain, g.x, g.y);
@@ -162,12 +167,17 @@ impl World {
                         touched[i] = true;
                         changed = true;
                     }
-                    Some(c) if g.z - c.z > LIFTOFF_M => {
-                        self.contacts[i] = None;
-                        changed = true;
+                    Some(c)
+                        if g.z - c.z > LIFTOFF_M && highest.is_none_or(|(_, h)| g.z - c.z > h) =>
+                    {
+                        highest = Some((i, g.z - c.z));
                     }
                     _ => {}
                 }
+            }
+            if let Some((i, _)) = highest {
+                self.contacts[i] = None;
+                changed = true;
             }
             if !changed {
                 break;
@@ -206,6 +216,10 @@ impl World {
         if body_points.len() < 3 {
             return Err(WorldError::Falling {
                 feet: body_points.len(),
+                in_contact: (0..6u8)
+                    .filter(|i| self.contacts[usize::from(*i)].is_some())
+                    .map(|i| i + 1)
+                    .collect(),
             });
         }
         let weights = vec![1.0; body_points.len()];
@@ -491,6 +505,60 @@ mod tests {
         assert!((o.body.position_m[2] - (m.standstill_height_m() + 0.03)).abs() < 1e-6);
     }
 
+    /// The robot with tripod 0 lifted 5 cm, standing on tripod 1.
+    fn on_tripod_1(m: &RobotModel) -> (World, Screws) {
+        let mut screws = standstill(m);
+        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        for leg in LegId::tripod_legs(0) {
+            let mut foot = m.rcmkm_leg_m;
+            foot.z += 0.05;
+            screws[leg.index()] = m.screws_from_leg(&foot).unwrap();
+        }
+        world.observe(&screws).unwrap();
+        (world, screws)
+    }
+
+    #[test]
+    fn a_swing_foot_pressed_past_touchdown_pivots_the_robot_off_one_stance_foot() {
+        let m = model();
+        let pressing = LegId::tripod_legs(0)[0];
+        let press = |screws: &mut Screws, below_ground_m: f64| {
+            let mut foot = m.rcmkm_leg_m;
+            foot.z -= below_ground_m;
+            screws[pressing.index()] = m.screws_from_leg(&foot).unwrap();
+        };
+        // Down onto the ground and on, 1 mm a cycle, to 40 mm past it (touchdown found late):
+        // the body tilts up at that corner and a stance foot comes off; never fewer than three.
+        let (mut world, mut screws) = on_tripod_1(&m);
+        for k in -50..=40 {
+            press(&mut screws, 0.001 * f64::from(k));
+            let o = world
+                .observe(&screws)
+                .unwrap_or_else(|e| panic!("{k} mm: {e}"));
+            assert!(
+                o.contacts.iter().filter(|c| **c).count() >= 3,
+                "{k} mm: {:?}",
+                o.contacts
+            );
+            if k >= 0 {
+                assert!(o.contacts[pressing.index()], "{k} mm");
+            }
+        }
+        // The same 45 mm past touchdown between two observations (a late cycle): the two stance
+        // feet it lifts most are not dropped together; once the highest is off the other is
+        // back on its contact.
+        let (mut world, mut screws) = on_tripod_1(&m);
+        press(&mut screws, 0.045);
+        let o = world.observe(&screws).unwrap();
+        assert_eq!(
+            o.contacts.iter().filter(|c| **c).count(),
+            3,
+            "{:?}",
+            o.contacts
+        );
+        assert!(o.contacts[pressing.index()]);
+    }
+
     #[test]
     fn standing_with_one_foot_on_a_block_is_a_fall() {
         let m = model();
@@ -510,7 +578,7 @@ mod tests {
         // The foot on the block holds the body up: five feet float above the floor and the
         // robot stands on one foot only: it falls.
         assert!(
-            matches!(world, Err(WorldError::Falling { feet: 1 })),
+            matches!(world, Err(WorldError::Falling { feet: 1, .. })),
             "{world:?}"
         );
     }

@@ -27,20 +27,9 @@ impl Drop for KillOnDrop {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_simdrive_process_is_brought_up_over_the_virtual_bus() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let robot_id = format!("sd{}", std::process::id());
-    let session = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open(&config_dir())
-    .await
-    .unwrap();
+    let session = listener.open(&config_dir()).await.unwrap();
     let child = Command::new(env!("CARGO_BIN_EXE_simdrive"))
         .args(["--config-dir", config_dir().to_str().unwrap()])
         .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])

@@ -222,6 +222,50 @@ fn the_stack_climbs_the_paper_stairs() {
 
 #[test]
 #[ignore = "a walk of its own; run by tests/walk/run"]
+fn a_walk_at_twice_the_wall_clock_keeps_every_process_in_step() {
+    // Every process on the simulated clock: the clouds' stamps must match the poses', the
+    // drives' heartbeats the servo's time-outs, the plans' durations the servo's cycles. Half
+    // the cycle rate, so the loops do the wall-clock work of a normal walk.
+    let started = Instant::now();
+    let (report, stderr, code) = walk(
+        "flat",
+        &[
+            "--time-scale",
+            "2",
+            "--cycle-hz",
+            "125",
+            "--goal-distance",
+            "1.2",
+            "--max-steps",
+            "16",
+        ],
+    );
+    let test_wall_s = started.elapsed().as_secs_f64();
+    let context = format!("report {report:#}\nstderr:\n{stderr}");
+    assert_eq!(code, Some(0), "{context}");
+    assert_eq!(report["reached_goal"], true, "{context}");
+    assert_eq!(report["time_scale"], 2.0);
+    let (sim_s, wall_s) = (
+        report["duration_s"].as_f64().unwrap(),
+        report["wall_s"].as_f64().unwrap(),
+    );
+    assert!((sim_s - 2.0 * wall_s).abs() < 1e-6 * sim_s, "{context}");
+    // The walk took the test less wall time than it took the robot.
+    assert!(
+        test_wall_s < 0.75 * sim_s,
+        "{test_wall_s} s of wall time for {sim_s} s simulated"
+    );
+    assert!(
+        report["min_stability_margin_m"].as_f64().unwrap() >= 0.10,
+        "{context}"
+    );
+    for count in ["collisions", "penetrations", "screw_violations"] {
+        assert_eq!(report[count], 0, "{count}: {context}");
+    }
+}
+
+#[test]
+#[ignore = "a walk of its own; run by tests/walk/run"]
 fn a_process_killed_mid_walk_stops_the_stack_with_the_drives_holding() {
     let report = scratch("killed.json");
     let mut launcher = Command::new(binary("hexapod"))

@@ -12,6 +12,10 @@ pub struct SimConfig {
     pub imu: ImuConfig,
     /// Simulated seconds per wall-clock second.
     pub time_scale: f64,
+    /// The wall-clock instant (ns since 1970) from which simulated time runs scaled; every
+    /// process of a run must share it (the launcher sets it in the run's copy).
+    #[serde(default)]
+    pub time_origin_unix_ns: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
