@@ -2,7 +2,7 @@
 //! servo, perception and planner as separate processes connected over Zenoh on loopback,
 //! supervises them, shows progress, and ends with a summary and a JSON report.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -45,9 +45,10 @@ pub struct SimArgs {
     #[arg(long, default_value_t = 250.0)]
     pub cycle_hz: f64,
     /// Drive heartbeat period of the run (robot.toml's `drives.heartbeat_ms`; the time-out stays
-    /// its number of periods). The virtual bus's latency spikes under load exceed 150 ms.
-    #[arg(long, default_value_t = 100)]
-    pub heartbeat_ms: u16,
+    /// its number of periods) [default: 150 ms of wall time, times the time scale]. On a loaded
+    /// two-core machine the virtual bus has gone silent for 300 ms.
+    #[arg(long)]
+    pub heartbeat_ms: Option<u16>,
     /// Record every sample of the run's topics (all but the virtual CAN frames) into this MCAP
     /// file, as `hexapod record` does.
     #[arg(long)]
@@ -56,11 +57,41 @@ pub struct SimArgs {
     /// DIR/run.mcap unless --record names a file.
     #[arg(long)]
     pub plots: Option<PathBuf>,
+    /// CAN transport of the run: `auto` takes SocketCAN when every interface of robot.toml
+    /// exists on this host (vcan, say) and the Zenoh virtual bus otherwise; the report's
+    /// `can_transport` says which.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub can: CanChoice,
     /// Run simulated time this many times as fast as the wall clock, in every process alike
     /// (sim.toml's `time_scale` in the run's copy). Every periodic loop runs that much faster
     /// too: on two cores, lower --cycle-hz with it (e.g. `--time-scale 2 --cycle-hz 125`).
     #[arg(long, default_value_t = 1.0)]
     pub time_scale: f64,
+}
+
+/// How `hexapod sim` picks the CAN transport.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CanChoice {
+    Auto,
+    Socketcan,
+    Virtual,
+}
+
+/// The transport (`--transport` of the sim and servo) for the run's interfaces, `exists`
+/// telling whether the host has an interface; forcing SocketCAN without one names it.
+fn choose_transport(
+    interfaces: &[String],
+    exists: impl Fn(&str) -> bool,
+    choice: CanChoice,
+) -> Result<&'static str> {
+    let missing = interfaces.iter().find(|i| !exists(i));
+    match (choice, missing) {
+        (CanChoice::Virtual, _) | (CanChoice::Auto, Some(_)) => Ok("virtual"),
+        (CanChoice::Socketcan | CanChoice::Auto, None) => Ok("socketcan"),
+        (CanChoice::Socketcan, Some(i)) => {
+            bail!("--can socketcan: this host has no CAN interface {i} (robot.toml)")
+        }
+    }
 }
 
 /// `text` with the first line setting each `(key, value)` replaced by `key = value`; an error
@@ -310,6 +341,25 @@ async fn walk(
     start: (f64, f64, f64),
     goal: (f64, f64),
 ) -> Result<Value> {
+    let interfaces: Vec<String> = set
+        .robot
+        .legs
+        .iter()
+        .map(|l| l.can_interface.clone())
+        .collect();
+    // A scaled clock is for the virtual bus only (SocketCAN drives run on the wall clock).
+    let choice = match args.can {
+        CanChoice::Auto if args.time_scale != 1.0 => CanChoice::Virtual,
+        other => other,
+    };
+    let transport = choose_transport(
+        &interfaces,
+        |i| Path::new("/sys/class/net").join(i).exists(),
+        choice,
+    )?;
+    if transport == "socketcan" && args.time_scale != 1.0 {
+        bail!("--time-scale needs the virtual bus (--can virtual): SocketCAN drives run on the wall clock");
+    }
     let (listener, endpoint) = SessionArgs::loopback_listener()?;
     let robot_id = format!("sim{}", std::process::id());
     let session = listener.open(&set.dir).await?;
@@ -382,13 +432,10 @@ async fn walk(
     let origin_ns = wall_now_ns();
     let clock = Clock::scaled(args.time_scale, origin_ns)
         .with_context(|| format!("--time-scale {}", args.time_scale))?;
-    let run_dir = run_config(
-        set,
-        args.cycle_hz,
-        args.heartbeat_ms,
-        args.time_scale,
-        origin_ns,
-    )?;
+    let heartbeat_ms = args
+        .heartbeat_ms
+        .unwrap_or((150.0 * args.time_scale.clamp(0.1, 10.0)).round() as u16);
+    let run_dir = run_config(set, args.cycle_hz, heartbeat_ms, args.time_scale, origin_ns)?;
     let dir = run_dir.to_str().context("config dir path")?.to_string();
     let start_arg = format!("{},{},{}", start.0, start.1, start.2.to_degrees());
     let common = |cmd: &mut Command| {
@@ -423,18 +470,18 @@ async fn walk(
             "--start",
             &start_arg,
             "--transport",
-            "virtual",
+            transport,
         ],
     )?);
     members.push(spawn(
         "hexapod-servo",
-        &["--transport", "virtual", "--start", &start_arg],
+        &["--transport", transport, "--start", &start_arg],
     )?);
     members.push(spawn("hexapod-perception", &[])?);
     let goal_arg = format!("{},{}", goal.0, goal.1);
     members.push(spawn("hexapod-planner", &["--goal", &goal_arg])?);
     eprintln!(
-        "sim: {} from ({:.2}, {:.2}) heading {:.0} deg, goal {:.1} m ahead; robot {robot_id} on {endpoint}",
+        "sim: {} from ({:.2}, {:.2}) heading {:.0} deg, goal {:.1} m ahead; robot {robot_id} on {endpoint}, {transport} CAN",
         args.terrain,
         start.0,
         start.1,
@@ -609,7 +656,7 @@ async fn walk(
         "cycle_hz": args.cycle_hz,
         "time_scale": args.time_scale,
         "wall_s": wall_s,
-        "heartbeat_ms": args.heartbeat_ms,
+        "heartbeat_ms": heartbeat_ms,
     });
     eprintln!(
         "sim: {} after {} steps, {:.2} m in {:.0} s; min margin {:.3} m; {} collisions, {} penetrations, {} screw violations{}",
@@ -651,6 +698,27 @@ async fn stop(m: &mut Member) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_transport_is_socketcan_only_where_every_interface_exists() {
+        let interfaces: Vec<String> = (0..6).map(|k| format!("vcan{k}")).collect();
+        let all = |_: &str| true;
+        let five = |i: &str| i != "vcan5";
+        assert_eq!(
+            choose_transport(&interfaces, all, CanChoice::Auto).unwrap(),
+            "socketcan"
+        );
+        assert_eq!(
+            choose_transport(&interfaces, five, CanChoice::Auto).unwrap(),
+            "virtual"
+        );
+        assert_eq!(
+            choose_transport(&interfaces, all, CanChoice::Virtual).unwrap(),
+            "virtual"
+        );
+        let forced = choose_transport(&interfaces, five, CanChoice::Socketcan);
+        assert!(forced.unwrap_err().to_string().contains("vcan5"));
+    }
 
     #[test]
     fn run_settings_replace_the_first_line_of_exactly_their_key() {

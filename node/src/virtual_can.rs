@@ -44,8 +44,11 @@ impl VirtualCanTransport {
             .express(true)
             .wait()
             .map_err(|e| bus_error(e.to_string()))?;
+        // Frames from other sessions only: a session's own puts would come straight back (and
+        // cost as much again to receive and drop); two ends of one bus take two sessions.
         let subscriber = session
             .declare_subscriber(key)
+            .allowed_origin(zenoh::sample::Locality::Remote)
             .wait()
             .map_err(|e| bus_error(e.to_string()))?;
         // Unique enough per endpoint: the session's id and a counter of this process.
