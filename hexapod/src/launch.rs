@@ -328,11 +328,7 @@ pub fn run(set: &ConfigSet, args: &SimArgs) -> Result<Value> {
         start.0 + args.goal_distance * start.2.cos(),
         start.1 + args.goal_distance * start.2.sin(),
     );
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    runtime.block_on(walk(set, args, start, goal))
+    crate::runtime()?.block_on(walk(set, args, start, goal))
 }
 
 async fn walk(

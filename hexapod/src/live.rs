@@ -3,14 +3,15 @@
 
 use std::io::{IsTerminal, Write};
 use std::path::Path;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use anyhow::{bail, Result};
 use clap::Args;
 use hexapod_model::messages;
+use hexapod_node::clock::wall_now_ns;
 use hexapod_node::SessionArgs;
 use serde_json::json;
-use tokio::sync::mpsc;
 use zenoh::sample::SampleKind;
 
 use crate::monitor::{render, Monitor};
@@ -45,12 +46,6 @@ pub struct EchoArgs {
     pub duration: Option<f64>,
     #[command(flatten)]
     pub session: SessionArgs,
-}
-
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 fn positive(name: &str, value: f64) -> Result<()> {
@@ -120,19 +115,12 @@ pub fn echo_line(key: &str, encoding: &str, payload: &[u8], received_ns: u64) ->
     line.to_string()
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    Ok(tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?)
-}
-
 /// `hexapod echo`.
 pub fn echo(config_dir: &Path, args: &EchoArgs) -> Result<()> {
     if let Some(d) = args.duration {
         positive("duration", d)?;
     }
-    runtime()?.block_on(async {
+    crate::runtime()?.block_on(async {
         let session = args.session.open(config_dir).await?;
         let subscriber = session
             .declare_subscriber(args.key.as_str())
@@ -150,7 +138,7 @@ pub fn echo(config_dir: &Path, args: &EchoArgs) -> Result<()> {
                         sample.key_expr().as_str(),
                         &sample.encoding().to_string(),
                         &sample.payload().to_bytes(),
-                        now_ns(),
+                        wall_now_ns(),
                     );
                     // A closed pipe (`| head`) ends the echo.
                     if writeln!(stdout, "{line}").is_err() {
@@ -168,11 +156,6 @@ pub fn echo(config_dir: &Path, args: &EchoArgs) -> Result<()> {
     })
 }
 
-enum Event {
-    Sample(String, Vec<u8>, u64),
-    Token(String, bool),
-}
-
 /// `hexapod monitor`.
 pub fn monitor(config_dir: &Path, args: &MonitorArgs) -> Result<()> {
     positive("interval", args.interval)?;
@@ -180,50 +163,50 @@ pub fn monitor(config_dir: &Path, args: &MonitorArgs) -> Result<()> {
     if let Some(d) = args.duration {
         positive("duration", d)?;
     }
-    runtime()?.block_on(async {
+    crate::runtime()?.block_on(async {
         let session = args.session.open(config_dir).await?;
-        let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
-        let samples_tx = tx.clone();
-        // Only the header is read off the payload; samples are counted on Zenoh's thread.
+        // Samples are counted on Zenoh's thread, reading only the header off the payload in
+        // place (clouds and maps are megabytes a second): no copy, no queue.
+        let monitor = Arc::new(Mutex::new(Monitor::new(args.window)));
+        let counted = monitor.clone();
         let _samples = session
             .declare_subscriber(args.key.as_str())
             .callback(move |sample| {
-                let _ = samples_tx.send(Event::Sample(
-                    sample.key_expr().to_string(),
-                    sample.payload().to_bytes().into_owned(),
-                    now_ns(),
-                ));
+                let payload = sample.payload().to_bytes();
+                counted.lock().expect("monitor lock").sample(
+                    sample.key_expr().as_str(),
+                    &payload,
+                    wall_now_ns(),
+                );
             })
             .await
             .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", args.key))?;
+        let tokens = monitor.clone();
         let _tokens = session
             .liveliness()
             .declare_subscriber("hexapod/*/alive/*")
             .history(true)
             .callback(move |sample| {
-                let _ = tx.send(Event::Token(
-                    sample.key_expr().to_string(),
-                    sample.kind() == SampleKind::Put,
-                ));
+                tokens
+                    .lock()
+                    .expect("monitor lock")
+                    .liveliness(sample.key_expr().as_str(), sample.kind() == SampleKind::Put);
             })
             .await
             .map_err(|e| anyhow::anyhow!("subscribing to liveliness: {e}"))?;
-        let mut monitor = Monitor::new(args.window);
         let mut tick = tokio::time::interval(Duration::from_secs_f64(args.interval));
         let stop = until_stopped(args.duration);
         tokio::pin!(stop);
         let tty = std::io::stdout().is_terminal();
         loop {
             tokio::select! {
-                event = rx.recv() => match event {
-                    Some(Event::Sample(key, payload, t)) => monitor.sample(&key, &payload, t),
-                    Some(Event::Token(token, alive)) => monitor.liveliness(&token, alive),
-                    None => break,
-                },
                 _ = tick.tick() => {
-                    let rows = monitor.rows(now_ns());
-                    let tokens: Vec<&str> = monitor.tokens().collect();
-                    let table = render(&rows, &tokens);
+                    let table = {
+                        let mut m = monitor.lock().expect("monitor lock");
+                        let rows = m.rows(wall_now_ns());
+                        let tokens: Vec<&str> = m.tokens().collect();
+                        render(&rows, &tokens)
+                    };
                     // A terminal gets the table redrawn in place; a pipe gets each one.
                     let mut stdout = std::io::stdout().lock();
                     let written = if tty {

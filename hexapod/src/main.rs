@@ -20,6 +20,14 @@ use hexapod_model::{LegId, RobotModel};
 use nalgebra::Vector3;
 use serde_json::json;
 
+/// The runtime of the tools that talk over Zenoh: two worker threads (the machine's cores).
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?)
+}
+
 #[derive(Debug, Parser)]
 #[command(
     name = "hexapod",

@@ -2,11 +2,12 @@
 //! in from subscribers into a [`Recorder`], recorded samples out with their original timing.
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use hexapod_model::RobotModel;
+use hexapod_node::clock::wall_now_ns;
 use hexapod_node::SessionArgs;
 use tokio::sync::{mpsc, watch};
 use zenoh::bytes::Encoding;
@@ -39,12 +40,6 @@ pub struct ReplayArgs {
 /// A sample as it arrives: key, encoding, payload, receipt time.
 type Incoming = (String, String, Vec<u8>, u64);
 
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
-
 /// Record every sample on `keys` into `path` until `stop` turns true; progress on stderr
 /// every few seconds when `progress` is set.
 pub async fn record_until(
@@ -67,7 +62,7 @@ pub async fn record_until(
                     sample.key_expr().to_string(),
                     sample.encoding().to_string(),
                     sample.payload().to_bytes().into_owned(),
-                    now_ns(),
+                    wall_now_ns(),
                 ));
             })
             .await
@@ -110,17 +105,9 @@ pub async fn record_until(
         .with_context(|| format!("{}: finishing the recording", path.display()))
 }
 
-/// The tools' runtime: two worker threads (the machine's cores).
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    Ok(tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?)
-}
-
 /// `hexapod record`: until SIGINT or SIGTERM.
 pub fn record(config_dir: &Path, model: Option<RobotModel>, args: &RecordArgs) -> Result<()> {
-    let runtime = runtime()?;
+    let runtime = crate::runtime()?;
     runtime.block_on(async {
         let session = args.session.open(config_dir).await?;
         let (stop_tx, stop_rx) = watch::channel(false);
@@ -160,7 +147,7 @@ pub fn replay(config_dir: &Path, args: &ReplayArgs) -> Result<()> {
     }
     let bytes = read_file(&args.input)?;
     let samples = read_samples(&bytes, &args.input)?;
-    let runtime = runtime()?;
+    let runtime = crate::runtime()?;
     runtime.block_on(async {
         let session = args.session.open(config_dir).await?;
         let t0 = samples[0].log_time_ns;

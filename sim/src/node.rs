@@ -269,10 +269,15 @@ fn simulate(
                 failure_logged = true;
             }
         }
-        let failure = plant.failure().map(|e| e.to_string());
-        let observation = plant.observation().cloned();
+        let truth_due = cycle % truth_every == 0;
+        // What the truth message takes out of the plant, before the observation is borrowed.
+        let edge_touchdowns = if truth_due {
+            plant.take_edge_touchdowns()
+        } else {
+            Vec::new()
+        };
         let stamp = clock.now_ns();
-        if let Some(o) = &observation {
+        if let Some(o) = plant.observation() {
             if cycle % imu_every == 0 {
                 let ypr = o.body.orientation;
                 imu_seq += 1;
@@ -295,7 +300,7 @@ fn simulate(
                     cloud_seq += 1;
                 }
             }
-            if cycle % truth_every == 0 {
+            if truth_due {
                 seq += 1;
                 let screws_m = plant.screw_lengths();
                 let truth = SimTruth {
@@ -315,8 +320,8 @@ fn simulate(
                     collisions: o.checks.collisions.clone(),
                     penetration_m: o.checks.penetration_m.max(0.0),
                     screw_violations: o.checks.screw_violations.clone(),
-                    edge_touchdowns: plant.take_edge_touchdowns(),
-                    failure,
+                    edge_touchdowns,
+                    failure: plant.failure().map(|e| e.to_string()),
                 };
                 let _ = out.send(Outgoing::Truth(Box::new(truth)));
             }
