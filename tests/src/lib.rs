@@ -269,9 +269,9 @@ impl Capture {
         capture
     }
 
-    /// Stop and read the frames. A marker frame is sent on every interface before candump is
-    /// stopped (SIGINT); a capture without every marker lost frames still in candump's socket
-    /// buffer and is refused.
+    /// Stop and read the frames. A marker frame is sent on every interface and candump is
+    /// stopped (SIGINT) once it has logged them all; a capture still without every marker after
+    /// [`CAPTURE_DRAIN_TIMEOUT`] lost frames and is refused.
     pub fn stop(mut self) -> Vec<LoggedFrame> {
         use hexapod_bridge::frame::CanFrame;
         use hexapod_bridge::socketcan_transport::SocketCanTransport;
@@ -281,7 +281,16 @@ impl Capture {
             let mut bus = SocketCanTransport::open(interface).expect("open for the marker");
             bus.send(&marker).expect("send the marker");
         }
-        std::thread::sleep(Duration::from_millis(500));
+        // candump flushes its output after every frame: wait until every marker is in the
+        // file rather than a fixed time (a loaded host stalls User-Mode Linux for seconds).
+        let deadline = std::time::Instant::now() + CAPTURE_DRAIN_TIMEOUT;
+        while std::time::Instant::now() < deadline {
+            let text = std::fs::read_to_string(&self.path).expect("capture file");
+            if self.markers_in(&text) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
         self.process.signal(Signal::SIGINT);
         assert!(
             self.process.wait(Duration::from_secs(5)).is_some(),
@@ -290,15 +299,31 @@ impl Capture {
         let text = std::fs::read_to_string(&self.path).expect("capture file");
         for interface in &self.interfaces {
             assert!(
-                text.contains(&format!(" {interface} 7FF#454E44")),
-                "the capture of {interface} is incomplete (candump fell behind)"
+                text.contains(&Self::marker_line(interface)),
+                "the capture of {interface} is incomplete (candump fell behind): no end marker \
+                 {:.0} s after it was sent",
+                CAPTURE_DRAIN_TIMEOUT.as_secs_f64()
             );
         }
         let mut frames = parse_candump_log(&text).unwrap_or_else(|e| panic!("{e}"));
         frames.retain(|f| f.id != CAPTURE_END_ID);
         frames
     }
+
+    /// The end marker as `candump -L` logs it on `interface`.
+    fn marker_line(interface: &str) -> String {
+        format!(" {interface} 7FF#454E44")
+    }
+
+    fn markers_in(&self, text: &str) -> bool {
+        self.interfaces
+            .iter()
+            .all(|i| text.contains(&Self::marker_line(i)))
+    }
 }
+
+/// How long a capture waits for its end markers to be logged before it stops candump.
+const CAPTURE_DRAIN_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// The plan of step 0 on flat ground from the standing start the servo assumes by default
 /// ((0, 0), facing +x), planned by the library as the planner process would.

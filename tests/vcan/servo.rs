@@ -528,13 +528,19 @@ async fn bring_up_a_step_and_the_bus_traffic_on_vcan() {
         period_s * 1e3
     );
     // Tracking: every screw within the drives' following window (where a drive itself would
-    // fault), and nearly all samples within 1 mm (a cycle at full screw speed at 100 Hz).
+    // fault), and nearly all samples within 1 mm plus one control period at full screw speed
+    // (0.1 mm at 1 kHz; 2 mm at User-Mode Linux's 50 Hz, where a drive process descheduled
+    // past the next SYNC answers with the position of one period earlier).
     tracking_m.sort_by(f64::total_cmp);
     let p99_tracking_m = tracking_m[tracking_m.len() * 99 / 100];
     let worst_tracking_m = *tracking_m.last().expect("tracking samples");
+    let screw_max_speed_m_s = stack.robot.leg.screw_max_speed_m_s;
+    let p99_limit_m = 0.001 + screw_max_speed_m_s * period_s;
     assert!(
-        worst_tracking_m < c.following_window_m && p99_tracking_m < 0.001,
-        "screws lagged their targets by up to {worst_tracking_m} m (p99 {p99_tracking_m} m)"
+        worst_tracking_m < c.following_window_m && p99_tracking_m < p99_limit_m,
+        "screws lagged their targets by up to {worst_tracking_m} m (p99 {p99_tracking_m} m, \
+         limits {} m and {p99_limit_m} m)",
+        c.following_window_m
     );
     assert!(
         widest_move_m > 0.02,
