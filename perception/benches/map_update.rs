@@ -1,12 +1,15 @@
 //! Map update from one 640 x 480 cloud (target: at most 2 ms median on one core), beside a plain
-//! pass over the same cloud's memory in the same run (the physical floor).
+//! pass over the same cloud's memory in the same run (the physical floor). `fuse_cloud` is the
+//! version the mapper picks on this CPU; `fuse_cloud_<isa>` each version there is.
 
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use hexapod_model::config::{load_file, SimConfig};
 use hexapod_model::{BodyPose, YawPitchRoll};
-use hexapod_perception::{ElevationMap, MapSettings, Mapper, NoiseModel, PoseHistory};
+use hexapod_perception::{
+    ElevationMap, InstructionSet, MapSettings, Mapper, NoiseModel, PoseHistory,
+};
 use hexapod_sim::DepthCamera;
 use hexapod_terrain::{Generator, GeneratorParams};
 use nalgebra::Vector3;
@@ -54,6 +57,12 @@ fn map_update(c: &mut Criterion) {
     g.bench_function("fuse_cloud", |b| {
         b.iter(|| mapper.fuse_cloud(black_box(&cloud)).unwrap())
     });
+    for isa in InstructionSet::available() {
+        mapper.isa = isa;
+        g.bench_function(format!("fuse_cloud_{isa:?}").to_lowercase(), |b| {
+            b.iter(|| mapper.fuse_cloud(black_box(&cloud)).unwrap())
+        });
+    }
     g.finish();
 }
 

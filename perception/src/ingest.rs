@@ -5,7 +5,7 @@ use hexapod_model::messages::{Message, PointCloud, FLOAT32};
 use nalgebra::Vector3;
 use thiserror::Error;
 
-use crate::map::{ElevationMap, BLOCK_POINTS};
+use crate::map::{BlockOutcome, ElevationMap, GridTransform, BLOCK_POINTS};
 use crate::pose_history::PoseHistory;
 
 /// The frame clouds must be expressed in (with `pose` the sensor's pose in it).
@@ -20,7 +20,7 @@ pub struct NoiseModel {
 impl NoiseModel {
     /// Variance of a point at squared range `range2_m2` from the sensor (sigma never below its
     /// 1 m value).
-    #[inline]
+    #[inline(always)]
     pub fn variance_m2(&self, range2_m2: f32) -> f32 {
         let sigma = self.sigma_at_1m_m as f32 * range2_m2.max(1.0);
         sigma * sigma
@@ -63,6 +63,8 @@ pub struct Mapper {
     pub poses: PoseHistory,
     pub noise: NoiseModel,
     pub counters: Counters,
+    /// The version of the per-point loop used ([`InstructionSet::best`] unless set).
+    pub isa: InstructionSet,
 }
 
 /// Where the x, y, z float32 fields sit in each point.
@@ -103,6 +105,7 @@ impl Default for PointBlock {
 
 impl PointBlock {
     /// Points with x, y, z at offsets 0, 4, 8 and a constant stride; returns how many.
+    #[inline(always)]
     fn read_xyz<const STRIDE: usize>(&mut self, chunk: &[u8]) -> usize {
         let mut len = 0;
         for (k, point) in chunk.chunks_exact(STRIDE).take(BLOCK_POINTS).enumerate() {
@@ -115,6 +118,7 @@ impl PointBlock {
         len
     }
 
+    #[inline(always)]
     fn read_with_offsets(&mut self, chunk: &[u8], stride: usize, offsets: [usize; 3]) -> usize {
         let mut len = 0;
         for (k, point) in chunk.chunks_exact(stride).take(BLOCK_POINTS).enumerate() {
@@ -127,6 +131,141 @@ impl PointBlock {
     }
 }
 
+/// The instruction sets [`fuse_points`] is compiled for, chosen at run time: on x86-64 the
+/// per-point arithmetic vectorizes 16 wide with AVX-512 and 8 wide with AVX2 (the baseline,
+/// SSE2, is 4 wide). No version introduces a fused multiply-add or reorders a sum, so every
+/// version computes the same map, bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InstructionSet {
+    Baseline,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl InstructionSet {
+    /// Every version this CPU can run, the best last.
+    pub fn available() -> Vec<Self> {
+        let all = [
+            Self::Baseline,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512,
+        ];
+        all.into_iter().filter(|s| s.is_available()).collect()
+    }
+
+    /// Whether this CPU can run the version.
+    pub fn is_available(self) -> bool {
+        match self {
+            Self::Baseline => true,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512 => {
+                std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx512bw")
+                    && std::arch::is_x86_feature_detected!("avx512dq")
+                    && std::arch::is_x86_feature_detected!("avx512vl")
+            }
+        }
+    }
+
+    /// The best version this CPU can run (detected once).
+    pub fn best() -> Self {
+        static BEST: std::sync::OnceLock<InstructionSet> = std::sync::OnceLock::new();
+        *BEST.get_or_init(|| *Self::available().last().expect("the baseline"))
+    }
+}
+
+/// A cloud's points as the per-point loop reads them: `data` of points of `stride` bytes with
+/// x, y, z at `offsets`, placed by `transform`, with the noise model and the cloud's stamp.
+#[derive(Debug, Clone, Copy)]
+pub struct CloudPoints<'a> {
+    pub transform: &'a GridTransform,
+    pub data: &'a [u8],
+    pub stride: usize,
+    pub offsets: [usize; 3],
+    pub noise: NoiseModel,
+    pub stamp_ns: u64,
+}
+
+/// Fuse every point into the map's batch with the version `isa` of the loop (which must be one
+/// of [`InstructionSet::available`]).
+pub fn fuse_points_with(
+    isa: InstructionSet,
+    map: &mut ElevationMap,
+    points: &CloudPoints,
+) -> BlockOutcome {
+    assert!(isa.is_available(), "{isa:?} is not available on this CPU");
+    match isa {
+        InstructionSet::Baseline => fuse_points(map, points),
+        // SAFETY: AVX2 was detected (asserted above).
+        #[cfg(target_arch = "x86_64")]
+        InstructionSet::Avx2 => unsafe { fuse_points_avx2(map, points) },
+        // SAFETY: AVX-512 F, BW, DQ and VL were detected (asserted above).
+        #[cfg(target_arch = "x86_64")]
+        InstructionSet::Avx512 => unsafe { fuse_points_avx512(map, points) },
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,bmi1,bmi2,lzcnt,popcnt")]
+unsafe fn fuse_points_avx2(map: &mut ElevationMap, points: &CloudPoints) -> BlockOutcome {
+    fuse_points(map, points)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,avx2,bmi1,bmi2,lzcnt,popcnt")]
+unsafe fn fuse_points_avx512(map: &mut ElevationMap, points: &CloudPoints) -> BlockOutcome {
+    fuse_points(map, points)
+}
+
+/// The loop over a cloud's blocks; always inlined, so that each version above compiles it (and
+/// everything it inlines) for its own instruction set.
+#[inline(always)]
+fn fuse_points(map: &mut ElevationMap, points: &CloudPoints) -> BlockOutcome {
+    let CloudPoints {
+        transform,
+        data,
+        stride,
+        offsets,
+        noise,
+        stamp_ns,
+    } = *points;
+    let mut total = BlockOutcome::default();
+    let mut block = PointBlock::default();
+    // The usual layout (x, y, z first) is read with constant offsets, so without bounds
+    // checks; any other layout through its field offsets.
+    let packed_xyz = offsets == [0, 4, 8];
+    for chunk in data.chunks(stride * BLOCK_POINTS) {
+        let len = match (packed_xyz, stride) {
+            (true, 12) => block.read_xyz::<12>(chunk),
+            (true, 16) => block.read_xyz::<16>(chunk),
+            _ => block.read_with_offsets(chunk, stride, offsets),
+        };
+        for k in 0..len {
+            let (x, y, z) = (block.x[k], block.y[k], block.z[k]);
+            block.variance[k] = noise.variance_m2(x * x + y * y + z * z);
+        }
+        let outcome = map.fuse_block(
+            transform,
+            &block.x[..len],
+            &block.y[..len],
+            &block.z[..len],
+            &block.variance[..len],
+            stamp_ns,
+        );
+        total.fused += outcome.fused;
+        total.deferred += outcome.deferred;
+        total.outside_map += outcome.outside_map;
+        total.invalid += outcome.invalid;
+    }
+    total
+}
+
 impl Mapper {
     pub fn new(map: ElevationMap, poses: PoseHistory, noise: NoiseModel) -> Self {
         Self {
@@ -134,6 +273,7 @@ impl Mapper {
             poses,
             noise,
             counters: Counters::default(),
+            isa: InstructionSet::best(),
         }
     }
 
@@ -179,37 +319,20 @@ impl Mapper {
             &(body_rotation * sensor_origin + body_position),
         );
 
-        let stride = cloud.point_stride as usize;
-        let data = &cloud.data.0;
-        let mut fused = 0u64;
+        let points = CloudPoints {
+            transform: &transform,
+            data: &cloud.data.0,
+            stride: cloud.point_stride as usize,
+            offsets,
+            noise: self.noise,
+            stamp_ns,
+        };
+        let outcome = fuse_points_with(self.isa, &mut self.map, &points);
+        let fused = outcome.fused;
         let mut counters = self.counters;
-        let mut block = PointBlock::default();
-        // The usual layout (x, y, z first) is read with constant offsets, so without bounds
-        // checks; any other layout through its field offsets.
-        let packed_xyz = offsets == [0, 4, 8];
-        for chunk in data.chunks(stride * BLOCK_POINTS) {
-            let len = match (packed_xyz, stride) {
-                (true, 12) => block.read_xyz::<12>(chunk),
-                (true, 16) => block.read_xyz::<16>(chunk),
-                _ => block.read_with_offsets(chunk, stride, offsets),
-            };
-            for k in 0..len {
-                let (x, y, z) = (block.x[k], block.y[k], block.z[k]);
-                block.variance[k] = self.noise.variance_m2(x * x + y * y + z * z);
-            }
-            let outcome = self.map.fuse_block(
-                &transform,
-                &block.x[..len],
-                &block.y[..len],
-                &block.z[..len],
-                &block.variance[..len],
-                stamp_ns,
-            );
-            fused += outcome.fused;
-            counters.points_deferred += outcome.deferred;
-            counters.points_outside_map += outcome.outside_map;
-            counters.points_invalid += outcome.invalid;
-        }
+        counters.points_deferred += outcome.deferred;
+        counters.points_outside_map += outcome.outside_map;
+        counters.points_invalid += outcome.invalid;
         self.map.commit_batch();
         if fused == 0 && counters.points_deferred == self.counters.points_deferred {
             counters.clouds_empty += 1;

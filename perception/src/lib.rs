@@ -9,6 +9,8 @@ pub mod message;
 pub mod node;
 pub mod pose_history;
 
-pub use ingest::{CloudRejection, Counters, Mapper, NoiseModel, CLOUD_FRAME};
+pub use ingest::{
+    CloudPoints, CloudRejection, Counters, InstructionSet, Mapper, NoiseModel, CLOUD_FRAME,
+};
 pub use map::{BlockOutcome, ElevationMap, FuseOutcome, GridTransform, MapSettings, BLOCK_POINTS};
 pub use pose_history::PoseHistory;

@@ -64,31 +64,6 @@ pub struct BlockOutcome {
     pub invalid: u64,
 }
 
-/// In-gate points of consecutive pixels in one cell, summed in information form.
-#[derive(Debug, Clone, Copy)]
-struct Run {
-    slot: u32,
-    /// The cell's estimate, unchanged while the run lasts.
-    height_m: f32,
-    variance_m2: f32,
-    information: f32,
-    weighted_height: f32,
-    count: u32,
-}
-
-impl Default for Run {
-    fn default() -> Self {
-        Self {
-            slot: u32::MAX,
-            height_m: f32::NAN,
-            variance_m2: f32::NAN,
-            information: 0.0,
-            weighted_height: 0.0,
-            count: 0,
-        }
-    }
-}
-
 /// Most points fused per block: the staging arrays stay in L1.
 pub const BLOCK_POINTS: usize = 256;
 
@@ -102,8 +77,8 @@ pub struct ElevationMap {
     cells: Vec<Cell>,
     /// Time of each cell's last update (kept apart: written once per cell per cloud).
     updated_ns: Vec<u64>,
-    /// Cells touched by the cloud being fused, and its stamp.
-    touched: Vec<u32>,
+    /// Whether a cloud's batch is being fused (not yet committed), and its stamp.
+    batch_open: bool,
     batch_stamp_ns: u64,
 }
 
@@ -124,7 +99,8 @@ struct Cell {
     support: u16,
     other_count: u16,
     pending_count: u16,
-    /// Listed in `touched` for the cloud being fused.
+    /// Touched by the cloud being fused: flagged unconditionally per point (no branch), and
+    /// found by the commit's scan of the window (about 15 us for 120 x 120 cells).
     touched: bool,
 }
 
@@ -151,7 +127,7 @@ impl ElevationMap {
             origin: (0, 0),
             cells: vec![Cell::UNSEEN; n * n],
             updated_ns: vec![0; n * n],
-            touched: Vec::new(),
+            batch_open: false,
             batch_stamp_ns: 0,
         };
         map.origin = map.window_origin_for(centre_x_m, centre_y_m);
@@ -215,7 +191,7 @@ impl ElevationMap {
             return;
         }
         // Pending sums never outlive a cloud, so moving cannot strand any.
-        debug_assert!(self.touched.is_empty());
+        debug_assert!(!self.batch_open);
         // Columns (world i) in the old window but not the new one share storage with the new
         // columns entering: clear them.
         let leaving_i: Vec<i64> = if new_i > old_i {
@@ -251,7 +227,7 @@ impl ElevationMap {
     /// Fuse one ground-frame point with measurement variance `variance_m2` at once (a Kalman
     /// update inside the gate).
     pub fn fuse(&mut self, x: f64, y: f64, z: f64, variance_m2: f32, stamp_ns: u64) -> FuseOutcome {
-        debug_assert!(self.touched.is_empty(), "a batch is pending");
+        debug_assert!(!self.batch_open, "a batch is pending");
         let (i, j) = self.world_index(x, y);
         match self.slot(i, j) {
             Some(slot) => {
@@ -354,7 +330,9 @@ impl ElevationMap {
     /// observations act at once.
     ///
     /// Two passes: a branch-free one placing every point in its cell (vectorized by the
-    /// compiler), then the cell updates.
+    /// compiler), then the cell updates. Always inlined, so that it takes the instruction set
+    /// of its caller's version (`ingest::fuse_points`).
+    #[inline(always)]
     pub fn fuse_block(
         &mut self,
         transform: &GridTransform,
@@ -416,52 +394,36 @@ impl ElevationMap {
         };
         let gate = self.settings.mahalanobis_gate as f32;
         let gate2 = gate * gate;
-        let mut run = Run::default();
+        self.batch_open = true;
+        // The cells borrowed apart from `self`, so that their length is known loop-invariant.
+        let cells = &mut self.cells[..];
         for k in 0..len {
             let slot = slots[k];
             if slot == u32::MAX {
                 continue;
             }
             let (z, variance_m2) = (heights[k], variances[k]);
-            // Neighbouring pixels mostly fall in the same cell: their in-gate points are summed
-            // in registers (the cell's estimate does not change within a batch) and added to
-            // the cell when the run ends.
-            let innovation = z - run.height_m;
-            if slot == run.slot
-                && innovation * innovation <= gate2 * (run.variance_m2 + variance_m2)
-            {
+            let cell = &mut cells[slot as usize];
+            cell.touched = true;
+            // The common case, an in-gate point of a seen cell, is added to the cell's pending
+            // sums straight away: depth noise scatters neighbouring pixels over the cells on
+            // either side of a boundary, so runs of one cell are short (2-3 points over the
+            // stairs) and summing them first saved nothing. NaN (unseen) fails the gate.
+            let innovation = z - cell.height_m;
+            if innovation * innovation <= gate2 * (cell.variance_m2 + variance_m2) {
                 let w = weights[k];
-                run.information += w;
-                run.weighted_height += w * z;
-                run.count += 1;
+                cell.pending_information += w;
+                cell.pending_weighted_height += w * z;
+                cell.pending_count = cell.pending_count.saturating_add(1);
                 outcome.fused += 1;
                 continue;
             }
-            self.end_run(&mut run);
-            match self.accumulate(slot as usize, z, variance_m2) {
+            match Self::outside_gate(cell, z, variance_m2, gate) {
                 FuseOutcome::Deferred => outcome.deferred += 1,
                 _ => outcome.fused += 1,
             }
-            let cell = &self.cells[slot as usize];
-            run.slot = slot;
-            run.height_m = cell.height_m;
-            run.variance_m2 = cell.variance_m2;
         }
-        self.end_run(&mut run);
         outcome
-    }
-
-    /// Add a run's in-gate points to its cell's pending sums.
-    #[inline]
-    fn end_run(&mut self, run: &mut Run) {
-        if run.count > 0 {
-            let cell = &mut self.cells[run.slot as usize];
-            cell.pending_information += run.information;
-            cell.pending_weighted_height += run.weighted_height;
-            let count = u16::try_from(run.count).unwrap_or(u16::MAX);
-            cell.pending_count = cell.pending_count.saturating_add(count);
-        }
-        *run = Run::default();
     }
 
     /// Fuse one point at window cell `(di, dj)` (from the lower-left corner) into the batch of
@@ -490,17 +452,9 @@ impl ElevationMap {
         let min_variance = self.settings.min_variance_m2;
         let gate = self.settings.mahalanobis_gate as f32;
         let variance_m2 = variance_m2.max(min_variance);
+        self.batch_open = true;
         let cell = &mut self.cells[slot];
-        if !cell.touched {
-            cell.touched = true;
-            self.touched.push(slot as u32);
-        }
-        if cell.height_m.is_nan() {
-            cell.height_m = z;
-            cell.variance_m2 = variance_m2;
-            cell.support = 1;
-            return FuseOutcome::Initialised;
-        }
+        cell.touched = true;
         let innovation = z - cell.height_m;
         if innovation * innovation <= gate * gate * (cell.variance_m2 + variance_m2) {
             let w = 1.0 / variance_m2;
@@ -508,6 +462,19 @@ impl ElevationMap {
             cell.pending_weighted_height += w * z;
             cell.pending_count = cell.pending_count.saturating_add(1);
             return FuseOutcome::Updated;
+        }
+        Self::outside_gate(cell, z, variance_m2, gate)
+    }
+
+    /// A point of a batch that is not in the gate of its cell's estimate: the first observation
+    /// of an unseen cell, or evidence for another surface.
+    #[inline(never)]
+    fn outside_gate(cell: &mut Cell, z: f32, variance_m2: f32, gate: f32) -> FuseOutcome {
+        if cell.height_m.is_nan() {
+            cell.height_m = z;
+            cell.variance_m2 = variance_m2;
+            cell.support = 1;
+            return FuseOutcome::Initialised;
         }
         let support = cell.support.saturating_add(cell.pending_count);
         let outcome = Self::defer(cell, z, variance_m2, gate, support);
@@ -529,10 +496,11 @@ impl ElevationMap {
     pub fn commit_batch(&mut self) {
         let min_variance = self.settings.min_variance_m2;
         let stamp_ns = self.batch_stamp_ns;
-        for &slot in &self.touched {
-            let slot = slot as usize;
-            self.updated_ns[slot] = stamp_ns;
-            let cell = &mut self.cells[slot];
+        for (cell, updated_ns) in self.cells.iter_mut().zip(&mut self.updated_ns) {
+            if !cell.touched {
+                continue;
+            }
+            *updated_ns = stamp_ns;
             cell.touched = false;
             if cell.pending_count > 0 {
                 let prior = 1.0 / cell.variance_m2;
@@ -543,7 +511,7 @@ impl ElevationMap {
                 Self::clear_pending(cell);
             }
         }
-        self.touched.clear();
+        self.batch_open = false;
     }
 
     /// A point outside the gate: evidence for another surface, which takes the cell over once

@@ -5,7 +5,7 @@ use hexapod_model::messages::{PointCloud, Time};
 use hexapod_model::{BodyPose, YawPitchRoll};
 use hexapod_perception::evaluate::map_errors;
 use hexapod_perception::{
-    CloudRejection, ElevationMap, MapSettings, Mapper, NoiseModel, PoseHistory,
+    CloudRejection, ElevationMap, InstructionSet, MapSettings, Mapper, NoiseModel, PoseHistory,
 };
 use hexapod_sim::DepthCamera;
 use hexapod_terrain::{Generator, GeneratorParams, HeightField};
@@ -40,8 +40,21 @@ fn mapper(x: f64) -> Mapper {
 /// Walk the body from x0 to x1 (at standstill height over the local terrain), fusing `frames`
 /// clouds.
 fn walk(terrain: &HeightField, x0: f64, x1: f64, frames: usize, noise_m: f64) -> Mapper {
+    walk_with(InstructionSet::best(), terrain, x0, x1, frames, noise_m)
+}
+
+/// [`walk`] with the per-point loop compiled for `isa`.
+fn walk_with(
+    isa: InstructionSet,
+    terrain: &HeightField,
+    x0: f64,
+    x1: f64,
+    frames: usize,
+    noise_m: f64,
+) -> Mapper {
     let camera = camera(noise_m);
     let mut mapper = mapper(x0);
+    mapper.isa = isa;
     for k in 0..frames {
         let x = x0 + (x1 - x0) * k as f64 / (frames - 1).max(1) as f64;
         let ground = terrain.height_at(x, 0.0).unwrap_or(0.0);
@@ -67,6 +80,28 @@ fn terrain(kind: Generator) -> HeightField {
     }
     .generate(kind)
     .unwrap()
+}
+
+/// The vectorized versions of the per-point loop reorder no sum and fuse no multiply-add: each
+/// builds the baseline's map bit for bit, with the same counts.
+#[test]
+fn every_instruction_set_builds_the_same_map_bit_for_bit() {
+    let stairs = terrain(Generator::Stairs);
+    let baseline = walk_with(InstructionSet::Baseline, &stairs, 1.0, 1.6, 4, 0.01);
+    let bits = |m: &Mapper| -> Vec<(u32, u32)> {
+        m.map
+            .window_layers()
+            .map(|(h, v)| (h.to_bits(), v.to_bits()))
+            .collect()
+    };
+    assert!(baseline.counters.points_fused > 100_000);
+    let available = InstructionSet::available();
+    println!("instruction sets compared: {available:?}");
+    for isa in available {
+        let other = walk_with(isa, &stairs, 1.0, 1.6, 4, 0.01);
+        assert_eq!(other.counters, baseline.counters, "{isa:?}: counters");
+        assert!(bits(&other) == bits(&baseline), "{isa:?}: cells differ");
+    }
 }
 
 #[test]
