@@ -64,6 +64,10 @@ pub struct BlockOutcome {
     pub invalid: u64,
 }
 
+fn saturate_u16(count: u32) -> u16 {
+    u16::try_from(count).unwrap_or(u16::MAX)
+}
+
 /// Most points fused per block: the staging arrays stay in L1.
 pub const BLOCK_POINTS: usize = 256;
 
@@ -95,12 +99,14 @@ struct Cell {
     pending_information: f32,
     /// Sum of z / variance of the pending points.
     pending_weighted_height: f32,
+    /// Points pending (u32: fewer than 2^32 points in any cloud, so the count never wraps).
+    pending_count: u32,
     /// Points supporting the estimate, and the other surface's.
     support: u16,
     other_count: u16,
-    pending_count: u16,
-    /// Touched by the cloud being fused: flagged unconditionally per point (no branch), and
-    /// found by the commit's scan of the window (about 15 us for 120 x 120 cells).
+    /// Changed other than by pending points in the cloud being fused. The commit's scan of
+    /// the window (about 15 us for 120 x 120 cells) finds these and the cells with pending
+    /// points, so the common path stores no flag.
     touched: bool,
 }
 
@@ -349,6 +355,7 @@ impl ElevationMap {
         let mut heights = [0f32; BLOCK_POINTS];
         let mut variances = [0f32; BLOCK_POINTS];
         let mut weights = [0f32; BLOCK_POINTS];
+        let mut weighted_heights = [0f32; BLOCK_POINTS];
         let min_variance = self.settings.min_variance_m2;
         let mut invalid = 0u32;
         let mut inside = 0u32;
@@ -365,6 +372,7 @@ impl ElevationMap {
             heights[k] = a2[0] * px + a2[1] * py + a2[2] * pz + b2;
             variances[k] = variance_m2[k].max(min_variance);
             weights[k] = 1.0 / variances[k];
+            weighted_heights[k] = weights[k] * heights[k];
             // NaN fails every comparison, so invalid points are never inside.
             let within = (u >= 0.0) & (u < nf) & (v >= 0.0) & (v < nf);
             // Integer work in i32 and the row product in f32 (exact below 2^24): both
@@ -387,11 +395,7 @@ impl ElevationMap {
             inside += u32::from(within);
         }
         self.batch_stamp_ns = stamp_ns;
-        let mut outcome = BlockOutcome {
-            invalid: u64::from(invalid),
-            outside_map: (len as u64) - u64::from(invalid) - u64::from(inside),
-            ..BlockOutcome::default()
-        };
+        let mut deferred = 0u64;
         let gate = self.settings.mahalanobis_gate as f32;
         let gate2 = gate * gate;
         self.batch_open = true;
@@ -404,25 +408,28 @@ impl ElevationMap {
             }
             let (z, variance_m2) = (heights[k], variances[k]);
             let cell = &mut cells[slot as usize];
-            cell.touched = true;
             // The common case, an in-gate point of a seen cell, is added to the cell's pending
             // sums straight away: depth noise scatters neighbouring pixels over the cells on
             // either side of a boundary, so runs of one cell are short (2-3 points over the
             // stairs) and summing them first saved nothing. NaN (unseen) fails the gate.
             let innovation = z - cell.height_m;
             if innovation * innovation <= gate2 * (cell.variance_m2 + variance_m2) {
-                let w = weights[k];
-                cell.pending_information += w;
-                cell.pending_weighted_height += w * z;
-                cell.pending_count = cell.pending_count.saturating_add(1);
-                outcome.fused += 1;
+                cell.pending_information += weights[k];
+                cell.pending_weighted_height += weighted_heights[k];
+                cell.pending_count += 1;
                 continue;
             }
-            match Self::outside_gate(cell, z, variance_m2, gate) {
-                FuseOutcome::Deferred => outcome.deferred += 1,
-                _ => outcome.fused += 1,
-            }
+            cell.touched = true;
+            deferred +=
+                u64::from(Self::outside_gate(cell, z, variance_m2, gate) == FuseOutcome::Deferred);
         }
+        // Every point inside the window is fused or deferred.
+        let outcome = BlockOutcome {
+            fused: u64::from(inside) - deferred,
+            deferred,
+            outside_map: (len as u64) - u64::from(invalid) - u64::from(inside),
+            invalid: u64::from(invalid),
+        };
         outcome
     }
 
@@ -460,7 +467,7 @@ impl ElevationMap {
             let w = 1.0 / variance_m2;
             cell.pending_information += w;
             cell.pending_weighted_height += w * z;
-            cell.pending_count = cell.pending_count.saturating_add(1);
+            cell.pending_count += 1;
             return FuseOutcome::Updated;
         }
         Self::outside_gate(cell, z, variance_m2, gate)
@@ -476,7 +483,9 @@ impl ElevationMap {
             cell.support = 1;
             return FuseOutcome::Initialised;
         }
-        let support = cell.support.saturating_add(cell.pending_count);
+        let support = cell
+            .support
+            .saturating_add(saturate_u16(cell.pending_count));
         let outcome = Self::defer(cell, z, variance_m2, gate, support);
         if outcome == FuseOutcome::Switched {
             // The accumulated points belonged to the surface just replaced.
@@ -497,7 +506,7 @@ impl ElevationMap {
         let min_variance = self.settings.min_variance_m2;
         let stamp_ns = self.batch_stamp_ns;
         for (cell, updated_ns) in self.cells.iter_mut().zip(&mut self.updated_ns) {
-            if !cell.touched {
+            if !cell.touched && cell.pending_count == 0 {
                 continue;
             }
             *updated_ns = stamp_ns;
@@ -507,7 +516,9 @@ impl ElevationMap {
                 let variance = 1.0 / (prior + cell.pending_information);
                 cell.height_m = variance * (cell.height_m * prior + cell.pending_weighted_height);
                 cell.variance_m2 = variance.max(min_variance);
-                cell.support = cell.support.saturating_add(cell.pending_count);
+                cell.support = cell
+                    .support
+                    .saturating_add(saturate_u16(cell.pending_count));
                 Self::clear_pending(cell);
             }
         }

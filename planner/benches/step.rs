@@ -41,22 +41,25 @@ fn setup() -> (
     let map_at =
         |x: f64, y: f64| TerrainMap::from_height_field(&terrain, (x, y), 4.0, 0.025).unwrap();
     let mut state = RobotSnapshot::standstill(&model, &map_at(1.0, 0.0), 1.0, 0.0, 0.0, 0).unwrap();
-    for _ in 0..4 {
+    // Walk at least four steps up, then take the first state whose step plans at the first
+    // attempt (so that the figures are of one attempt, not of the retries).
+    for step in 0..16 {
         let p = state.body.position();
-        let o = planner.plan_step(&state, &map_at(p.x, p.y), &path).unwrap();
+        let map = map_at(p.x, p.y);
+        let o = planner.plan_step(&state, &map, &path).unwrap();
+        if step >= 4 && o.failed_attempts.is_empty() {
+            println!(
+                "benchmark state: step {step} at x = {:.2} m, a {:.2} m step",
+                p.x, o.length_m
+            );
+            return (planner, state, map, path, terrain);
+        }
         let end = o.trajectory.configurations[3];
         state.feet_m = end.feet_m;
         state.body = BodyPose::new(end.body_m, o.trajectory.end_orientation);
         state.step_index += 1;
     }
-    let p = state.body.position();
-    let map = map_at(p.x, p.y);
-    let o = planner.plan_step(&state, &map, &path).unwrap();
-    assert!(
-        o.failed_attempts.is_empty(),
-        "the benchmark state needs one attempt"
-    );
-    (planner, state, map, path, terrain)
+    panic!("no step of the first 16 up the stairs planned at the first attempt");
 }
 
 fn percentiles(name: &str, mut f: impl FnMut()) {
@@ -113,6 +116,13 @@ fn step(c: &mut Criterion) {
                 .unwrap()
         })
     });
+    let report = validate(&outcome.trajectory, &swing, &model, &map, &validation).unwrap();
+    println!(
+        "validation: {} samples over {:.2} s; {:?}",
+        report.samples,
+        outcome.trajectory.duration_s(),
+        report
+    );
     g.bench_function("validation_1ms", |b| {
         b.iter(|| {
             validate(
