@@ -424,13 +424,12 @@ impl ElevationMap {
                 u64::from(Self::outside_gate(cell, z, variance_m2, gate) == FuseOutcome::Deferred);
         }
         // Every point inside the window is fused or deferred.
-        let outcome = BlockOutcome {
+        BlockOutcome {
             fused: u64::from(inside) - deferred,
             deferred,
             outside_map: (len as u64) - u64::from(invalid) - u64::from(inside),
             invalid: u64::from(invalid),
-        };
-        outcome
+        }
     }
 
     /// Fuse one point at window cell `(di, dj)` (from the lower-left corner) into the batch of
