@@ -64,6 +64,7 @@ pub struct BlockOutcome {
     pub invalid: u64,
 }
 
+/// A pending count as a support count, which saturates.
 fn saturate_u16(count: u32) -> u16 {
     u16::try_from(count).unwrap_or(u16::MAX)
 }
@@ -104,13 +105,22 @@ struct Cell {
     /// Points supporting the estimate, and the other surface's.
     support: u16,
     other_count: u16,
-    /// Changed other than by pending points in the cloud being fused. The commit's scan of
-    /// the window (about 15 us for 120 x 120 cells) finds these and the cells with pending
-    /// points, so the common path stores no flag.
+    /// Changed other than by pending points in the cloud being fused. The commit scans the
+    /// window for these and for the cells with pending points, so the common path stores no
+    /// flag and keeps no list.
     touched: bool,
 }
 
 impl Cell {
+    /// Add an in-gate point (its information `weight` = 1 / variance, and `weight * z`) to the
+    /// pending sums.
+    #[inline(always)]
+    fn add_pending(&mut self, weight: f32, weighted_height: f32) {
+        self.pending_information += weight;
+        self.pending_weighted_height += weighted_height;
+        self.pending_count += 1;
+    }
+
     const UNSEEN: Cell = Cell {
         height_m: f32::NAN,
         variance_m2: f32::NAN,
@@ -414,9 +424,7 @@ impl ElevationMap {
             // stairs) and summing them first saved nothing. NaN (unseen) fails the gate.
             let innovation = z - cell.height_m;
             if innovation * innovation <= gate2 * (cell.variance_m2 + variance_m2) {
-                cell.pending_information += weights[k];
-                cell.pending_weighted_height += weighted_heights[k];
-                cell.pending_count += 1;
+                cell.add_pending(weights[k], weighted_heights[k]);
                 continue;
             }
             cell.touched = true;
@@ -464,9 +472,7 @@ impl ElevationMap {
         let innovation = z - cell.height_m;
         if innovation * innovation <= gate * gate * (cell.variance_m2 + variance_m2) {
             let w = 1.0 / variance_m2;
-            cell.pending_information += w;
-            cell.pending_weighted_height += w * z;
-            cell.pending_count += 1;
+            cell.add_pending(w, w * z);
             return FuseOutcome::Updated;
         }
         Self::outside_gate(cell, z, variance_m2, gate)
