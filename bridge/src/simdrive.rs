@@ -68,6 +68,12 @@ pub struct SimDrive {
     target: i32,
     /// The target latched at the last SYNC (CSP acts on SYNC).
     latched_target: i32,
+    /// The one latched at the SYNC before: the drive interpolates from it to the latest over
+    /// a SYNC period, as CSP drives do.
+    previous_target: i32,
+    /// Time stepped since the last SYNC, and between the last two (unknown before two).
+    since_sync_s: f64,
+    sync_period_s: Option<f64>,
     rpdos: [Pdo; 2],
     tpdos: [Pdo; 2],
     position_m: f64,
@@ -113,6 +119,9 @@ impl SimDrive {
             following_window: u32::MAX,
             target: 0,
             latched_target: 0,
+            previous_target: 0,
+            since_sync_s: 0.0,
+            sync_period_s: None,
             rpdos: [empty(PdoKind::Rpdo(1)), empty(PdoKind::Rpdo(2))],
             tpdos: [empty(PdoKind::Tpdo(1)), empty(PdoKind::Tpdo(2))],
             position_m: settings.initial_position_m,
@@ -126,6 +135,7 @@ impl SimDrive {
         };
         drive.target = drive.position_counts();
         drive.latched_target = drive.target;
+        drive.previous_target = drive.target;
         drive
     }
 
@@ -230,7 +240,12 @@ impl SimDrive {
                 Vec::new()
             }
             Some((Function::Sync, _)) if self.nmt == NmtState::Operational => {
+                self.previous_target = self.latched_target;
                 self.latched_target = self.target;
+                if self.since_sync_s > 0.0 {
+                    self.sync_period_s = Some(self.since_sync_s);
+                }
+                self.since_sync_s = 0.0;
                 self.transmit_pdos(true)
             }
             _ => Vec::new(),
@@ -328,8 +343,27 @@ impl SimDrive {
         // quick-stopping or reacting to a fault, nowhere otherwise (the brake holds).
         let commanded_velocity = match state {
             State::OperationEnabled if self.mode == od::CYCLIC_SYNCHRONOUS_POSITION => {
-                let target_m = f64::from(self.latched_target) * self.settings.metres_per_count;
-                ((target_m - self.position_m) / dt_s).clamp(-v_max, v_max)
+                // The reference runs from the previous target to the latest over one SYNC
+                // period and then holds. The screw follows it at its speed, and closes an error
+                // no faster than it can brake to a stop on the reference: a target that stops
+                // short (a touchdown, a quick change) is met without overshoot, where closing
+                // every error within the step would swing about the target for good.
+                let mpc = self.settings.metres_per_count;
+                let (from_m, to_m) = (
+                    f64::from(self.previous_target) * mpc,
+                    f64::from(self.latched_target) * mpc,
+                );
+                let period_s = self.sync_period_s.unwrap_or(dt_s).max(dt_s);
+                let u = (self.since_sync_s / period_s).min(1.0);
+                let reference_m = from_m + (to_m - from_m) * u;
+                let reference_speed = if self.since_sync_s < period_s {
+                    (to_m - from_m) / period_s
+                } else {
+                    0.0
+                };
+                let error_m = reference_m - self.position_m;
+                let closing = (error_m.abs() / dt_s).min((2.0 * a_max * error_m.abs()).sqrt());
+                (reference_speed + error_m.signum() * closing).clamp(-v_max, v_max)
             }
             State::QuickStopActive | State::FaultReactionActive => 0.0,
             _ => {
@@ -340,6 +374,7 @@ impl SimDrive {
         let dv = (commanded_velocity - self.velocity_m_s).clamp(-a_max * dt_s, a_max * dt_s);
         self.velocity_m_s += dv;
         self.position_m += self.velocity_m_s * dt_s;
+        self.since_sync_s += dt_s;
         match state {
             State::QuickStopActive if self.velocity_m_s == 0.0 => self.machine.quick_stop_done(),
             State::FaultReactionActive if self.velocity_m_s == 0.0 => {
@@ -521,6 +556,7 @@ impl SimDrive {
                     // Enabling holds the present position until targets arrive.
                     self.target = self.position_counts();
                     self.latched_target = self.target;
+                    self.previous_target = self.target;
                 }
             }
             (od::MODES_OF_OPERATION, 0) => {

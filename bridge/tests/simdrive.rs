@@ -152,6 +152,54 @@ fn bring_up_reaches_operation_enabled_and_csp_tracks_a_ramp() {
 }
 
 #[test]
+fn a_target_that_stops_short_is_met_without_swinging_about_it() {
+    // A ramp at 0.05 m/s that stops dead (a touchdown): the screw brakes at its acceleration
+    // limit, overshoots by at most its braking distance v^2 / 2a (1.25 mm) and settles on the
+    // target, instead of swinging about it for good (closing each error within one step at a
+    // bounded acceleration is a limit cycle).
+    let mut d = drive(3);
+    bring_up(&mut d);
+    let mut last_cw = 0;
+    let mut now = 0u64;
+    for _ in 0..6 {
+        if let Some(cw) = command_towards_enabled(d.state(), last_cw) {
+            d.on_frame(&rpdo(&d, cw, 0), now);
+            last_cw = cw;
+        }
+        now += 1;
+    }
+    assert_eq!(d.state(), State::OperationEnabled);
+    let counts = |m: f64| (m / METRES_PER_COUNT).round() as i32;
+    let period_s = 0.004;
+    let (speed, ramp_cycles) = (0.05, 100);
+    let stop_m = 0.9 + speed * period_s * f64::from(ramp_cycles);
+    let mut positions = Vec::new();
+    for k in 0..750 {
+        now += 4;
+        let target_m = if k < ramp_cycles {
+            0.9 + speed * period_s * f64::from(k)
+        } else {
+            stop_m
+        };
+        d.on_frame(
+            &rpdo(&d, controlword::ENABLE_OPERATION, counts(target_m)),
+            now,
+        );
+        d.on_frame(&sync_frame(), now);
+        d.step(period_s, now);
+        positions.push(d.position_m());
+    }
+    assert_eq!(d.state(), State::OperationEnabled, "no following error");
+    let overshoot = positions.iter().fold(f64::NEG_INFINITY, |a, p| a.max(*p)) - stop_m;
+    let braking_m = speed * speed / (2.0 * 1.0);
+    assert!(overshoot <= braking_m + 1e-6, "overshoot {overshoot} m");
+    // Settled: the last second within a micrometre of the target.
+    for p in &positions[500..] {
+        assert!((p - stop_m).abs() < 1e-6, "at {p}, target {stop_m}");
+    }
+}
+
+#[test]
 fn heartbeats_come_at_their_period_and_faults_raise_emcy() {
     let mut d = drive(3);
     bring_up(&mut d);
