@@ -211,6 +211,21 @@ impl RobotModel {
             .leg_to_body(&self.foot_leg_from_screws(screws_m)?))
     }
 
+    /// Every leg's foot (body frame) from its screw lengths, or the first leg without one
+    /// and why.
+    pub fn feet_body_from_screws(
+        &self,
+        screws_m: &[[f64; 3]; LEG_COUNT],
+    ) -> Result<[Vector3<f64>; LEG_COUNT], (LegId, KinematicsError)> {
+        let mut feet = [Vector3::zeros(); LEG_COUNT];
+        for leg in LegId::all() {
+            feet[leg.index()] = self
+                .foot_body_from_screws(leg, &screws_m[leg.index()])
+                .map_err(|e| (leg, e))?;
+        }
+        Ok(feet)
+    }
+
     /// The affine map of eq. (18) for a leg at a fixed body orientation.
     pub fn leg_frame_map(&self, leg: LegId, body: &crate::pose::YawPitchRoll) -> LegFrameMap {
         LegFrameMap::new(self.hip(leg), body)

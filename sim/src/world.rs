@@ -24,9 +24,11 @@ pub type Screws = [[f64; 3]; 6];
 /// Standard gravity, m/s^2.
 pub const GRAVITY_M_S2: f64 = 9.81;
 /// A swing foot this close above the terrain (or below it) touches down.
-pub const TOUCHDOWN_M: f64 = 0.001;
-/// A stance foot its leg holds this far above its contact point has lifted off.
-pub const LIFTOFF_M: f64 = 0.003;
+pub const TOUCHDOWN_M: f64 = 0.0005;
+/// One of four or more feet on the ground that the others would hold this far above its
+/// contact point carries nothing and lifts off (above the touchdown band, so that a foot just
+/// down does not come off again).
+pub const UNLOADED_M: f64 = 0.001;
 /// Height spread under a foot beyond which it stands on an edge.
 pub const EDGE_SPREAD_M: f64 = 0.02;
 /// Leg segments are sampled at this spacing for collisions.
@@ -149,33 +151,27 @@ impl World {
     pub fn observe(&mut self, screws: &Screws) -> Result<Observation, WorldError> {
         let feet = feet_body(&self.model, screws)?;
         let mut touched = [false; 6];
-        // Contacts change a few at a time; settle them against the refitted pose. Touchdowns
-        // count at once; of the feet held above their contact points only the highest lifts
-        // off before the pose is fitted again, as a rigid robot pivots off one foot at a time
-        // (a foot pressed past its contact tilts the fit, and once the highest foot is free
-        // the others may well be back on theirs).
-        for _ in 0..8 {
-            self.body = self.fit(&feet)?;
+        // Contacts change a few at a time; settle them against the refitted pose: touchdowns
+        // count at once, and then one foot that carries nothing lifts off before the pose is
+        // fitted again, as a rigid robot comes off one foot at a time (a foot pressed past its
+        // contact tilts the fit, and once one foot is free the others may well be back on
+        // theirs).
+        for _ in 0..12 {
+            self.body = self.fit(&feet, None)?;
             let mut changed = false;
-            let mut highest: Option<(usize, f64)> = None;
             for (i, f) in feet.iter().enumerate() {
                 let g = self.body.body_to_ground(f);
                 let ground = height(&self.terrain, g.x, g.y);
-                match self.contacts[i] {
-                    None if g.z - ground <= TOUCHDOWN_M => {
-                        self.contacts[i] = Some(Vector3::new(g.x, g.y, ground));
-                        touched[i] = true;
-                        changed = true;
-                    }
-                    Some(c)
-                        if g.z - c.z > LIFTOFF_M && highest.is_none_or(|(_, h)| g.z - c.z > h) =>
-                    {
-                        highest = Some((i, g.z - c.z));
-                    }
-                    _ => {}
+                if self.contacts[i].is_none() && g.z - ground <= TOUCHDOWN_M {
+                    self.contacts[i] = Some(Vector3::new(g.x, g.y, ground));
+                    touched[i] = true;
+                    changed = true;
                 }
             }
-            if let Some((i, _)) = highest {
+            if changed {
+                continue;
+            }
+            if let Some(i) = self.unloaded_foot(&feet) {
                 self.contacts[i] = None;
                 changed = true;
             }
@@ -206,12 +202,54 @@ impl World {
         })
     }
 
-    /// The rigid fit of the stance feet (body frame) to their contact points.
-    fn fit(&self, feet: &[Vector3<f64>; 6]) -> Result<BodyPose, WorldError> {
+    /// A foot in contact that carries nothing, to lift off: the others (three at least) would
+    /// hold the body with it more than [`UNLOADED_M`] above its contact point, and with the
+    /// COG over their support polygon. A leg pulling its foot up so unloads it at once instead
+    /// of dragging the body down onto the rest; a foot the COG needs stays, and the body tips
+    /// onto it, as long as it is pulled up, until another foot comes down. Of several, the
+    /// one the fit of all holds highest.
+    fn unloaded_foot(&self, feet: &[Vector3<f64>; 6]) -> Option<usize> {
+        let mut candidates: Vec<(usize, f64)> = feet
+            .iter()
+            .zip(&self.contacts)
+            .enumerate()
+            .filter_map(|(i, (f, c))| c.map(|c| (i, self.body.body_to_ground(f).z - c.z)))
+            .collect();
+        if candidates.len() <= 3 {
+            return None;
+        }
+        candidates.sort_by(|a, b| b.1.total_cmp(&a.1));
+        candidates.into_iter().map(|(i, _)| i).find(|&i| {
+            let Ok(others) = self.fit(feet, Some(i)) else {
+                // The others on a line do not hold the body.
+                return false;
+            };
+            let contact = self.contacts[i].expect("a foot in contact");
+            if others.body_to_ground(&feet[i]).z - contact.z <= UNLOADED_M {
+                return false;
+            }
+            let cog = others.body_to_ground(&self.model.body.cog_offset_m);
+            let support: Vec<Vector2<f64>> = (0..6)
+                .filter(|k| *k != i)
+                .filter_map(|k| self.contacts[k].map(|c| Vector2::new(c.x, c.y)))
+                .collect();
+            margin_in_hull(&Vector2::new(cog.x, cog.y), &support) > 0.0
+        })
+    }
+
+    /// The rigid fit of the stance feet (body frame) to their contact points, leaving out leg
+    /// index `without` if given.
+    fn fit(
+        &self,
+        feet: &[Vector3<f64>; 6],
+        without: Option<usize>,
+    ) -> Result<BodyPose, WorldError> {
         let (body_points, ground_points): (Vec<_>, Vec<_>) = feet
             .iter()
             .zip(&self.contacts)
-            .filter_map(|(f, c)| c.map(|c| (*f, c)))
+            .enumerate()
+            .filter(|(i, _)| Some(*i) != without)
+            .filter_map(|(_, (f, c))| c.map(|c| (*f, c)))
             .unzip();
         if body_points.len() < 3 {
             return Err(WorldError::Falling {
@@ -399,16 +437,12 @@ fn height(terrain: &HeightField, x: f64, y: f64) -> f64 {
 }
 
 fn feet_body(model: &RobotModel, screws: &Screws) -> Result<[Vector3<f64>; 6], WorldError> {
-    let mut feet = [Vector3::zeros(); 6];
-    for leg in LegId::all() {
-        feet[leg.index()] = model
-            .foot_body_from_screws(leg, &screws[leg.index()])
-            .map_err(|source| WorldError::Kinematics {
-                leg: leg.number(),
-                source,
-            })?;
-    }
-    Ok(feet)
+    model
+        .feet_body_from_screws(screws)
+        .map_err(|(leg, source)| WorldError::Kinematics {
+            leg: leg.number(),
+            source,
+        })
 }
 
 #[cfg(test)]
@@ -503,6 +537,81 @@ mod tests {
         let o = world.observe(&screws).unwrap();
         assert_eq!(o.contacts, [true; 6]);
         assert!((o.body.position_m[2] - (m.standstill_height_m() + 0.03)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_tripod_lifting_slowly_comes_off_at_once_without_pressing_the_others_in() {
+        // The swing of eq. (23) starts at zero speed: the legs shorten a fraction of a
+        // millimetre a cycle. A leg that pulls its foot up unloads it: the body stays on the
+        // other feet, none of them pressed into the ground, and the foot is off within
+        // twice UNLOADED_M plus a cycle's rise.
+        let m = model();
+        let mut screws = standstill(&m);
+        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        let rise_m = 0.0002;
+        for k in 1..=50 {
+            let lift_m = rise_m * f64::from(k);
+            for leg in LegId::tripod_legs(0) {
+                let mut foot = m.rcmkm_leg_m;
+                foot.z += lift_m;
+                screws[leg.index()] = m.screws_from_leg(&foot).unwrap();
+            }
+            let o = world.observe(&screws).unwrap();
+            for leg in LegId::tripod_legs(1) {
+                let z = o.feet_m[leg.index()].z;
+                assert!(
+                    z > -1e-3,
+                    "lift {lift_m} m: stance leg {} at {z} m",
+                    leg.number()
+                );
+            }
+            if lift_m > 2.0 * UNLOADED_M + rise_m {
+                for leg in LegId::tripod_legs(0) {
+                    assert!(
+                        !o.contacts[leg.index()],
+                        "lift {lift_m} m: leg {} on",
+                        leg.number()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_foot_the_cog_needs_stays_down_and_the_body_tips_onto_it() {
+        // On legs 1, 3, 4, 5 (2 and 6 lifted): without the left front foot (leg 1) the COG
+        // would be off the support of the rear and middle feet, so pulling leg 1 up does not
+        // lift it: the robot pitches forward onto it instead.
+        let m = model();
+        let mut screws = standstill(&m);
+        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        let lifted = |screws: &mut Screws, leg: u8, up_m: f64| {
+            let mut foot = m.rcmkm_leg_m;
+            foot.z += up_m;
+            screws[usize::from(leg - 1)] = m.screws_from_leg(&foot).unwrap();
+        };
+        lifted(&mut screws, 2, 0.05);
+        lifted(&mut screws, 6, 0.05);
+        let o = world.observe(&screws).unwrap();
+        assert_eq!(o.contacts, [true, false, true, true, true, false]);
+        let pitch0 = o.body.orientation.pitch_rad;
+        for k in 1..=20 {
+            lifted(&mut screws, 1, 0.001 * f64::from(k));
+            let o = world.observe(&screws).unwrap();
+            assert!(o.contacts[0], "{k} mm: leg 1 came off: {:?}", o.contacts);
+            assert!(
+                o.stability_margin_m > 0.0,
+                "{k} mm: margin {}",
+                o.stability_margin_m
+            );
+            assert!(
+                o.feet_m[0].z.abs() < 1e-3,
+                "{k} mm: leg 1 foot at {}",
+                o.feet_m[0]
+            );
+        }
+        let pitch = world.body().orientation.pitch_rad;
+        assert!(pitch - pitch0 > 0.01, "pitched {} rad", pitch - pitch0);
     }
 
     /// The robot with tripod 0 lifted 5 cm, standing on tripod 1.
