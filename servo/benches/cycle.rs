@@ -66,7 +66,11 @@ fn cycle(c: &mut Criterion) {
                 servo = fresh.clone();
                 servo.accept_plan(&plan).unwrap();
             }
-            let commands = servo.cycle(black_box(&currents)).unwrap();
+            // The drives as commanded (the bench times the cycle, not the tracking).
+            let measured = *servo.commands_m();
+            let commands = servo
+                .cycle(black_box(&currents), black_box(&measured))
+                .unwrap();
             let mut frames = Vec::with_capacity(24);
             for (i, leg) in nodes.iter().enumerate() {
                 for (s, node) in leg.iter().enumerate() {

@@ -126,7 +126,9 @@ fn main() {
             servo = fresh.clone();
             servo.accept_plan(&plan).unwrap();
         }
-        let commands = servo.cycle(&[[0.0; 3]; 6]).unwrap();
+        // The drives as commanded (the bench times the cycle, not the tracking).
+        let measured = *servo.commands_m();
+        let commands = servo.cycle(&[[0.0; 3]; 6], &measured).unwrap();
         for (i, bus) in drives.iter_mut().enumerate() {
             let mut frames = Vec::with_capacity(4);
             for (s, d) in bus.iter().enumerate() {

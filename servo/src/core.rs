@@ -2,7 +2,9 @@
 //! leg's planned foot into screw lengths (eqs. 2-4), never command a length outside the screw
 //! bounds, and handle touchdown: a swing leg loaded early in its descent decelerates at the
 //! maximum deceleration to a stop; one not loaded at the end of its descent is extended further
-//! down, up to a limit. The step ends when all three swing legs have stopped. A plan starts
+//! down, up to a limit. A stopped foot is drawn back up to where its load began, so the press
+//! past the touchdown does not lift the robot off its other feet. The step ends when all three
+//! swing legs have stopped there. A plan starts
 //! from the robot state it was made from, a few millimetres from the commands at most (the
 //! drives trail, the state is a moment old); that difference is blended out over the lift, so
 //! the drives never see a jump in their targets (a following error, or worse, on a real drive).
@@ -71,7 +73,17 @@ struct Active {
     stopped: [bool; 3],
     /// Where each stopped swing foot stands, ground frame: held there while the body moves on.
     planted_m: [Vector3<f64>; 3],
+    /// Where each swing foot was when its load began, ground frame: the stopped foot is drawn
+    /// back up to it, so that the press past the touchdown (the debounce and the deceleration,
+    /// millimetres) does not stay in the ground and lift the robot off its other feet.
+    contact_m: [Option<Vector3<f64>>; 3],
+    /// Each swing leg's measured screws over the last cycles before touchdown, with the
+    /// planned body they were measured under (newest last).
+    fed_back: [std::collections::VecDeque<(BodyPose, [f64; 3])>; 3],
     extension_m: [f64; 3],
+    /// When the swing feet had all settled, plan time: the drives get until
+    /// [`SETTLE_TIMEOUT_S`] after it to reach their commands.
+    settled_at_s: Option<f64>,
     /// The commands less the plan's start (within [`START_TOLERANCE_M`]), blended out over
     /// `blend_s`: the drives join the plan without a jump.
     start_offset_m: Screws,
@@ -106,6 +118,15 @@ pub struct ServoCore {
     body: BodyPose,
     fault: Option<ServoFault>,
 }
+
+/// A drive this close to its command stands at it.
+const SETTLED_M: f64 = 0.0002;
+/// How long a step waits for its drives to reach their commands, seconds.
+const SETTLE_TIMEOUT_S: f64 = 0.5;
+
+/// Swing-leg feedback kept for finding where a touchdown's load began: longer than any
+/// debounce.
+const FED_BACK_CYCLES: usize = 64;
 
 /// How far a plan's Cf0 may be from the commanded screws.
 const START_TOLERANCE_M: f64 = 0.005;
@@ -145,6 +166,12 @@ impl ServoCore {
 
     pub fn contacts(&self) -> [bool; 6] {
         self.contacts
+    }
+
+    /// For each leg, how many cycles before the last one its present run of load began (zero
+    /// for a leg without load): where a new touchdown really met the ground.
+    pub fn load_onset_cycles(&self) -> [u32; 6] {
+        self.detectors.map(|d| d.loaded_cycles().saturating_sub(1))
     }
 
     /// The body pose of the plan at the last cycle.
@@ -223,7 +250,10 @@ impl ServoCore {
             touched: [false; 3],
             stopped: [false; 3],
             planted_m: [Vector3::zeros(); 3],
+            contact_m: [None; 3],
+            fed_back: Default::default(),
             extension_m: [0.0; 3],
+            settled_at_s: None,
             start_offset_m,
             // Over the lift, which ends before touchdown can count.
             blend_s: d[0].clamp(self.dt_s, (d[0] + d[1]).max(self.dt_s)),
@@ -235,9 +265,14 @@ impl ServoCore {
         Ok(())
     }
 
-    /// One control cycle with the screw currents measured (per mille of rated); returns the
-    /// screw commands, every one within its bounds, or the fault that stops the robot.
-    pub fn cycle(&mut self, currents_per_mille: &Screws) -> Result<Screws, ServoFault> {
+    /// One control cycle with the feedback of the last: the screw currents (per mille of
+    /// rated) and lengths measured. Returns the screw commands, every one within its bounds,
+    /// or the fault that stops the robot.
+    pub fn cycle(
+        &mut self,
+        currents_per_mille: &Screws,
+        measured_m: &Screws,
+    ) -> Result<Screws, ServoFault> {
         if let Some(f) = &self.fault {
             return Err(f.clone());
         }
@@ -246,6 +281,9 @@ impl ServoCore {
             return Ok(self.command_m);
         };
         let dt = self.dt_s;
+        // Whether the drives stand at the last commands (this feedback answers them).
+        let at_commands = (0..6)
+            .all(|i| (0..3).all(|s| (measured_m[i][s] - self.command_m[i][s]).abs() <= SETTLED_M));
         active.t_s += dt;
         let total = active.trajectory.duration_s();
         let sample = active.trajectory.sample(active.t_s);
@@ -274,6 +312,14 @@ impl ServoCore {
                 next[i] = ik(leg, &sample.feet_m[i])?;
                 continue;
             };
+            if !active.touched[k] {
+                // This feedback answers the last cycle's commands, made for the last body.
+                let fed_back = &mut active.fed_back[k];
+                if fed_back.len() == FED_BACK_CYCLES {
+                    fed_back.pop_front();
+                }
+                fed_back.push_back((self.body, measured_m[i]));
+            }
             // Touchdown counts from the start of the descent.
             if !active.touched[k] && active.t_s >= active.descent_s {
                 active.touched[k] = self.detectors[i].update(
@@ -281,10 +327,32 @@ impl ServoCore {
                     td.current_threshold_per_mille,
                     td.debounce_cycles,
                 );
+                if active.touched[k] {
+                    // The feedback in which the load first showed: the position and the
+                    // current come in the same frames.
+                    let fed_back = &active.fed_back[k];
+                    let ago = self.detectors[i].loaded_cycles() as usize;
+                    active.contact_m[k] = fed_back.len().checked_sub(ago.max(1)).and_then(|at| {
+                        let (body, screws) = fed_back[at];
+                        let foot = self.model.foot_body_from_screws(leg, &screws).ok()?;
+                        Some(body.body_to_ground(&foot))
+                    });
+                }
             }
             if active.stopped[k] {
                 // On the ground: the foot stays where it stopped while the body moves on (held
-                // screws would drag it along with the body).
+                // screws would drag it along with the body), drawn back to where its load
+                // began at the approach speed.
+                if let Some(contact) = active.contact_m[k] {
+                    let back = contact - active.planted_m[k];
+                    let step_m = td.extension_speed_m_s * dt;
+                    if back.norm() <= step_m {
+                        active.planted_m[k] = contact;
+                        active.contact_m[k] = None;
+                    } else {
+                        active.planted_m[k] += back * (step_m / back.norm());
+                    }
+                }
                 next[i] = ik(leg, &active.planted_m[k])?;
             } else if active.touched[k] {
                 // Decelerate every screw at the maximum deceleration to a stop.
@@ -359,7 +427,19 @@ impl ServoCore {
         } else {
             StepPhase::Moving
         };
-        if active.t_s >= total && active.stopped.iter().all(|s| *s) {
+        // The step ends with the swing feet down where their loads began and the drives at
+        // their commands, so that the state the next plan starts from is the one the robot
+        // holds (a plan from trailing drives would move the stance feet by the trail over its
+        // lift). Drives that do not get there (a real drive under load may keep an error) end
+        // it after SETTLE_TIMEOUT_S.
+        let swing_settled = (0..3).all(|k| active.stopped[k] && active.contact_m[k].is_none());
+        let ended = active.t_s >= total
+            && swing_settled
+            && (at_commands || {
+                let since = *active.settled_at_s.get_or_insert(active.t_s);
+                active.t_s - since >= SETTLE_TIMEOUT_S
+            });
+        if ended {
             self.active = None;
             self.phase = StepPhase::Holding;
             self.step_index += 1;

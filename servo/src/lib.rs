@@ -1,10 +1,13 @@
 //! The servo core: step plans turned into screw commands every cycle (interpolation of eqs.
 //! 23-24, inverse kinematics of eqs. 2-4, bounds that no command may leave), touchdown by
 //! indirect force estimation with early-stop and late-extension (section 5), and the robot
-//! state. Pure: the measured screws and currents and the cycle go in, commands come out.
+//! state, its body pose by leg odometry levelled by the IMU. Pure: the measured screws and
+//! currents and the cycle go in, commands and the estimate come out.
 
 pub mod core;
 pub mod node;
+pub mod odometry;
 pub mod touchdown;
 
 pub use crate::core::{PlanRejected, ServoCore, ServoFault};
+pub use crate::odometry::{LegOdometry, OdometryError};

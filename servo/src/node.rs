@@ -25,6 +25,7 @@ use nalgebra::Vector3;
 use tracing::{error, info, warn};
 
 use crate::core::{ServoCore, ServoFault};
+use crate::odometry::{LegOdometry, TILT_TIME_CONSTANT_S};
 
 /// Command-line arguments of the servo process.
 #[derive(Debug, clap::Parser)]
@@ -366,6 +367,11 @@ fn control_loop(
         body,
         0,
     );
+    let mut odometry = LegOdometry::standing(model.clone(), body, &screws)?;
+    // The IMU levels the odometry with this time constant: long against its noise, short
+    // against the tilt the legs' estimate picks up over a step.
+    let tilt_gain = (1.0 / c.drives.cycle_hz / TILT_TIME_CONSTANT_S).min(1.0);
+    let mut odometry_failed = false;
     let period = clock.wall(Duration::from_secs_f64(1.0 / c.drives.cycle_hz));
     let heartbeat_timeout_ms =
         u64::from(c.drives.heartbeat_ms) * u64::from(c.drives.heartbeat_timeout_periods);
@@ -429,7 +435,7 @@ fn control_loop(
             }
         }
         let step_before = core.step_index();
-        match core.cycle(&currents) {
+        match core.cycle(&currents, &screws) {
             Ok(commands) => {
                 for (name, bus) in buses.iter_mut() {
                     for (n, (i, s)) in &bus.drives {
@@ -456,11 +462,23 @@ fn control_loop(
                 quick_stop_all(&mut buses);
             }
         }
-        // The robot state from the measured screws.
-        let orientation = imu
-            .lock()
-            .expect("imu lock")
-            .unwrap_or(core.planned_body().orientation);
+        // The robot state from the measured screws: the body by leg odometry, levelled by
+        // the IMU.
+        match odometry.update(&screws, core.contacts(), core.load_onset_cycles()) {
+            Ok(_) => odometry_failed = false,
+            Err(e) => {
+                // The last estimate stands; said once per spell.
+                if !odometry_failed {
+                    warn!("leg odometry: {e}");
+                }
+                odometry_failed = true;
+            }
+        }
+        let imu_orientation = *imu.lock().expect("imu lock");
+        if let Some(reference) = imu_orientation {
+            odometry.level_toward(&reference, tilt_gain);
+        }
+        let body = odometry.body();
         if core.step_index() != step_before {
             // The touchdown configuration, for the next plan.
             let _ = complete.send(StepComplete {
@@ -469,11 +487,10 @@ fn control_loop(
                 frame_id: "ground".into(),
                 step_index: step_before,
                 screws_m: screws,
-                orientation,
+                orientation: body.orientation,
             });
             info!(step = step_before, "step complete");
         }
-        let planned = core.planned_body();
         let mut feet_body_m = [[0.0; 3]; 6];
         for l in LegId::all() {
             if let Ok(f) = model.foot_body_from_screws(l, &screws[l.index()]) {
@@ -487,7 +504,7 @@ fn control_loop(
             screws_m: screws,
             feet_body_m,
             contacts: core.contacts(),
-            body_pose: BodyPose::new(planned.position(), orientation),
+            body_pose: body,
             step_index: core.step_index(),
             phase: core.phase(),
         };

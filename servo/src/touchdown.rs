@@ -28,6 +28,11 @@ impl TouchdownDetector {
         self.over >= debounce_cycles
     }
 
+    /// Consecutive cycles, this one included, that the load has been over the threshold.
+    pub fn loaded_cycles(&self) -> u32 {
+        self.over
+    }
+
     pub fn reset(&mut self) {
         self.over = 0;
     }
@@ -47,6 +52,11 @@ mod tests {
         assert!(!d.update(&high, 150.0, 3));
         assert!(!d.update(&high, 150.0, 3));
         assert!(d.update(&high, 150.0, 3));
+        assert_eq!(
+            d.loaded_cycles(),
+            3,
+            "the load began two cycles before this one"
+        );
         d.reset();
         assert!(!d.update(&high, 150.0, 3));
     }

@@ -206,8 +206,8 @@ impl Rig {
     /// One servo cycle over the buses.
     fn cycle(&mut self, servo: &mut ServoCore) -> Result<[[f64; 3]; 6], ServoFault> {
         self.contact(servo);
-        let (_, currents) = self.measured();
-        let commands = servo.cycle(&currents)?;
+        let (screws, currents) = self.measured();
+        let commands = servo.cycle(&currents, &screws)?;
         let frames: Vec<Vec<CanFrame>> = self
             .buses
             .iter()
@@ -281,6 +281,20 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
     let worst = run_step(&mut rig, &mut servo, &plan);
     assert!(worst < 0.002, "tracking error {worst} m");
     assert_eq!(servo.step_index(), 1);
+    // The step ends with the drives at their commands: the next plan starts from the
+    // configuration the robot holds.
+    let (held, _) = rig.measured();
+    for (i, (held, commanded)) in held.iter().zip(servo.commands_m()).enumerate() {
+        for (s, (h, c)) in held.iter().zip(commanded).enumerate() {
+            let off = (h - c).abs();
+            assert!(
+                off <= 2e-4,
+                "leg {} L{}: {off} m from its command",
+                i + 1,
+                s + 1
+            );
+        }
+    }
     assert!(rig.emcy.is_empty(), "{:?}", rig.emcy);
     // The swing feet stand on their footholds.
     let (screws, _) = rig.measured();
@@ -383,8 +397,9 @@ fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
     let mut rig = Rig::new(&robot, uneven);
     rig.bring_up();
     let mut servo = servo_for(&robot, &rig);
-    // Cycle by cycle: once leg 1 is on the raised ground, its commanded foot stays put in the
-    // ground frame while the body finishes the step (held screws would drag it along).
+    // Cycle by cycle: once leg 1 is on the raised ground, its commanded foot stops, is drawn
+    // back up to where its load began, and then stays put in the ground frame while the body
+    // finishes the step (held screws would drag it along).
     servo.accept_plan(&plan).unwrap();
     let commanded_foot = |servo: &ServoCore, leg: usize| {
         servo.planned_body().body_to_ground(
@@ -393,30 +408,45 @@ fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
                 .unwrap(),
         )
     };
-    let mut planted: Option<(nalgebra::Vector3<f64>, u32)> = None;
-    let mut worst_drag = 0.0f64;
+    // After leg 1's touchdown: its commanded foot and the body, each cycle.
+    let mut after_contact: Vec<(nalgebra::Vector3<f64>, nalgebra::Vector3<f64>)> = Vec::new();
     for _ in 0..20_000 {
         rig.cycle(&mut servo).unwrap();
         if servo.phase() == StepPhase::Holding {
             break;
         }
-        let at = commanded_foot(&servo, 1);
-        match &mut planted {
-            // The deceleration to a stop takes a few cycles after the contact.
-            Some((_, wait)) if *wait > 0 => {
-                *wait -= 1;
-                planted = Some((at, *wait));
-            }
-            Some((p, _)) => worst_drag = worst_drag.max((at - *p).norm()),
-            None if servo.contacts()[0] => planted = Some((at, 100)),
-            None => {}
+        if servo.contacts()[0] {
+            after_contact.push((commanded_foot(&servo, 1), servo.planned_body().position()));
         }
     }
     assert_eq!(servo.phase(), StepPhase::Holding, "the step did not end");
-    assert!(planted.is_some(), "leg 1 never touched the raised ground");
     assert!(
-        worst_drag < 1e-4,
-        "leg 1's planted foot moved {worst_drag} m"
+        !after_contact.is_empty(),
+        "leg 1 never touched the raised ground"
+    );
+    let (last_foot, last_body) = *after_contact.last().unwrap();
+    let settled_at = after_contact
+        .iter()
+        .rposition(|(f, _)| (f - last_foot).norm() > 1e-4)
+        .map_or(0, |k| k + 1);
+    // Pressed on past the contact (debounce, deceleration), then drawn back within 0.3 s.
+    let deepest = after_contact
+        .iter()
+        .map(|(f, _)| f.z)
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        last_foot.z - deepest > 5e-4,
+        "no press to draw back: {deepest} vs {last_foot}"
+    );
+    assert!(
+        settled_at < 300,
+        "settled {settled_at} cycles after the contact"
+    );
+    // Held there while the body moved on.
+    let moved_m = (last_body - after_contact[settled_at].1).norm();
+    assert!(
+        moved_m > 0.005,
+        "the body moved {moved_m} m after leg 1 settled"
     );
     let (screws, _) = rig.measured();
     let end = servo.planned_body();
@@ -429,8 +459,9 @@ fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
         )
     };
     let foot_z = |leg: u8| foot(leg).z;
-    // Stopped on the raised ground (within the deceleration distance), extended to the low.
-    assert!((foot_z(1) - 0.03).abs() < 0.01, "leg 1 at {}", foot_z(1));
+    // Standing on the raised ground where its load began (within a cycle's travel and the
+    // drives' lag), extended to the low.
+    assert!((foot_z(1) - 0.03).abs() < 0.001, "leg 1 at {}", foot_z(1));
     assert!((foot_z(5) + 0.03).abs() < 0.01, "leg 5 at {}", foot_z(5));
     assert!((foot_z(3) - 0.0).abs() < 0.01, "leg 3 at {}", foot_z(3));
 }
@@ -471,7 +502,7 @@ fn a_drive_fault_quick_stops_every_drive() {
         }
     }
     assert!(matches!(
-        servo.cycle(&[[0.0; 3]; 6]),
+        servo.cycle(&[[0.0; 3]; 6], &rig.measured().0),
         Err(ServoFault::Drive(_))
     ));
     assert_eq!(servo.phase(), StepPhase::Fault);
