@@ -67,6 +67,8 @@ struct Bus {
     /// What each drive last reported. Node ids repeat across buses, so this and the heartbeat
     /// watch are per bus.
     feedback: BTreeMap<NodeId, DriveFeedback>,
+    /// Drives whose position and current (TPDO1) came in since the plan last moved on.
+    answered: std::collections::BTreeSet<NodeId>,
     heartbeats: HeartbeatMonitor,
 }
 
@@ -128,6 +130,7 @@ pub async fn run(args: Args) -> Result<()> {
                     transport,
                     drives: BTreeMap::new(),
                     feedback: BTreeMap::new(),
+                    answered: Default::default(),
                     heartbeats: HeartbeatMonitor::default(),
                 },
             );
@@ -377,43 +380,60 @@ fn control_loop(
         u64::from(c.drives.heartbeat_ms) * u64::from(c.drives.heartbeat_timeout_periods);
     let mut deadline = Instant::now() + period;
     let mut stopped_drives = false;
+    let mut held_cycles = 0u64;
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         let cycle_start = Instant::now();
         let now = ms(cycle_start);
-        // Feedback from every bus.
-        let mut currents = [[0.0; 3]; 6];
-        for (name, bus) in buses.iter_mut() {
-            loop {
-                let r = match bus.transport.recv(Duration::ZERO) {
-                    Ok(Some(r)) => r,
-                    Ok(None) => break,
-                    Err(e) => {
-                        core.fault(ServoFault::Drive(format!("bus {name}: {e}")));
-                        break;
-                    }
-                };
-                bus.heartbeats.receive(&r.frame, now);
-                if let Ok((node, emcy)) = Emcy::parse(&r.frame) {
-                    if emcy.error_code != Emcy::NO_ERROR {
-                        core.fault(ServoFault::Drive(format!(
-                            "bus {name} node {} EMCY 0x{:04X}",
-                            node.get(),
-                            emcy.error_code
-                        )));
-                    }
-                }
-                if let Some((Function::Tpdo(_), Some(node))) = Function::of(r.frame.id()) {
-                    if let Some(f) = bus.feedback.get_mut(&node) {
-                        f.update(node, &r.frame);
-                        if f.state() == Some(State::Fault) {
+        // Feedback from every bus. Answers to the last SYNC still on their way are waited
+        // for up to half a period (a loaded virtual bus), so that the plan can move on in
+        // this cycle rather than hold for the next.
+        let wait_until = cycle_start + period / 2;
+        loop {
+            for (name, bus) in buses.iter_mut() {
+                loop {
+                    let r = match bus.transport.recv(Duration::ZERO) {
+                        Ok(Some(r)) => r,
+                        Ok(None) => break,
+                        Err(e) => {
+                            core.fault(ServoFault::Drive(format!("bus {name}: {e}")));
+                            break;
+                        }
+                    };
+                    bus.heartbeats.receive(&r.frame, now);
+                    if let Ok((node, emcy)) = Emcy::parse(&r.frame) {
+                        if emcy.error_code != Emcy::NO_ERROR {
                             core.fault(ServoFault::Drive(format!(
-                                "bus {name} node {} in Fault",
-                                node.get()
+                                "bus {name} node {} EMCY 0x{:04X}",
+                                node.get(),
+                                emcy.error_code
                             )));
+                        }
+                    }
+                    if let Some((Function::Tpdo(pdo), Some(node))) = Function::of(r.frame.id()) {
+                        if let Some(f) = bus.feedback.get_mut(&node) {
+                            if f.update(node, &r.frame) && pdo == 1 {
+                                bus.answered.insert(node);
+                            }
+                            if f.state() == Some(State::Fault) {
+                                core.fault(ServoFault::Drive(format!(
+                                    "bus {name} node {} in Fault",
+                                    node.get()
+                                )));
+                            }
                         }
                     }
                 }
             }
+            let answered = buses.values().all(|b| b.answered.len() == b.drives.len());
+            if answered || core.current_fault().is_some() || Instant::now() >= wait_until {
+                break;
+            }
+            std::thread::sleep(Duration::from_micros(100));
+        }
+        // The cycle's own time runs from here: the wait for feedback is the bus's.
+        let work_start = Instant::now();
+        let mut currents = [[0.0; 3]; 6];
+        for bus in buses.values() {
             for (n, (i, s)) in &bus.drives {
                 if let Some(f) = bus.feedback.get(n) {
                     currents[*i][*s] = f64::from(f.current_per_mille.unwrap_or(0));
@@ -435,7 +455,21 @@ fn control_loop(
             }
         }
         let step_before = core.step_index();
-        match core.cycle(&currents, &screws) {
+        // The plan moves on only with every drive's answer to the last SYNC in hand: a leg
+        // reaching for the ground must not go on blind while its feedback is late (a loaded
+        // virtual bus; on a CAN bus the answers come within the cycle). Until then the last
+        // commands are repeated, with the SYNC that keeps the drives in step.
+        let answered = buses.values().all(|b| b.answered.len() == b.drives.len());
+        let result = if answered || core.current_fault().is_some() {
+            for bus in buses.values_mut() {
+                bus.answered.clear();
+            }
+            core.cycle(&currents, &screws)
+        } else {
+            held_cycles += 1;
+            Ok(*core.commands_m())
+        };
+        match result {
             Ok(commands) => {
                 for (name, bus) in buses.iter_mut() {
                     for (n, (i, s)) in &bus.drives {
@@ -511,7 +545,7 @@ fn control_loop(
         {
             let mut s = shared.lock().expect("shared lock");
             s.state = Some(state);
-            s.cycle_us.push(cycle_start.elapsed().as_secs_f64() * 1e6);
+            s.cycle_us.push(work_start.elapsed().as_secs_f64() * 1e6);
         }
         // Absolute deadlines: a late cycle is counted and the schedule moves on.
         let late = Instant::now().saturating_duration_since(deadline);
@@ -527,6 +561,9 @@ fn control_loop(
     }
     // Leaving (SIGTERM, SIGINT): every drive quick-stops and holds where it is.
     quick_stop_all(&mut buses);
-    info!("drives quick-stopped: holding");
+    info!(
+        cycles_held_for_feedback = held_cycles,
+        "drives quick-stopped: holding"
+    );
     Ok(())
 }
