@@ -26,9 +26,11 @@ pub const GRAVITY_M_S2: f64 = 9.81;
 /// A swing foot this close above the terrain (or below it) touches down.
 pub const TOUCHDOWN_M: f64 = 0.0005;
 /// One of four or more feet on the ground that the others would hold this far above its
-/// contact point carries nothing and lifts off (above the touchdown band, so that a foot just
-/// down does not come off again).
-pub const UNLOADED_M: f64 = 0.001;
+/// contact point carries nothing and lifts off. Below it the foot still bears load through the
+/// compliance of the foot pad, the ground and the leg (a press of a millimetre or so past a
+/// touchdown does not lift a real robot off its other feet); above the touchdown band, so that
+/// a foot just down does not come off again.
+pub const UNLOADED_M: f64 = 0.002;
 /// Height spread under a foot beyond which it stands on an edge.
 pub const EDGE_SPREAD_M: f64 = 0.02;
 /// Leg segments are sampled at this spacing for collisions.
@@ -543,8 +545,8 @@ mod tests {
     fn a_tripod_lifting_slowly_comes_off_at_once_without_pressing_the_others_in() {
         // The swing of eq. (23) starts at zero speed: the legs shorten a fraction of a
         // millimetre a cycle. A leg that pulls its foot up unloads it: the body stays on the
-        // other feet, none of them pressed into the ground, and the foot is off within
-        // twice UNLOADED_M plus a cycle's rise.
+        // other feet, none of them pressed into the ground beyond the compliance band, and
+        // the foot is off within twice UNLOADED_M plus a cycle's rise.
         let m = model();
         let mut screws = standstill(&m);
         let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
@@ -559,8 +561,10 @@ mod tests {
             let o = world.observe(&screws).unwrap();
             for leg in LegId::tripod_legs(1) {
                 let z = o.feet_m[leg.index()].z;
+                // Pressed in by less than the compliance band (the rigid fit's share of the
+                // lift before the feet come off), not by the lift itself.
                 assert!(
-                    z > -1e-3,
+                    z > -UNLOADED_M,
                     "lift {lift_m} m: stance leg {} at {z} m",
                     leg.number()
                 );
