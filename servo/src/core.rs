@@ -19,7 +19,7 @@ use hexapod_planner::trajectory::StepTrajectory;
 use nalgebra::Vector3;
 use thiserror::Error;
 
-use crate::touchdown::TouchdownDetector;
+use crate::touchdown::{Recent, TouchdownDetector};
 
 /// Why the servo stopped: the caller quick-stops every drive and publishes it.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -79,7 +79,7 @@ struct Active {
     contact_m: [Option<Vector3<f64>>; 3],
     /// Each swing leg's measured screws over the last cycles before touchdown, with the
     /// planned body they were measured under (newest last).
-    fed_back: [std::collections::VecDeque<(BodyPose, [f64; 3])>; 3],
+    fed_back: [Recent<(BodyPose, [f64; 3])>; 3],
     extension_m: [f64; 3],
     /// When the swing feet had all settled, plan time: the drives get until
     /// [`SETTLE_TIMEOUT_S`] after it to reach their commands.
@@ -251,7 +251,7 @@ impl ServoCore {
             stopped: [false; 3],
             planted_m: [Vector3::zeros(); 3],
             contact_m: [None; 3],
-            fed_back: Default::default(),
+            fed_back: std::array::from_fn(|_| Recent::new(FED_BACK_CYCLES)),
             extension_m: [0.0; 3],
             settled_at_s: None,
             start_offset_m,
@@ -314,11 +314,7 @@ impl ServoCore {
             };
             if !active.touched[k] {
                 // This feedback answers the last cycle's commands, made for the last body.
-                let fed_back = &mut active.fed_back[k];
-                if fed_back.len() == FED_BACK_CYCLES {
-                    fed_back.pop_front();
-                }
-                fed_back.push_back((self.body, measured_m[i]));
+                active.fed_back[k].push((self.body, measured_m[i]));
             }
             // Touchdown counts from the start of the descent.
             if !active.touched[k] && active.t_s >= active.descent_s {
@@ -330,13 +326,12 @@ impl ServoCore {
                 if active.touched[k] {
                     // The feedback in which the load first showed: the position and the
                     // current come in the same frames.
-                    let fed_back = &active.fed_back[k];
-                    let ago = self.detectors[i].loaded_cycles() as usize;
-                    active.contact_m[k] = fed_back.len().checked_sub(ago.max(1)).and_then(|at| {
-                        let (body, screws) = fed_back[at];
-                        let foot = self.model.foot_body_from_screws(leg, &screws).ok()?;
-                        Some(body.body_to_ground(&foot))
-                    });
+                    let ago = self.detectors[i].loaded_cycles().saturating_sub(1) as usize;
+                    active.contact_m[k] =
+                        active.fed_back[k].back(ago).and_then(|(body, screws)| {
+                            let foot = self.model.foot_body_from_screws(leg, &screws).ok()?;
+                            Some(body.body_to_ground(&foot))
+                        });
                 }
             }
             if active.stopped[k] {

@@ -16,6 +16,7 @@ use nalgebra::{Rotation3, Vector3};
 use thiserror::Error;
 
 use crate::core::Screws;
+use crate::touchdown::Recent;
 
 /// Time constant of the IMU's levelling of the estimate, seconds: long against the IMU's noise
 /// (a few milliradians a sample), short against the tilt the legs' estimate picks up in a step.
@@ -47,44 +48,14 @@ impl From<(LegId, KinematicsError)> for OdometryError {
     }
 }
 
-/// Each leg's ground-frame foot over the last [`HISTORY_CYCLES`] cycles.
-#[derive(Debug, Clone)]
-struct FootHistory {
-    feet_m: Vec<[Vector3<f64>; 6]>,
-    /// Index of the newest entry.
-    newest: usize,
-    len: usize,
-}
-
-impl FootHistory {
-    fn new(feet_m: [Vector3<f64>; 6]) -> Self {
-        Self {
-            feet_m: vec![feet_m; HISTORY_CYCLES],
-            newest: 0,
-            len: 1,
-        }
-    }
-
-    fn push(&mut self, feet_m: [Vector3<f64>; 6]) {
-        self.newest = (self.newest + 1) % HISTORY_CYCLES;
-        self.feet_m[self.newest] = feet_m;
-        self.len = (self.len + 1).min(HISTORY_CYCLES);
-    }
-
-    /// Leg `i`'s foot `ago` cycles before the newest entry (the oldest kept, if further back).
-    fn at(&self, i: usize, ago: usize) -> Vector3<f64> {
-        let ago = ago.min(self.len - 1);
-        self.feet_m[(self.newest + HISTORY_CYCLES - ago) % HISTORY_CYCLES][i]
-    }
-}
-
 /// The body pose estimate of the servo.
 #[derive(Debug, Clone)]
 pub struct LegOdometry {
     model: RobotModel,
     body: BodyPose,
     contacts_m: [Option<Vector3<f64>>; 6],
-    history: FootHistory,
+    /// Every leg's ground-frame foot over the last [`HISTORY_CYCLES`] cycles.
+    history: Recent<[Vector3<f64>; 6]>,
 }
 
 impl LegOdometry {
@@ -101,7 +72,11 @@ impl LegOdometry {
             model,
             body,
             contacts_m: feet.map(Some),
-            history: FootHistory::new(feet),
+            history: {
+                let mut history = Recent::new(HISTORY_CYCLES);
+                history.push(feet);
+                history
+            },
         })
     }
 
@@ -134,7 +109,10 @@ impl LegOdometry {
                     // on the last estimate.
                     self.contacts_m[i] = Some(match load_onset_cycles[i] as usize {
                         0 => self.body.body_to_ground(&feet[i]),
-                        ago => self.history.at(i, ago - 1),
+                        ago => {
+                            let feet = self.history.back(ago - 1).or(self.history.oldest());
+                            feet.expect("the history starts with the standing feet")[i]
+                        }
                     });
                 }
                 _ => {}

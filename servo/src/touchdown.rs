@@ -38,6 +38,41 @@ impl TouchdownDetector {
     }
 }
 
+/// The last few cycles of something (newest last), to look back to the cycle in which a load
+/// began.
+#[derive(Debug, Clone)]
+pub struct Recent<T> {
+    items: std::collections::VecDeque<T>,
+    capacity: usize,
+}
+
+impl<T: Copy> Recent<T> {
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            items: std::collections::VecDeque::with_capacity(capacity),
+            capacity: capacity.max(1),
+        }
+    }
+
+    pub fn push(&mut self, item: T) {
+        if self.items.len() == self.capacity {
+            self.items.pop_front();
+        }
+        self.items.push_back(item);
+    }
+
+    /// The item `ago` cycles before the newest (0: the newest), if still kept.
+    pub fn back(&self, ago: usize) -> Option<T> {
+        let at = self.items.len().checked_sub(ago + 1)?;
+        Some(self.items[at])
+    }
+
+    /// The oldest item kept.
+    pub fn oldest(&self) -> Option<T> {
+        self.items.front().copied()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
