@@ -249,6 +249,16 @@ struct Tally {
     in_collision: bool,
     in_penetration: bool,
     in_violation: bool,
+    /// The planner's D_stab: the sim's margin below it is a dip, reported with what the robot
+    /// stood on.
+    margin_floor_m: f64,
+    margin_dips: u64,
+    in_margin_dip: bool,
+    /// The sample with the least margin: when, in which step, on which feet.
+    least_margin: Option<Value>,
+    started_ns: u64,
+    /// Touchdowns on an edge or a steep cell, by the sim's own check.
+    edge_touchdowns: u64,
 }
 
 impl Tally {
@@ -256,10 +266,32 @@ impl Tally {
         let p = t.body_pose.position_m;
         let (x0, y0, yaw) = start;
         self.distance_m = (p[0] - x0) * yaw.cos() + (p[1] - y0) * yaw.sin();
-        self.min_margin_m = Some(
-            self.min_margin_m
-                .map_or(t.stability_margin_m, |m| m.min(t.stability_margin_m)),
-        );
+        let stamp_ns = t.timestamp.as_nanos();
+        if self.started_ns == 0 {
+            self.started_ns = stamp_ns;
+        }
+        let margin_m = t.stability_margin_m;
+        if self.min_margin_m.is_none_or(|m| margin_m < m) {
+            self.least_margin = Some(self.margin_sample(t, stamp_ns));
+        }
+        self.min_margin_m = Some(self.min_margin_m.map_or(margin_m, |m| m.min(margin_m)));
+        let dipping = margin_m < self.margin_floor_m;
+        if dipping && !self.in_margin_dip {
+            self.margin_dips += 1;
+            eprintln!(
+                "sim: stability margin {margin_m:.3} m, below D_stab {:.3} m: {}",
+                self.margin_floor_m,
+                self.margin_sample(t, stamp_ns)
+            );
+        }
+        self.in_margin_dip = dipping;
+        for leg in &t.edge_touchdowns {
+            self.edge_touchdowns += 1;
+            eprintln!(
+                "sim: leg {leg} touched down on an edge or a steep cell (step {})",
+                self.steps
+            );
+        }
         // Events, counted at their onset.
         let colliding = !t.collisions.is_empty();
         if colliding && !self.in_collision {
@@ -291,6 +323,19 @@ impl Tally {
         if let Some(f) = &t.failure {
             self.failure.get_or_insert(format!("sim: {f}"));
         }
+    }
+
+    /// What the robot stood on at a truth sample, for a report.
+    fn margin_sample(&self, t: &SimTruth, stamp_ns: u64) -> Value {
+        let legs: Vec<usize> = (0..6).filter(|i| t.contacts[*i]).map(|i| i + 1).collect();
+        json!({
+            "stability_margin_m": t.stability_margin_m,
+            "time_s": stamp_ns.saturating_sub(self.started_ns) as f64 / 1e9,
+            "step": self.steps,
+            "legs_in_contact": legs,
+            "body_position_m": t.body_pose.position_m,
+            "feet_m": t.feet_m,
+        })
     }
 
     fn planner(&mut self, s: &PlannerStatus) {
@@ -486,7 +531,10 @@ async fn walk(
     );
 
     let began = Instant::now();
-    let mut tally = Tally::default();
+    let mut tally = Tally {
+        margin_floor_m: set.planner.program.stability_margin_m,
+        ..Tally::default()
+    };
     let mut last_progress = Instant::now();
     let mut step_margin: Option<f64> = None;
     // Where the walk last made headway: (step count, distance).
@@ -636,6 +684,9 @@ async fn walk(
         "duration_s": duration_s,
         "min_stability_margin_m": t.min_margin_m,
         "min_planned_margin_m": t.min_planned_margin_m,
+        "least_margin": t.least_margin,
+        "margin_dips": t.margin_dips,
+        "edge_touchdowns": t.edge_touchdowns,
         "collisions": t.collisions,
         "penetrations": t.penetrations,
         "screw_violations": t.screw_violations,
@@ -714,6 +765,57 @@ mod tests {
         );
         let forced = choose_transport(&interfaces, five, CanChoice::Socketcan);
         assert!(forced.unwrap_err().to_string().contains("vcan5"));
+    }
+
+    fn truth_with(margin_m: f64, contacts: [bool; 6], second: u64) -> SimTruth {
+        SimTruth {
+            timestamp: hexapod_model::messages::Time::from_nanos(second * 1_000_000_000),
+            seq: second,
+            frame_id: "ground".into(),
+            body_pose: Default::default(),
+            feet_m: [[0.0; 3]; 6],
+            contacts,
+            stability_margin_m: margin_m,
+            screws_m: [[0.8; 3]; 6],
+            screw_loads_n: [[0.0; 3]; 6],
+            collisions: vec![],
+            penetration_m: 0.0,
+            screw_violations: vec![],
+            edge_touchdowns: vec![],
+            failure: None,
+        }
+    }
+
+    #[test]
+    fn the_tally_counts_margin_dips_at_their_onset_and_keeps_the_least_margin_sample() {
+        let mut tally = Tally {
+            margin_floor_m: 0.125,
+            ..Tally::default()
+        };
+        let all = [true; 6];
+        let tripod = [true, false, true, false, true, false];
+        let mut tipped = tripod;
+        tipped[4] = false;
+        tipped[1] = true;
+        for (k, (m, c)) in [
+            (0.30, all),
+            (0.12, tripod),
+            (0.03, tipped),
+            (0.05, tipped),
+            (0.20, all),
+            (0.11, tripod),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            tally.truth(&truth_with(m, c, 10 + k as u64), (0.0, 0.0, 0.0));
+        }
+        assert_eq!(tally.margin_dips, 2);
+        assert_eq!(tally.min_margin_m, Some(0.03));
+        let least = tally.least_margin.unwrap();
+        assert_eq!(least["stability_margin_m"], 0.03);
+        assert_eq!(least["time_s"], 2.0);
+        assert_eq!(least["legs_in_contact"], json!([1, 2, 3]));
     }
 
     #[test]
