@@ -88,6 +88,9 @@ struct Active {
     /// `blend_s`: the drives join the plan without a jump.
     start_offset_m: Screws,
     blend_s: f64,
+    /// Plan seconds per second: below 1 while a swing foot approaches its foothold (see
+    /// [`Active::approach_rate`]).
+    clock_rate: f64,
 }
 
 impl Active {
@@ -97,7 +100,38 @@ impl Active {
         let u = (self.t_s / self.blend_s).clamp(0.0, 1.0);
         1.0 - u * u * (3.0 - 2.0 * u)
     }
+
+    /// The plan clock's rate that keeps every swing foot still in the air, at its present
+    /// height `h` above its planned foothold, descending no faster than the braking curve
+    /// `v = approach + sqrt(2 a (h - band))` above the band and `approach` within it: the
+    /// foot meets ground anywhere in the band at the approach speed at most. The whole plan
+    /// slows together (body and stance legs too), so the configurations stay the plan's.
+    fn approach_rate(&self, td: &TouchdownConfig, dt: f64) -> f64 {
+        let now = self.trajectory.sample(self.t_s);
+        let next = self.trajectory.sample(self.t_s + dt);
+        let mut rate = 1.0f64;
+        for (k, leg) in self.swing.iter().enumerate() {
+            if self.touched[k] {
+                continue;
+            }
+            let i = leg.index();
+            let descent_m_s = (now.feet_m[i].z - next.feet_m[i].z) / dt;
+            if descent_m_s <= td.extension_speed_m_s {
+                continue;
+            }
+            let foothold_z = self.trajectory.configurations[3].feet_m[i].z;
+            let above_band_m = (now.feet_m[i].z - foothold_z - td.approach_band_m).max(0.0);
+            let allowed_m_s =
+                td.extension_speed_m_s + (2.0 * td.approach_decel_m_s2 * above_band_m).sqrt();
+            rate = rate.min(allowed_m_s / descent_m_s);
+        }
+        rate
+    }
 }
+
+/// How fast the plan clock's rate may rise again, per second, so the screws' accelerations
+/// stay near the plan's. It falls as fast as the braking curve asks, which is gradual itself.
+const CLOCK_RATE_RISE_PER_S: f64 = 4.0;
 
 /// Screw lengths of six legs.
 pub type Screws = [[f64; 3]; 6];
@@ -257,6 +291,7 @@ impl ServoCore {
             start_offset_m,
             // Over the lift, which ends before touchdown can count.
             blend_s: d[0].clamp(self.dt_s, (d[0] + d[1]).max(self.dt_s)),
+            clock_rate: 1.0,
         });
         for leg in swing {
             self.detectors[leg.index()].reset();
@@ -284,7 +319,10 @@ impl ServoCore {
         // Whether the drives stand at the last commands (this feedback answers them).
         let at_commands = (0..6)
             .all(|i| (0..3).all(|s| (measured_m[i][s] - self.command_m[i][s]).abs() <= SETTLED_M));
-        active.t_s += dt;
+        // The plan's clock, slowed near the footholds (never stopped: 5 % at the least).
+        let wanted = active.approach_rate(&self.touchdown, dt).clamp(0.05, 1.0);
+        active.clock_rate = wanted.min(active.clock_rate + CLOCK_RATE_RISE_PER_S * dt);
+        active.t_s += dt * active.clock_rate;
         let total = active.trajectory.duration_s();
         let sample = active.trajectory.sample(active.t_s);
         let body = BodyPose::new(sample.body_m, sample.orientation);

@@ -525,3 +525,81 @@ fn a_drive_fault_quick_stops_every_drive() {
         assert!((d.position_m() - before[k]).abs() < 0.006);
     }
 }
+
+#[test]
+fn a_foot_meeting_the_ground_early_within_the_band_meets_it_at_the_approach_speed() {
+    let ground = flat(|_, _| 0.0);
+    let (robot, plan) = planned_step(&ground);
+    let td = &robot_config().touchdown;
+    let early = nalgebra::Vector3::from(plan.configurations[3].feet_m[0]);
+    // The ground 2 cm higher around leg 1's foothold: inside the approach band, where the
+    // map's error puts it.
+    let raised_m = 0.02;
+    assert!(raised_m < td.approach_band_m);
+    // Without the slow-down the foot would meet it at the plan's own speed there: several
+    // times the approach speed, so the press would be several times deeper.
+    let trajectory = hexapod_planner::trajectory::StepTrajectory::from_plan(&plan);
+    let plan_speed_at = |height_m: f64| {
+        let mut t = trajectory.duration_s();
+        while trajectory.sample(t).feet_m[0].z < early.z + height_m {
+            t -= 1e-3;
+        }
+        (trajectory.sample(t).feet_m[0].z - trajectory.sample(t + 1e-3).feet_m[0].z) / 1e-3
+    };
+    let unslowed_m_s = plan_speed_at(raised_m);
+    assert!(
+        unslowed_m_s > 2.0 * td.extension_speed_m_s,
+        "the plan meets the raised ground at only {unslowed_m_s} m/s"
+    );
+    let mut rig = Rig::new(
+        &robot,
+        flat(move |x, y| {
+            if (x - early.x).hypot(y - early.y) < 0.12 {
+                raised_m
+            } else {
+                0.0
+            }
+        }),
+    );
+    rig.bring_up();
+    let mut servo = servo_for(&robot, &rig);
+    servo.accept_plan(&plan).unwrap();
+    let measured_foot = |rig: &Rig, servo: &ServoCore| {
+        let (screws, _) = rig.measured();
+        servo.planned_body().body_to_ground(
+            &model()
+                .foot_body_from_screws(LegId::new(1).unwrap(), &screws[0])
+                .unwrap(),
+        )
+    };
+    // Leg 1's measured foot height, cycle by cycle, and when it touched down.
+    let mut heights = Vec::new();
+    let mut touched_at = None;
+    for k in 0..40_000 {
+        rig.cycle(&mut servo).unwrap();
+        heights.push(measured_foot(&rig, &servo).z);
+        if touched_at.is_none() && servo.contacts()[0] {
+            touched_at = Some(k);
+        }
+        if servo.phase() == StepPhase::Holding {
+            break;
+        }
+    }
+    assert_eq!(servo.phase(), StepPhase::Holding, "the step did not end");
+    let touched_at = touched_at.expect("leg 1 touched the raised ground");
+    let dt = 1.0 / robot_config().drives.cycle_hz;
+    // Over the last 20 ms before the touchdown was declared the foot came down at no more
+    // than the approach speed (with the drives' lag, a tenth more).
+    let speed_m_s = (heights[touched_at - 20] - heights[touched_at]) / (20.0 * dt);
+    assert!(
+        speed_m_s <= 1.1 * td.extension_speed_m_s,
+        "met the ground at {speed_m_s} m/s (the plan's own {unslowed_m_s} m/s)"
+    );
+    // The press past where the load began (1 mm above the ground in this rig) stays under a
+    // millimetre and a half: at the plan's speed it would have been v t_debounce + v^2 / 2a.
+    let deepest = heights[touched_at..]
+        .iter()
+        .fold(f64::INFINITY, |a, &b| a.min(b));
+    let press_m = raised_m + 1e-3 - deepest;
+    assert!(press_m < 1.5e-3, "pressed {press_m} m past the contact");
+}

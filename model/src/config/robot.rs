@@ -86,8 +86,16 @@ pub struct TouchdownConfig {
     pub debounce_cycles: u32,
     /// How far a swing foot that has not touched down at the end of its descent is extended.
     pub max_extension_m: f64,
-    /// Speed of that extension.
+    /// Speed of that extension, and the fastest a swing foot may meet the ground at: within
+    /// `approach_band_m` above its planned foothold the plan's clock slows so that no swing
+    /// foot descends faster.
     pub extension_speed_m_s: f64,
+    /// Height above the planned foothold where the ground may already be (the map's error and
+    /// the body estimate's): a foot meeting it early at the plan's descent speed would press
+    /// on for the debounce and its deceleration and lift the robot off its other feet.
+    pub approach_band_m: f64,
+    /// Deceleration of a swing foot's descent down to the approach speed at the band's top.
+    pub approach_decel_m_s2: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -135,6 +143,8 @@ impl Validate for RobotConfig {
         }
         p.non_negative(at.key("max_extension_m"), t.max_extension_m);
         p.positive(at.key("extension_speed_m_s"), t.extension_speed_m_s);
+        p.non_negative(at.key("approach_band_m"), t.approach_band_m);
+        p.positive(at.key("approach_decel_m_s2"), t.approach_decel_m_s2);
         self.validate_legs(&root.key("legs"), p);
     }
 }
