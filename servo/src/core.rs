@@ -106,7 +106,12 @@ impl Active {
     /// `v = approach + sqrt(2 a (h - band))` above the band and `approach` within it: the
     /// foot meets ground anywhere in the band at the approach speed at most. The whole plan
     /// slows together (body and stance legs too), so the configurations stay the plan's.
+    /// Only in the descent, where touchdown counts, and only for feet still in the air: the
+    /// two extra samples stay off the rest of the cycle.
     fn approach_rate(&self, td: &TouchdownConfig, dt: f64) -> f64 {
+        if self.t_s < self.descent_s || self.touched.iter().all(|t| *t) {
+            return 1.0;
+        }
         let now = self.trajectory.sample(self.t_s);
         let next = self.trajectory.sample(self.t_s + dt);
         let mut rate = 1.0f64;
