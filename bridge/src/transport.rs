@@ -57,6 +57,11 @@ pub trait CanTransport: Send {
     fn interface(&self) -> &str;
     fn kind(&self) -> TransportKind;
     fn send(&mut self, frame: &CanFrame) -> Result<(), TransportError>;
+    /// Send `frames` in order, as one burst where the transport can carry one (the virtual
+    /// bus: one message instead of one per frame); a CAN bus sends them one by one.
+    fn send_burst(&mut self, frames: &[CanFrame]) -> Result<(), TransportError> {
+        frames.iter().try_for_each(|f| self.send(f))
+    }
     /// The next frame from another endpoint, waiting at most `timeout` (`None`: none came).
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError>;
 }

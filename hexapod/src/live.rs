@@ -95,13 +95,13 @@ pub fn echo_line(key: &str, encoding: &str, payload: &[u8], received_ns: u64) ->
             "error": e.to_string(),
         }),
         None => match hexapod_node::virtual_can::decode(payload) {
-            Some((_, frame)) if key.contains("/can/") => json!({
+            Some((_, frames)) if key.contains("/can/") => json!({
                 "key": key,
                 "received_ns": received_ns,
-                "can": {
+                "can": frames.iter().map(|frame| json!({
                     "id": format!("0x{:03X}", frame.id()),
                     "data": frame.data().iter().map(|b| format!("{b:02X}")).collect::<String>(),
-                },
+                })).collect::<Vec<_>>(),
             }),
             _ => json!({
                 "key": key,
@@ -262,19 +262,28 @@ mod tests {
     }
 
     #[test]
-    fn echo_shows_a_virtual_can_frame_as_id_and_data() {
-        let frame = sync_frame_payload();
-        let line: serde_json::Value =
-            serde_json::from_str(&echo_line("hexapod/r1/can/vcan0", "zenoh/bytes", &frame, 0))
-                .unwrap();
-        assert_eq!(line["can"]["id"], "0x080");
-        assert_eq!(line["can"]["data"], "");
+    fn echo_shows_a_virtual_can_burst_as_ids_and_data() {
+        let payload = burst_payload();
+        let line: serde_json::Value = serde_json::from_str(&echo_line(
+            "hexapod/r1/can/vcan0",
+            "zenoh/bytes",
+            &payload,
+            0,
+        ))
+        .unwrap();
+        assert_eq!(line["can"][0]["id"], "0x201");
+        assert_eq!(line["can"][0]["data"], "0F00");
+        assert_eq!(line["can"][1]["id"], "0x080");
+        assert_eq!(line["can"][1]["data"], "");
+        assert!(line["can"].get(2).is_none());
     }
 
-    /// A SYNC frame (id 0x080, no data) as the virtual bus carries it: sender id, CAN id, data.
-    fn sync_frame_payload() -> Vec<u8> {
+    /// A burst as the virtual bus carries it (sender id, then each frame's id, length and
+    /// data): an RPDO to node 1 with controlword 0x000F, then a SYNC.
+    fn burst_payload() -> Vec<u8> {
         let mut payload = 9u64.to_le_bytes().to_vec();
-        payload.extend(0x080u16.to_le_bytes());
+        payload.extend([0x01, 0x02, 2, 0x0F, 0x00]);
+        payload.extend([0x80, 0x00, 0]);
         payload
     }
 }

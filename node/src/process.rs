@@ -69,6 +69,24 @@ impl TransportChoice {
     }
 }
 
+/// Lower the calling thread's scheduling priority to `nice` (0-19), for background work in a
+/// process whose other threads keep time; a refusal is logged, not fatal. Linux nice values
+/// are per thread: threads the caller starts afterwards inherit it, its siblings do not.
+pub fn lower_priority(thread: &str, nice: i32) {
+    // SAFETY: gettid has no preconditions; setpriority gets plain integers.
+    let rc = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, nice.clamp(0, 19))
+    };
+    if rc != 0 {
+        warn!(
+            nice,
+            "{thread}: lowering the priority was refused ({})",
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
 /// Real-time scheduling and CPU pinning of the calling thread, where the system permits; a
 /// refusal is logged, not fatal (the loop then runs at normal priority and says so).
 pub fn apply_realtime(thread: &str, priority: Option<i32>, cpu: Option<usize>) {
@@ -105,5 +123,41 @@ pub fn apply_realtime(thread: &str, priority: Option<i32>, cpu: Option<usize>) {
                 std::io::Error::last_os_error()
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The nice value of the calling thread.
+    fn own_nice() -> i32 {
+        // SAFETY: as in `lower_priority`. errno is cleared first: -1 is a valid nice value.
+        unsafe {
+            *libc::__errno_location() = 0;
+            let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+            libc::getpriority(libc::PRIO_PROCESS, tid)
+        }
+    }
+
+    #[test]
+    fn a_lowered_thread_is_nicer_and_its_siblings_are_not() {
+        let before = own_nice();
+        let (lowered, child) = std::thread::spawn(move || {
+            lower_priority("test thread", 7);
+            let lowered = own_nice();
+            // Threads it starts inherit the value.
+            (lowered, std::thread::spawn(own_nice).join().unwrap())
+        })
+        .join()
+        .unwrap();
+        // Raising priority back needs privilege, so a thread already at 7 or above stays.
+        assert_eq!(lowered, before.max(7));
+        assert_eq!(child, lowered);
+        assert_eq!(
+            own_nice(),
+            before,
+            "the calling thread's sibling is untouched"
+        );
     }
 }

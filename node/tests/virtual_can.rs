@@ -50,13 +50,17 @@ async fn frames_cross_between_processes_like_a_broadcast_bus() {
         }
         while drive.recv(Duration::from_millis(50)).unwrap().is_some() {}
         while master.recv(Duration::from_millis(10)).unwrap().is_some() {}
-        // A burst keeps its order; the sender hears nothing of its own; another bus nothing.
+        // Frames sent one by one and in bursts keep their order; the sender hears nothing of
+        // its own; another bus nothing.
         let frames: Vec<CanFrame> = (0..100u8)
             .map(|k| CanFrame::new(0x181, &[k, 0, 0, 0, 0, 0]).unwrap())
             .collect();
-        for f in &frames {
+        for f in &frames[..40] {
             master.send(f).unwrap();
         }
+        master.send_burst(&frames[40..43]).unwrap();
+        master.send_burst(&[]).unwrap();
+        master.send_burst(&frames[43..]).unwrap();
         for f in &frames {
             let got = drive
                 .recv(Duration::from_secs(2))

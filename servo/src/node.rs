@@ -14,6 +14,7 @@ use hexapod_bridge::cia402::{controlword, State};
 use hexapod_bridge::master::{command_frame, BringUp, DriveFeedback, DriveSetup, HeartbeatMonitor};
 use hexapod_bridge::transport::CanTransport;
 use hexapod_bridge::units::Scaling;
+use hexapod_bridge::CanFrame;
 use hexapod_model::config::{ConfigArgs, ConfigSet};
 use hexapod_model::keys::{Keys, Process, Topic};
 use hexapod_model::messages::{Imu, RobotState, ServoStatus, StepComplete, StepPlan, Time};
@@ -72,6 +73,36 @@ struct Bus {
     heartbeats: HeartbeatMonitor,
 }
 
+impl Bus {
+    /// One frame from bus `name` at `now_ms`: a heartbeat, an EMCY (a fault unless it is the
+    /// no-error one) or a drive's feedback (TPDO1 counts as its answer to the SYNC).
+    fn take(&mut self, name: &str, frame: &CanFrame, now_ms: u64, core: &mut ServoCore) {
+        self.heartbeats.receive(frame, now_ms);
+        if let Ok((node, emcy)) = Emcy::parse(frame) {
+            if emcy.error_code != Emcy::NO_ERROR {
+                core.fault(ServoFault::Drive(format!(
+                    "bus {name} node {} EMCY 0x{:04X}",
+                    node.get(),
+                    emcy.error_code
+                )));
+            }
+        }
+        if let Some((Function::Tpdo(pdo), Some(node))) = Function::of(frame.id()) {
+            if let Some(f) = self.feedback.get_mut(&node) {
+                if f.update(node, frame) && pdo == 1 {
+                    self.answered.insert(node);
+                }
+                if f.state() == Some(State::Fault) {
+                    core.fault(ServoFault::Drive(format!(
+                        "bus {name} node {} in Fault",
+                        node.get()
+                    )));
+                }
+            }
+        }
+    }
+}
+
 /// What the control thread shares with the publishers.
 #[derive(Debug, Clone, Default)]
 struct Shared {
@@ -85,12 +116,13 @@ struct Shared {
 /// synchronous). Best effort: a bus that fails to send is already the fault being handled.
 fn quick_stop_all(buses: &mut BTreeMap<String, Bus>) {
     for bus in buses.values_mut() {
-        for n in bus.drives.keys() {
-            let _ = bus
-                .transport
-                .send(&command_frame(*n, controlword::QUICK_STOP, 0));
-        }
-        let _ = bus.transport.send(&sync_frame());
+        let mut frames: Vec<CanFrame> = bus
+            .drives
+            .keys()
+            .map(|n| command_frame(*n, controlword::QUICK_STOP, 0))
+            .collect();
+        frames.push(sync_frame());
+        let _ = bus.transport.send_burst(&frames);
     }
 }
 
@@ -312,9 +344,7 @@ fn control_loop(
             if stop.load(std::sync::atomic::Ordering::Relaxed) {
                 return Ok(());
             }
-            for f in &out {
-                bus.transport.send(f)?;
-            }
+            bus.transport.send_burst(&out)?;
             let mut received = Vec::new();
             let end = Instant::now() + Duration::from_millis(1);
             while let Some(r) = bus
@@ -391,44 +421,33 @@ fn control_loop(
         loop {
             for (name, bus) in buses.iter_mut() {
                 loop {
-                    let r = match bus.transport.recv(Duration::ZERO) {
-                        Ok(Some(r)) => r,
+                    match bus.transport.recv(Duration::ZERO) {
+                        Ok(Some(r)) => bus.take(name, &r.frame, now, &mut core),
                         Ok(None) => break,
                         Err(e) => {
                             core.fault(ServoFault::Drive(format!("bus {name}: {e}")));
                             break;
                         }
-                    };
-                    bus.heartbeats.receive(&r.frame, now);
-                    if let Ok((node, emcy)) = Emcy::parse(&r.frame) {
-                        if emcy.error_code != Emcy::NO_ERROR {
-                            core.fault(ServoFault::Drive(format!(
-                                "bus {name} node {} EMCY 0x{:04X}",
-                                node.get(),
-                                emcy.error_code
-                            )));
-                        }
-                    }
-                    if let Some((Function::Tpdo(pdo), Some(node))) = Function::of(r.frame.id()) {
-                        if let Some(f) = bus.feedback.get_mut(&node) {
-                            if f.update(node, &r.frame) && pdo == 1 {
-                                bus.answered.insert(node);
-                            }
-                            if f.state() == Some(State::Fault) {
-                                core.fault(ServoFault::Drive(format!(
-                                    "bus {name} node {} in Fault",
-                                    node.get()
-                                )));
-                            }
-                        }
                     }
                 }
             }
-            let answered = buses.values().all(|b| b.answered.len() == b.drives.len());
-            if answered || core.current_fault().is_some() || Instant::now() >= wait_until {
+            let left = wait_until.saturating_duration_since(Instant::now());
+            if core.current_fault().is_some() || left.is_zero() {
                 break;
             }
-            std::thread::sleep(Duration::from_micros(100));
+            // Wait on a bus still owing answers (not a polling sleep); the others are
+            // drained on the next pass.
+            let Some((name, bus)) = buses
+                .iter_mut()
+                .find(|(_, b)| b.answered.len() < b.drives.len())
+            else {
+                break;
+            };
+            match bus.transport.recv(left) {
+                Ok(Some(r)) => bus.take(name, &r.frame, now, &mut core),
+                Ok(None) => {}
+                Err(e) => core.fault(ServoFault::Drive(format!("bus {name}: {e}"))),
+            }
         }
         // The cycle's own time runs from here: the wait for feedback is the bus's.
         let work_start = Instant::now();
@@ -471,17 +490,16 @@ fn control_loop(
         };
         match result {
             Ok(commands) => {
+                // Each bus's targets and then its SYNC, as one burst.
                 for (name, bus) in buses.iter_mut() {
+                    let mut frames = Vec::with_capacity(bus.drives.len() + 1);
                     for (n, (i, s)) in &bus.drives {
                         let target = scaling.counts(commands[*i][*s])?;
-                        bus.transport.send(&command_frame(
-                            *n,
-                            controlword::ENABLE_OPERATION,
-                            target,
-                        ))?;
+                        frames.push(command_frame(*n, controlword::ENABLE_OPERATION, target));
                     }
+                    frames.push(sync_frame());
                     bus.transport
-                        .send(&sync_frame())
+                        .send_burst(&frames)
                         .with_context(|| format!("bus {name}"))?;
                 }
             }

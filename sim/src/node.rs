@@ -55,6 +55,9 @@ pub struct Args {
     pub robot_id: Option<String>,
 }
 
+/// The camera thread's nice value: below the drive loop's.
+const CAMERA_NICE: i32 = 10;
+
 /// Messages from the simulation thread to the publishers.
 enum Outgoing {
     Imu(Imu),
@@ -212,6 +215,9 @@ fn simulate(
     std::thread::Builder::new()
         .name("camera".into())
         .spawn(move || {
+            // Rendering is the sensor's work, not the drives': it yields the cores to the
+            // drive loop when they are short.
+            hexapod_node::process::lower_priority("camera thread", CAMERA_NICE);
             while let Ok((pose, stamp, seq)) = frame_rx.recv() {
                 let cloud = camera.render(&terrain, &pose, stamp, seq);
                 if cloud_out.send(Outgoing::Cloud(cloud)).is_err() {
@@ -230,30 +236,19 @@ fn simulate(
     let mut failure_logged = false;
     let mut received: Vec<Vec<hexapod_bridge::CanFrame>> = vec![Vec::new(); buses.len()];
     while !stop.load(Ordering::Relaxed) {
-        // Frames until the deadline, from every bus; the cycle applies them SYNC by SYNC.
-        loop {
-            let mut any = false;
-            for (b, bus) in buses.iter_mut().enumerate() {
-                loop {
-                    match bus.transport.recv(Duration::ZERO) {
-                        Ok(Some(r)) => {
-                            any = true;
-                            received[b].push(r.frame);
-                        }
-                        Ok(None) => break,
-                        Err(e) => {
-                            warn!(bus = %bus.name, "{e}");
-                            break;
-                        }
+        // The drives answer at the cycle, so the loop sleeps to the deadline and then takes
+        // every bus's frames; the cycle applies them SYNC by SYNC.
+        std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
+        for (b, bus) in buses.iter_mut().enumerate() {
+            loop {
+                match bus.transport.recv(Duration::ZERO) {
+                    Ok(Some(r)) => received[b].push(r.frame),
+                    Ok(None) => break,
+                    Err(e) => {
+                        warn!(bus = %bus.name, "{e}");
+                        break;
                     }
                 }
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                break;
-            }
-            if !any {
-                std::thread::sleep(left.min(Duration::from_micros(200)));
             }
         }
         let elapsed_s = plant_clock.step_s() * clock.scale();
@@ -336,14 +331,12 @@ fn simulate(
     Ok(())
 }
 
-/// Send each bus its frames, in order.
+/// Send each bus its frames, in order, as one burst.
 fn send_all(buses: &mut [Bus], frames: Vec<Vec<hexapod_bridge::CanFrame>>) -> Result<()> {
     for (bus, frames) in buses.iter_mut().zip(frames) {
-        for f in &frames {
-            bus.transport
-                .send(f)
-                .with_context(|| format!("bus {}", bus.name))?;
-        }
+        bus.transport
+            .send_burst(&frames)
+            .with_context(|| format!("bus {}", bus.name))?;
     }
     Ok(())
 }

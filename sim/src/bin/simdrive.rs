@@ -140,11 +140,8 @@ fn run(args: Args) -> Result<()> {
     hexapod_node::process::apply_realtime("drive loop", args.rt_priority, args.cpu);
     let start = Instant::now();
     let now_ms = |at: Instant| at.duration_since(start).as_millis() as u64;
-    for d in &mut drives {
-        for f in d.boot(0) {
-            bus.send(&f)?;
-        }
-    }
+    let boot: Vec<_> = drives.iter_mut().flat_map(|d| d.boot(0)).collect();
+    bus.send_burst(&boot)?;
     let plant_hz = args.plant_hz.unwrap_or(c.drives.cycle_hz);
     if !(plant_hz.is_finite() && (1.0..=20_000.0).contains(&plant_hz)) {
         bail!("--plant-hz {plant_hz}: give a rate in 1-20000 Hz");
@@ -168,11 +165,11 @@ fn run(args: Args) -> Result<()> {
             match bus.recv(left) {
                 Ok(Some(r)) => {
                     let now = now_ms(Instant::now());
-                    for d in &mut drives {
-                        for f in d.on_frame(&r.frame, now) {
-                            bus.send(&f)?;
-                        }
-                    }
+                    let answers: Vec<_> = drives
+                        .iter_mut()
+                        .flat_map(|d| d.on_frame(&r.frame, now))
+                        .collect();
+                    bus.send_burst(&answers)?;
                 }
                 Ok(None) => break,
                 Err(e) => warn!("{e}"),
@@ -180,11 +177,8 @@ fn run(args: Args) -> Result<()> {
         }
         let dt_s = plant_clock.step_s();
         let now = now_ms(deadline);
-        for d in &mut drives {
-            for f in d.step(dt_s, now) {
-                bus.send(&f)?;
-            }
-        }
+        let frames: Vec<_> = drives.iter_mut().flat_map(|d| d.step(dt_s, now)).collect();
+        bus.send_burst(&frames)?;
         // Absolute deadlines: no drift; a late cycle is counted, not made up.
         deadline += period;
         let lag = Instant::now().saturating_duration_since(deadline);
