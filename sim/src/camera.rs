@@ -57,8 +57,19 @@ impl DepthCamera {
 
     /// The camera-frame ray of pixel (u, v), scaled so that its x (depth) component is 1.
     pub fn pixel_ray(&self, u: u32, v: u32) -> Vector3<f64> {
-        let half_w = (self.horizontal_fov_rad / 2.0).tan();
-        let half_h = (self.vertical_fov_rad / 2.0).tan();
+        self.pixel_ray_with(self.half_extents(), u, v)
+    }
+
+    /// Half the image plane's width and height at unit depth: tan of the half fields of view.
+    fn half_extents(&self) -> (f64, f64) {
+        (
+            (self.horizontal_fov_rad / 2.0).tan(),
+            (self.vertical_fov_rad / 2.0).tan(),
+        )
+    }
+
+    /// [`Self::pixel_ray`] with the half extents worked out once per frame, not per pixel.
+    fn pixel_ray_with(&self, (half_w, half_h): (f64, f64), u: u32, v: u32) -> Vector3<f64> {
         let nu = 2.0 * (f64::from(u) + 0.5) / f64::from(self.width_px) - 1.0;
         let nv = 2.0 * (f64::from(v) + 0.5) / f64::from(self.height_px) - 1.0;
         Vector3::new(1.0, -nu * half_w, -nv * half_h)
@@ -96,9 +107,10 @@ impl DepthCamera {
         let camera_rotation = body_rotation * self.mount_rotation();
         let origin = body.body_to_ground(&self.mount_position_m);
         let mut values = Vec::with_capacity((self.width_px * self.height_px * 3) as usize);
+        let half_extents = self.half_extents();
         for v in 0..self.height_px {
             for u in 0..self.width_px {
-                let ray = self.pixel_ray(u, v);
+                let ray = self.pixel_ray_with(half_extents, u, v);
                 // Depth is the ray parameter, since the ray's x is 1; range = depth * |ray|.
                 let max_depth = self.max_range_m / ray.norm();
                 let hit = terrain.raycast(&origin, &(camera_rotation * ray), max_depth);

@@ -46,6 +46,10 @@ pub struct HeightField {
     heights_m: Vec<f64>,
     /// Highest known height (NEG_INFINITY without data), for ray culling.
     max_height_m: f64,
+    /// Highest known corner of each block of [`raycast::BLOCK`] x [`raycast::BLOCK`] patches
+    /// (row-major from the south; NEG_INFINITY without data): a ray above a block's highest
+    /// corner skips the block.
+    block_max_m: Vec<f64>,
 }
 
 impl HeightField {
@@ -87,6 +91,7 @@ impl HeightField {
             .iter()
             .filter(|h| !h.is_nan())
             .fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+        let block_max_m = raycast::block_maxima(cols, rows, &heights_m);
         Ok(Self {
             x0_m,
             y0_m,
@@ -95,6 +100,7 @@ impl HeightField {
             rows,
             heights_m,
             max_height_m,
+            block_max_m,
         })
     }
 

@@ -3,7 +3,10 @@
 //! The ray's ground track is walked patch by patch (a patch spans four neighbouring cell
 //! centres), Amanatides-Woo style. Within a patch the bilinear height is
 //! `h = h00 + a fu + b fv + d fu fv` and the ray is linear in t, so `ray_z(t) - h(t)` is a
-//! quadratic whose smallest root in the patch's t-interval is the hit.
+//! quadratic whose smallest root in the patch's t-interval is the hit. Blocks of
+//! [`BLOCK`] x [`BLOCK`] patches that the ray passes wholly above their highest corner are
+//! crossed in one step: the bilinear surface never rises above its corners, so the hit is the
+//! same as walking every patch, found in far fewer steps over steps and obstacles.
 
 use nalgebra::Vector3;
 
@@ -15,6 +18,34 @@ pub struct Hit {
     /// Ray parameter: `point = origin + t * direction`.
     pub t: f64,
     pub point: Vector3<f64>,
+}
+
+/// Patches per block side of the ray's coarse walk.
+pub(crate) const BLOCK: usize = 8;
+
+/// The highest known corner of each block of patches (`BLOCK` x `BLOCK`; the last row and
+/// column of blocks may be smaller), row-major from the south; NEG_INFINITY without data.
+pub(crate) fn block_maxima(cols: usize, rows: usize, heights_m: &[f64]) -> Vec<f64> {
+    let (blocks_c, blocks_r) = ((cols - 1).div_ceil(BLOCK), (rows - 1).div_ceil(BLOCK));
+    let mut maxima = vec![f64::NEG_INFINITY; blocks_c * blocks_r];
+    // A cell is a corner of the patches on both sides of it: of up to four blocks.
+    for r in 0..rows {
+        let block_rows = [r.saturating_sub(1) / BLOCK, r.min(rows - 2) / BLOCK];
+        for c in 0..cols {
+            let h = heights_m[r * cols + c];
+            if h.is_nan() {
+                continue;
+            }
+            let block_cols = [c.saturating_sub(1) / BLOCK, c.min(cols - 2) / BLOCK];
+            for br in block_rows {
+                for bc in block_cols {
+                    let m = &mut maxima[br * blocks_c + bc];
+                    *m = m.max(h);
+                }
+            }
+        }
+    }
+    maxima
 }
 
 /// Smallest root of `a t^2 + b t + c` in `[lo, hi]`.
@@ -47,6 +78,28 @@ impl HeightField {
         origin: &Vector3<f64>,
         direction: &Vector3<f64>,
         max_t: f64,
+    ) -> Option<Hit> {
+        self.cast(origin, direction, max_t, true)
+    }
+
+    /// [`Self::raycast`] walking every patch under the ray, never a block at once: the
+    /// reference the block walk is tested and benchmarked against.
+    pub fn raycast_every_patch(
+        &self,
+        origin: &Vector3<f64>,
+        direction: &Vector3<f64>,
+        max_t: f64,
+    ) -> Option<Hit> {
+        self.cast(origin, direction, max_t, false)
+    }
+
+    /// The walk of [`Self::raycast`], with or without crossing high-clear blocks at once.
+    fn cast(
+        &self,
+        origin: &Vector3<f64>,
+        direction: &Vector3<f64>,
+        max_t: f64,
+        skip_blocks: bool,
     ) -> Option<Hit> {
         let cell = self.cell_m;
         let (u0, v0) = self.grid_coords(origin.x, origin.y);
@@ -94,8 +147,62 @@ impl HeightField {
             };
             (boundary - p) / d
         };
+        let blocks_c = (self.cols - 1).div_ceil(BLOCK);
+        // The last patch of a block along an axis, the way the ray goes.
+        let block_edge = |index: usize, step: i64, patches: usize| -> usize {
+            let block = index / BLOCK;
+            if step > 0 {
+                ((block + 1) * BLOCK).min(patches) - 1
+            } else {
+                block * BLOCK
+            }
+        };
+        // The patch range of a block along an axis.
+        let block_range = |index: usize, patches: usize| -> (usize, usize) {
+            let block = index / BLOCK;
+            (block * BLOCK, ((block + 1) * BLOCK).min(patches) - 1)
+        };
+        // The next patch index along an axis of `cells` cells, `None` off the grid.
+        let advance = |index: usize, step: i64, cells: usize| -> Option<usize> {
+            let next = index as i64 + step;
+            (0..=cells as i64 - 2)
+                .contains(&next)
+                .then_some(next as usize)
+        };
+        // A block found low enough to walk is walked to its end unless the ray rises (it
+        // can then pass over what is left of it).
+        let mut walking_block = None;
         let mut t = t_enter;
         loop {
+            let block = (c / BLOCK, r / BLOCK);
+            if skip_blocks && (walking_block != Some(block) || direction.z > 0.0) {
+                let edge_c = block_edge(c, step_c, self.cols - 1);
+                let edge_r = block_edge(r, step_r, self.rows - 1);
+                let t_block_c = next_boundary(edge_c, step_c, u0, du);
+                let t_block_r = next_boundary(edge_r, step_r, v0, dv);
+                let t_block = t_block_c.min(t_block_r).min(t_exit);
+                let z_min = (origin.z + direction.z * t).min(origin.z + direction.z * t_block);
+                let highest = self.block_max_m[block.1 * blocks_c + block.0];
+                if z_min > highest {
+                    if t_block >= t_exit {
+                        return None;
+                    }
+                    t = t_block;
+                    // Into the next block across the face the ray leaves by; along the other
+                    // axis it is still within this block's range.
+                    if t_block_c <= t_block_r {
+                        c = advance(edge_c, step_c, self.cols)?;
+                        let (lo, hi) = block_range(r, self.rows - 1);
+                        r = ((v0 + dv * t).floor().max(0.0) as usize).clamp(lo, hi);
+                    } else {
+                        r = advance(edge_r, step_r, self.rows)?;
+                        let (lo, hi) = block_range(c, self.cols - 1);
+                        c = ((u0 + du * t).floor().max(0.0) as usize).clamp(lo, hi);
+                    }
+                    continue;
+                }
+                walking_block = Some(block);
+            }
             let t_next_c = next_boundary(c, step_c, u0, du);
             let t_next_r = next_boundary(r, step_r, v0, dv);
             let t_leave = t_next_c.min(t_next_r).min(t_exit);
@@ -109,17 +216,9 @@ impl HeightField {
             }
             t = t_leave;
             if t_next_c <= t_next_r {
-                let next = c as i64 + step_c;
-                if next < 0 || next > self.cols as i64 - 2 {
-                    return None;
-                }
-                c = next as usize;
+                c = advance(c, step_c, self.cols)?;
             } else {
-                let next = r as i64 + step_r;
-                if next < 0 || next > self.rows as i64 - 2 {
-                    return None;
-                }
-                r = next as usize;
+                r = advance(r, step_r, self.rows)?;
             }
         }
     }
@@ -165,6 +264,89 @@ impl HeightField {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// A terrain of blocks and steps, with some cells without data, on a 0.02 m grid: 70 x 50
+    /// cells, so several blocks along each axis and partial blocks at the far edges.
+    fn blocky(seed: u64) -> HeightField {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let bumps: Vec<(f64, f64, f64, f64)> = (0..6)
+            .map(|_| {
+                (
+                    rng.random_range(0.0..1.4),
+                    rng.random_range(0.0..1.0),
+                    rng.random_range(0.05..0.3),
+                    rng.random_range(0.0..0.25),
+                )
+            })
+            .collect();
+        let holes: Vec<(usize, usize)> = (0..8)
+            .map(|_| (rng.random_range(0..70), rng.random_range(0..50)))
+            .collect();
+        let mut heights = Vec::new();
+        for r in 0..50 {
+            for c in 0..70 {
+                let (x, y) = (c as f64 * 0.02, r as f64 * 0.02);
+                let h = 0.15 * (x / 0.35).floor()
+                    + bumps
+                        .iter()
+                        .filter(|(bx, by, size, _)| {
+                            (x - bx).abs() < *size && (y - by).abs() < *size
+                        })
+                        .map(|b| b.3)
+                        .fold(0.0, f64::max);
+                heights.push(if holes.contains(&(c, r)) { f64::NAN } else { h });
+            }
+        }
+        HeightField::new(0.0, 0.0, 0.02, 70, 50, heights).unwrap()
+    }
+
+    #[test]
+    fn each_block_holds_the_highest_known_corner_of_its_patches() {
+        let t = blocky(3);
+        let blocks_c = (t.cols - 1).div_ceil(BLOCK);
+        let mut expected = vec![f64::NEG_INFINITY; t.block_max_m.len()];
+        for r in 0..t.rows - 1 {
+            for c in 0..t.cols - 1 {
+                for h in t.corners(c, r) {
+                    if !h.is_nan() {
+                        let m = &mut expected[(r / BLOCK) * blocks_c + c / BLOCK];
+                        *m = m.max(h);
+                    }
+                }
+            }
+        }
+        // 69 x 49 patches in blocks of 8: 9 x 7 blocks, the last of each row and column short.
+        assert_eq!(BLOCK, 8);
+        assert_eq!(t.block_max_m.len(), 63);
+        assert_eq!(t.block_max_m, expected);
+    }
+
+    proptest! {
+        /// Crossing blocks at once finds exactly the hit of the patch-by-patch walk.
+        #[test]
+        fn skipping_high_clear_blocks_finds_the_same_hit(
+            seed in 0u64..20,
+            x in -0.3f64..1.7, y in -0.3f64..1.3, z in -0.1f64..1.5,
+            yaw in -3.2f64..3.2, pitch in -1.55f64..1.2,
+        ) {
+            let t = blocky(seed);
+            let origin = Vector3::new(x, y, z);
+            let direction = Vector3::new(
+                pitch.cos() * yaw.cos(),
+                pitch.cos() * yaw.sin(),
+                pitch.sin(),
+            );
+            let fast = t.cast(&origin, &direction, 3.0, true);
+            let plain = t.cast(&origin, &direction, 3.0, false);
+            match (fast, plain) {
+                (None, None) => {}
+                (Some(a), Some(b)) => prop_assert!((a.t - b.t).abs() < 1e-9, "{a:?} vs {b:?}"),
+                other => prop_assert!(false, "{other:?}"),
+            }
+        }
+    }
 
     #[test]
     fn a_vertical_ray_lands_on_the_bilinear_height() {
