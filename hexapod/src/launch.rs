@@ -272,9 +272,9 @@ impl Tally {
         }
         let margin_m = t.stability_margin_m;
         if self.min_margin_m.is_none_or(|m| margin_m < m) {
+            self.min_margin_m = Some(margin_m);
             self.least_margin = Some(self.margin_sample(t, stamp_ns));
         }
-        self.min_margin_m = Some(self.min_margin_m.map_or(margin_m, |m| m.min(margin_m)));
         let dipping = margin_m < self.margin_floor_m;
         if dipping && !self.in_margin_dip {
             self.margin_dips += 1;

@@ -91,6 +91,8 @@ struct Active {
     /// Plan seconds per second: below 1 while a swing foot approaches its foothold (see
     /// [`Active::approach_rate`]).
     clock_rate: f64,
+    /// The planned feet at `t_s`, ground frame: this cycle's sample, the next cycle's "now".
+    feet_at_t_m: [Vector3<f64>; 6],
 }
 
 impl Active {
@@ -107,12 +109,11 @@ impl Active {
     /// foot meets ground anywhere in the band at the approach speed at most. The whole plan
     /// slows together (body and stance legs too), so the configurations stay the plan's.
     /// Only in the descent, where touchdown counts, and only for feet still in the air: the
-    /// two extra samples stay off the rest of the cycle.
+    /// extra sample stays off the rest of the cycle.
     fn approach_rate(&self, td: &TouchdownConfig, dt: f64) -> f64 {
         if self.t_s < self.descent_s || self.touched.iter().all(|t| *t) {
             return 1.0;
         }
-        let now = self.trajectory.sample(self.t_s);
         let next = self.trajectory.sample(self.t_s + dt);
         let mut rate = 1.0f64;
         for (k, leg) in self.swing.iter().enumerate() {
@@ -120,12 +121,13 @@ impl Active {
                 continue;
             }
             let i = leg.index();
-            let descent_m_s = (now.feet_m[i].z - next.feet_m[i].z) / dt;
+            let z_m = self.feet_at_t_m[i].z;
+            let descent_m_s = (z_m - next.feet_m[i].z) / dt;
             if descent_m_s <= td.extension_speed_m_s {
                 continue;
             }
             let foothold_z = self.trajectory.configurations[3].feet_m[i].z;
-            let above_band_m = (now.feet_m[i].z - foothold_z - td.approach_band_m).max(0.0);
+            let above_band_m = (z_m - foothold_z - td.approach_band_m).max(0.0);
             let allowed_m_s =
                 td.extension_speed_m_s + (2.0 * td.approach_decel_m_s2 * above_band_m).sqrt();
             rate = rate.min(allowed_m_s / descent_m_s);
@@ -281,6 +283,7 @@ impl ServoCore {
             }
         }
         let d = plan.segment_durations_s;
+        let feet_at_t_m = trajectory.sample(0.0).feet_m;
         self.active = Some(Active {
             trajectory,
             swing,
@@ -297,6 +300,7 @@ impl ServoCore {
             // Over the lift, which ends before touchdown can count.
             blend_s: d[0].clamp(self.dt_s, (d[0] + d[1]).max(self.dt_s)),
             clock_rate: 1.0,
+            feet_at_t_m,
         });
         for leg in swing {
             self.detectors[leg.index()].reset();
@@ -330,6 +334,7 @@ impl ServoCore {
         active.t_s += dt * active.clock_rate;
         let total = active.trajectory.duration_s();
         let sample = active.trajectory.sample(active.t_s);
+        active.feet_at_t_m = sample.feet_m;
         let body = BodyPose::new(sample.body_m, sample.orientation);
         let mut next = self.command_m;
         let td = &self.touchdown;
