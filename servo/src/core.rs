@@ -149,6 +149,8 @@ pub struct ServoCore {
     model: RobotModel,
     touchdown: TouchdownConfig,
     dt_s: f64,
+    /// The touchdown debounce in cycles at this rate.
+    debounce_cycles: u32,
     step_index: u64,
     phase: StepPhase,
     command_m: Screws,
@@ -164,6 +166,13 @@ pub struct ServoCore {
 const SETTLED_M: f64 = 0.0002;
 /// How long a step waits for its drives to reach their commands, seconds.
 const SETTLE_TIMEOUT_S: f64 = 0.5;
+
+/// A debounce time in whole cycles at `cycle_hz`: rounded up (a touchdown is never declared
+/// sooner than asked), one cycle at the least.
+fn debounce_cycles(debounce_s: f64, cycle_hz: f64) -> u32 {
+    // The tolerance keeps an exact multiple (5 ms at 1 kHz) from rounding up a cycle.
+    ((debounce_s * cycle_hz - 1e-9).ceil() as u32).max(1)
+}
 
 /// Swing-leg feedback kept for finding where a touchdown's load began: longer than any
 /// debounce.
@@ -183,8 +192,9 @@ impl ServoCore {
     ) -> Self {
         Self {
             model,
-            touchdown,
             dt_s: 1.0 / cycle_hz,
+            debounce_cycles: debounce_cycles(touchdown.debounce_s, cycle_hz),
+            touchdown,
             step_index,
             phase: StepPhase::Holding,
             command_m: screws_m,
@@ -369,7 +379,7 @@ impl ServoCore {
                 active.touched[k] = self.detectors[i].update(
                     &currents_per_mille[i],
                     td.current_threshold_per_mille,
-                    td.debounce_cycles,
+                    self.debounce_cycles,
                 );
                 if active.touched[k] {
                     // The feedback in which the load first showed: the position and the
@@ -490,5 +500,19 @@ impl ServoCore {
             self.rate_m_s = [[0.0; 3]; 6];
         }
         Ok(self.command_m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::debounce_cycles;
+
+    #[test]
+    fn the_debounce_time_is_whole_cycles_rounded_up_and_one_at_the_least() {
+        assert_eq!(debounce_cycles(0.005, 1000.0), 5, "an exact multiple stays");
+        assert_eq!(debounce_cycles(0.005, 250.0), 2, "1.25 cycles: 2");
+        assert_eq!(debounce_cycles(0.004, 250.0), 1);
+        assert_eq!(debounce_cycles(0.0001, 250.0), 1, "never under one cycle");
+        assert_eq!(debounce_cycles(0.0051, 1000.0), 6);
     }
 }

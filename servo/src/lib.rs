@@ -4,6 +4,7 @@
 //! state, its body pose by leg odometry levelled by the IMU. Pure: the measured screws and
 //! currents and the cycle go in, commands and the estimate come out.
 
+pub mod answers;
 pub mod core;
 pub mod node;
 pub mod odometry;

@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use hexapod_bridge::canopen::{sync_frame, Emcy, Function, NodeId};
 use hexapod_bridge::cia402::{controlword, State};
 use hexapod_bridge::master::{command_frame, BringUp, DriveFeedback, DriveSetup, HeartbeatMonitor};
-use hexapod_bridge::transport::CanTransport;
+use hexapod_bridge::transport::{CanTransport, TransportError};
 use hexapod_bridge::units::Scaling;
 use hexapod_bridge::CanFrame;
 use hexapod_model::config::{ConfigArgs, ConfigSet};
@@ -23,8 +23,9 @@ use hexapod_node::clock::Clock;
 use hexapod_node::process::TransportChoice;
 use hexapod_node::{declare_alive, decode_sample, JsonPublisher, SessionArgs};
 use nalgebra::Vector3;
-use tracing::{error, info, warn};
+use tracing::{debug, error, info, warn};
 
+use crate::answers::SyncAnswers;
 use crate::core::{ServoCore, ServoFault};
 use crate::odometry::{LegOdometry, TILT_TIME_CONSTANT_S};
 
@@ -68,12 +69,19 @@ struct Bus {
     /// What each drive last reported. Node ids repeat across buses, so this and the heartbeat
     /// watch are per bus.
     feedback: BTreeMap<NodeId, DriveFeedback>,
-    /// Drives whose position and current (TPDO1) came in since the plan last moved on.
-    answered: std::collections::BTreeSet<NodeId>,
+    /// The drives' answers to the control loop's SYNCs (TPDO1), counted SYNC by SYNC.
+    sync_answers: SyncAnswers,
     heartbeats: HeartbeatMonitor,
 }
 
 impl Bus {
+    /// Send `frames`, a burst ending in a SYNC, counting the SYNC.
+    fn send_cycle(&mut self, frames: &[CanFrame]) -> Result<(), TransportError> {
+        self.transport.send_burst(frames)?;
+        self.sync_answers.sync_sent();
+        Ok(())
+    }
+
     /// One frame from bus `name` at `now_ms`: a heartbeat, an EMCY (a fault unless it is the
     /// no-error one) or a drive's feedback (TPDO1 counts as its answer to the SYNC).
     fn take(&mut self, name: &str, frame: &CanFrame, now_ms: u64, core: &mut ServoCore) {
@@ -90,7 +98,9 @@ impl Bus {
         if let Some((Function::Tpdo(pdo), Some(node))) = Function::of(frame.id()) {
             if let Some(f) = self.feedback.get_mut(&node) {
                 if f.update(node, frame) && pdo == 1 {
-                    self.answered.insert(node);
+                    if let Some(k) = self.drives.keys().position(|n| *n == node) {
+                        self.sync_answers.answer(k);
+                    }
                 }
                 if f.state() == Some(State::Fault) {
                     core.fault(ServoFault::Drive(format!(
@@ -122,7 +132,7 @@ fn quick_stop_all(buses: &mut BTreeMap<String, Bus>) {
             .map(|n| command_frame(*n, controlword::QUICK_STOP, 0))
             .collect();
         frames.push(sync_frame());
-        let _ = bus.transport.send_burst(&frames);
+        let _ = bus.send_cycle(&frames);
     }
 }
 
@@ -162,7 +172,8 @@ pub async fn run(args: Args) -> Result<()> {
                     transport,
                     drives: BTreeMap::new(),
                     feedback: BTreeMap::new(),
-                    answered: Default::default(),
+                    // Counted from the control loop on, once the drives are known.
+                    sync_answers: SyncAnswers::new(0),
                     heartbeats: HeartbeatMonitor::default(),
                 },
             );
@@ -369,6 +380,7 @@ fn control_loop(
             bus.feedback.insert(n, f);
             bus.heartbeats.watch(n, ms(Instant::now()));
         }
+        bus.sync_answers = SyncAnswers::new(bus.drives.len());
         info!(bus = %name, drives = bus.drives.len(), "drives in Operation enabled");
     }
     // The present screws, and the body standing on them at the start pose.
@@ -437,9 +449,7 @@ fn control_loop(
             }
             // Wait on a bus still owing answers (not a polling sleep); the others are
             // drained on the next pass.
-            let Some((name, bus)) = buses
-                .iter_mut()
-                .find(|(_, b)| b.answered.len() < b.drives.len())
+            let Some((name, bus)) = buses.iter_mut().find(|(_, b)| !b.sync_answers.answered())
             else {
                 break;
             };
@@ -474,14 +484,16 @@ fn control_loop(
             }
         }
         let step_before = core.step_index();
+        let contacts_before = core.contacts();
         // The plan moves on only with every drive's answer to the last SYNC in hand: a leg
         // reaching for the ground must not go on blind while its feedback is late (a loaded
         // virtual bus; on a CAN bus the answers come within the cycle). Until then the last
         // commands are repeated, with the SYNC that keeps the drives in step.
-        let answered = buses.values().all(|b| b.answered.len() == b.drives.len());
+        let answered = buses.values().all(|b| b.sync_answers.answered());
         let result = if answered || core.current_fault().is_some() {
+            // The commands of this cycle go out with the next SYNC: its answers are awaited.
             for bus in buses.values_mut() {
-                bus.answered.clear();
+                bus.sync_answers.await_next_sync();
             }
             core.cycle(&currents, &screws)
         } else {
@@ -498,8 +510,7 @@ fn control_loop(
                         frames.push(command_frame(*n, controlword::ENABLE_OPERATION, target));
                     }
                     frames.push(sync_frame());
-                    bus.transport
-                        .send_burst(&frames)
+                    bus.send_cycle(&frames)
                         .with_context(|| format!("bus {name}"))?;
                 }
             }
@@ -513,6 +524,25 @@ fn control_loop(
                 // RPDOs take effect.
                 quick_stop_all(&mut buses);
             }
+        }
+        if core.contacts() != contacts_before {
+            // Touchdowns as the servo saw them, with the commanded feet in the plan's frame.
+            let body = core.planned_body();
+            let feet_z_mm: Vec<String> = LegId::all()
+                .map(|l| {
+                    model
+                        .foot_body_from_screws(l, &core.commands_m()[l.index()])
+                        .map_or("-".into(), |f| {
+                            format!("{:.2}", body.body_to_ground(&f).z * 1e3)
+                        })
+                })
+                .collect();
+            debug!(
+                step = core.step_index(),
+                contacts = ?core.contacts(),
+                "contacts changed; commanded feet z, mm: {}",
+                feet_z_mm.join(" ")
+            );
         }
         // The robot state from the measured screws: the body by leg odometry, levelled by
         // the IMU.

@@ -25,7 +25,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use tokio::sync::mpsc;
-use tracing::{error, info, warn};
+use tracing::{debug, error, info, warn};
 
 use crate::camera::DepthCamera;
 use crate::plant::{BusDrives, Plant};
@@ -234,6 +234,7 @@ fn simulate(
     let mut cycle: u64 = 0;
     let (mut seq, mut imu_seq, mut cloud_seq) = (0u64, 0u64, 0u64);
     let mut failure_logged = false;
+    let mut last_contacts = [true; 6];
     let mut received: Vec<Vec<hexapod_bridge::CanFrame>> = vec![Vec::new(); buses.len()];
     while !stop.load(Ordering::Relaxed) {
         // The drives answer at the cycle, so the loop sleeps to the deadline and then takes
@@ -273,6 +274,27 @@ fn simulate(
         };
         let stamp = clock.now_ns();
         if let Some(o) = plant.observation() {
+            if o.contacts != last_contacts {
+                // Which feet the robot stands on, as it changes: what a margin dip is made of.
+                let terrain = plant.world().terrain();
+                let gaps_mm: Vec<String> = o
+                    .feet_m
+                    .iter()
+                    .map(|f| {
+                        terrain
+                            .height_at(f.x, f.y)
+                            .map_or("-".into(), |h| format!("{:.2}", (f.z - h) * 1e3))
+                    })
+                    .collect();
+                debug!(
+                    cycle,
+                    contacts = ?o.contacts,
+                    margin_m = o.stability_margin_m,
+                    "contacts changed; feet above the terrain, mm: {}",
+                    gaps_mm.join(" ")
+                );
+                last_contacts = o.contacts;
+            }
             if cycle % imu_every == 0 {
                 let ypr = o.body.orientation;
                 imu_seq += 1;

@@ -82,8 +82,10 @@ pub struct DrivesConfig {
 pub struct TouchdownConfig {
     /// Screw current (per mille of rated) above which a swing leg bears load.
     pub current_threshold_per_mille: f64,
-    /// Consecutive cycles over the threshold before touchdown is declared.
-    pub debounce_cycles: u32,
+    /// How long the current must stay over the threshold before touchdown is declared, in
+    /// seconds: whole cycles, rounded up, one at the least. A time, not a count, so that the
+    /// press past the ground it costs (the descent meanwhile) is the same at any cycle rate.
+    pub debounce_s: f64,
     /// How far a swing foot that has not touched down at the end of its descent is extended.
     pub max_extension_m: f64,
     /// Speed of that extension, and the fastest a swing foot may meet the ground at: within
@@ -138,9 +140,7 @@ impl Validate for RobotConfig {
             at.key("current_threshold_per_mille"),
             t.current_threshold_per_mille,
         );
-        if t.debounce_cycles == 0 {
-            p.push(at.key("debounce_cycles"), "must be at least 1");
-        }
+        p.positive(at.key("debounce_s"), t.debounce_s);
         p.non_negative(at.key("max_extension_m"), t.max_extension_m);
         p.positive(at.key("extension_speed_m_s"), t.extension_speed_m_s);
         p.non_negative(at.key("approach_band_m"), t.approach_band_m);
