@@ -283,9 +283,14 @@ impl Capture {
         }
         // candump flushes its output after every frame: wait until every marker is in the
         // file rather than a fixed time (a loaded host stalls User-Mode Linux for seconds).
+        // The file is read on from where the last read ended: reading all of a growing capture
+        // every poll competes with candump's own writes.
+        use std::io::Read;
+        let mut file = std::fs::File::open(&self.path).expect("capture file");
+        let mut text = String::new();
         let deadline = std::time::Instant::now() + CAPTURE_DRAIN_TIMEOUT;
         while std::time::Instant::now() < deadline {
-            let text = std::fs::read_to_string(&self.path).expect("capture file");
+            file.read_to_string(&mut text).expect("capture file");
             if self.markers_in(&text) {
                 break;
             }
@@ -296,7 +301,7 @@ impl Capture {
             self.process.wait(Duration::from_secs(5)).is_some(),
             "candump did not exit on SIGINT"
         );
-        let text = std::fs::read_to_string(&self.path).expect("capture file");
+        file.read_to_string(&mut text).expect("capture file");
         for interface in &self.interfaces {
             assert!(
                 text.contains(&Self::marker_line(interface)),
@@ -307,6 +312,8 @@ impl Capture {
         }
         let mut frames = parse_candump_log(&text).unwrap_or_else(|e| panic!("{e}"));
         frames.retain(|f| f.id != CAPTURE_END_ID);
+        // Read whole: the file goes (captures may be in memory); a failed one stays to look at.
+        let _ = std::fs::remove_file(&self.path);
         frames
     }
 

@@ -7,7 +7,7 @@
 //! Run through `tests/vcan/run` (ignored by a plain `cargo test`).
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -222,8 +222,17 @@ impl Stack {
 }
 
 /// Where this test process keeps its bus captures.
+/// Where captures go: memory (`/dev/shm`) where there is one. In the User-Mode Linux guest
+/// `/tmp` is the host's filesystem (hostfs), where each of candump's flushed lines, thousands
+/// a second, is a write to the host, and a loaded host left candump seconds behind.
 fn capture_dir() -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("hexapod-vcan-{}", std::process::id()));
+    let shm = Path::new("/dev/shm");
+    let base = if shm.is_dir() {
+        shm.to_path_buf()
+    } else {
+        std::env::temp_dir()
+    };
+    let dir = base.join(format!("hexapod-vcan-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
