@@ -3,8 +3,9 @@
 //! fit of the stance legs' forward-kinematics feet (from the drives' actual screw lengths) to
 //! their contact points; swing feet follow by forward kinematics. A foot touches down when it
 //! reaches the terrain and lifts off when its leg pulls it up. The weight is shared among the
-//! stance feet by static equilibrium (the least-norm vertical forces that balance it), which
-//! gives each screw its load through the leg Jacobian, and so each drive its current.
+//! stance feet by static equilibrium on stiff feet (each a vertical spring, so that a foot
+//! pressed past its contact carries more), which gives each screw its load through the leg
+//! Jacobian, and so each drive its current.
 //!
 //! Every observation carries the world's own checks, independent of the planner: the stability
 //! margin of the COG over the actual support polygon, collisions of the true leg geometry (shin
@@ -31,6 +32,10 @@ pub const TOUCHDOWN_M: f64 = 0.0005;
 /// touchdown does not lift a real robot off its other feet); above the touchdown band, so that
 /// a foot just down does not come off again.
 pub const UNLOADED_M: f64 = 0.002;
+/// Vertical stiffness of a foot on the ground (pad, leg structure and ground together): a
+/// millimetre per kilonewton, so the robot's weight on three feet deflects each by under a
+/// millimetre.
+pub const FOOT_STIFFNESS_N_PER_M: f64 = 1.0e6;
 /// Height spread under a foot beyond which it stands on an edge.
 pub const EDGE_SPREAD_M: f64 = 0.02;
 /// Leg segments are sampled at this spacing for collisions.
@@ -271,8 +276,18 @@ impl World {
         ))
     }
 
-    /// Vertical contact forces balancing the weight (least norm, none pulling), mapped to screw
-    /// loads by each leg's Jacobian: `F = J^T tau` for foot force `F` and screw forces `tau`.
+    /// Vertical contact forces balancing the weight (none pulling), mapped to screw loads by
+    /// each leg's Jacobian: `F = J^T tau` for foot force `F` and screw forces `tau`.
+    ///
+    /// Four or more feet are statically indeterminate; each foot is taken as a vertical spring
+    /// of [`FOOT_STIFFNESS_N_PER_M`] deflected by how far the fitted pose holds it below its
+    /// contact point (`d`, negative above it), and the body as sinking and tilting on them
+    /// until they balance the weight: `F = k d + A^T lambda` with `A F = W (1, x_c, y_c)`
+    /// (rows 1, x, y of the feet). A foot pressed past its touchdown so carries more than the
+    /// others, as on a real robot (with `d = 0` this is the least-norm distribution, which
+    /// gave a pressed foot no more load than a resting one, so that a landing foot could press
+    /// on undetected until it had tipped the robot off another). Three feet carry what statics
+    /// alone gives them. A foot that would pull is dropped and the rest solved again.
     fn screw_loads(
         &self,
         feet: &[Vector3<f64>; 6],
@@ -281,20 +296,29 @@ impl World {
         let weight_n = self.model.body.total_mass_kg * GRAVITY_M_S2;
         let mut active: Vec<usize> = (0..6).filter(|i| self.contacts[*i].is_some()).collect();
         let mut forces = [0.0; 6];
-        // Least-norm solution of sum F = W, sum F x = W x_c, sum F y = W y_c; a foot that would
-        // pull is dropped and the rest solved again.
         while !active.is_empty() {
             let n = active.len();
             let a = nalgebra::DMatrix::from_fn(3, n, |r, k| {
                 let c = self.contacts[active[k]].expect("active contact");
                 [1.0, c.x, c.y][r]
             });
+            let spring = nalgebra::DVector::from_iterator(
+                n,
+                active.iter().map(|&i| {
+                    let c = self.contacts[i].expect("active contact");
+                    FOOT_STIFFNESS_N_PER_M * (c.z - self.body.body_to_ground(&feet[i]).z)
+                }),
+            );
             let b = nalgebra::DVector::from_vec(vec![weight_n, weight_n * cog.x, weight_n * cog.y]);
             let solution = (&a * a.transpose())
                 .pseudo_inverse(1e-12)
-                .map(|inv| a.transpose() * inv * b)
+                .map(|inv| &spring + a.transpose() * inv * (&b - &a * &spring))
                 .unwrap_or_else(|_| nalgebra::DVector::from_element(n, weight_n / n as f64));
-            if let Some(k) = (0..n).find(|k| solution[*k] < 0.0) {
+            // The foot pulling hardest goes first.
+            let pulling = (0..n)
+                .filter(|k| solution[*k] < 0.0)
+                .min_by(|x, y| solution[*x].total_cmp(&solution[*y]));
+            if let Some(k) = pulling {
                 active.remove(k);
                 continue;
             }
@@ -670,6 +694,44 @@ mod tests {
             o.contacts
         );
         assert!(o.contacts[pressing.index()]);
+    }
+
+    #[test]
+    fn a_foot_pressed_past_its_contact_carries_more_the_deeper_it_presses() {
+        let m = model();
+        let pressing = LegId::tripod_legs(0)[0];
+        let load_at = |below_ground_m: f64| {
+            let (mut world, mut screws) = on_tripod_1(&m);
+            let mut foot = m.rcmkm_leg_m;
+            // Down onto the ground in steps (a touchdown), then pressed on.
+            for k in 0..=10 {
+                foot.z = m.rcmkm_leg_m.z + 0.001 * f64::from(10 - k);
+                screws[pressing.index()] = m.screws_from_leg(&foot).unwrap();
+                world.observe(&screws).unwrap();
+            }
+            foot.z = m.rcmkm_leg_m.z - below_ground_m;
+            screws[pressing.index()] = m.screws_from_leg(&foot).unwrap();
+            let o = world.observe(&screws).unwrap();
+            assert_eq!(
+                o.contacts.iter().filter(|c| **c).count(),
+                4,
+                "{below_ground_m} m: {:?}",
+                o.contacts
+            );
+            o.screw_loads_n[pressing.index()]
+                .iter()
+                .fold(0.0f64, |a, l| a.max(l.abs()))
+        };
+        let loads: Vec<f64> = [0.0, 0.0002, 0.0004, 0.0006]
+            .iter()
+            .map(|d| load_at(*d))
+            .collect();
+        // Statics alone would give the same share at every press (the least-norm forces do not
+        // see it); the foot's spring takes more with every tenth of a millimetre.
+        for w in loads.windows(2) {
+            assert!(w[1] > w[0] + 10.0, "{loads:?} N");
+        }
+        assert!(loads[0] > 0.0, "{loads:?} N");
     }
 
     #[test]
