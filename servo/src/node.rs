@@ -485,10 +485,11 @@ fn control_loop(
         }
         let step_before = core.step_index();
         let contacts_before = core.contacts();
-        // The plan moves on only with every drive's answer to the last SYNC in hand: a leg
-        // reaching for the ground must not go on blind while its feedback is late (a loaded
-        // virtual bus; on a CAN bus the answers come within the cycle). Until then the last
-        // commands are repeated, with the SYNC that keeps the drives in step.
+        // The plan moves on only with every drive's answer to the SYNC that carried the last
+        // new commands in hand: a leg reaching for the ground must not go on blind while its
+        // feedback is late (a loaded virtual bus; on a CAN bus the answers come within the
+        // cycle). Until then the last commands are repeated, with the SYNC that keeps the
+        // drives in step.
         let answered = buses.values().all(|b| b.sync_answers.answered());
         let result = if answered || core.current_fault().is_some() {
             // The commands of this cycle go out with the next SYNC: its answers are awaited.

@@ -296,19 +296,19 @@ impl World {
         let weight_n = self.model.body.total_mass_kg * GRAVITY_M_S2;
         let mut active: Vec<usize> = (0..6).filter(|i| self.contacts[*i].is_some()).collect();
         let mut forces = [0.0; 6];
+        // Each foot's spring force at the fitted pose, once: the active set only drops feet.
+        let spring_n: [f64; 6] = std::array::from_fn(|i| {
+            self.contacts[i].map_or(0.0, |c| {
+                FOOT_STIFFNESS_N_PER_M * (c.z - self.body.body_to_ground(&feet[i]).z)
+            })
+        });
         while !active.is_empty() {
             let n = active.len();
             let a = nalgebra::DMatrix::from_fn(3, n, |r, k| {
                 let c = self.contacts[active[k]].expect("active contact");
                 [1.0, c.x, c.y][r]
             });
-            let spring = nalgebra::DVector::from_iterator(
-                n,
-                active.iter().map(|&i| {
-                    let c = self.contacts[i].expect("active contact");
-                    FOOT_STIFFNESS_N_PER_M * (c.z - self.body.body_to_ground(&feet[i]).z)
-                }),
-            );
+            let spring = nalgebra::DVector::from_iterator(n, active.iter().map(|&i| spring_n[i]));
             let b = nalgebra::DVector::from_vec(vec![weight_n, weight_n * cog.x, weight_n * cog.y]);
             let solution = (&a * a.transpose())
                 .pseudo_inverse(1e-12)

@@ -221,10 +221,10 @@ impl Stack {
     }
 }
 
-/// Where this test process keeps its bus captures.
-/// Where captures go: memory (`/dev/shm`) where there is one. In the User-Mode Linux guest
-/// `/tmp` is the host's filesystem (hostfs), where each of candump's flushed lines, thousands
-/// a second, is a write to the host, and a loaded host left candump seconds behind.
+/// Where this test process keeps its bus captures: memory (`/dev/shm`) where there is one. In
+/// the User-Mode Linux guest `/tmp` is the host's filesystem (hostfs), where each of candump's
+/// flushed lines, thousands a second, is a write to the host, and a loaded host left candump
+/// seconds behind.
 fn capture_dir() -> PathBuf {
     let shm = Path::new("/dev/shm");
     let base = if shm.is_dir() {
