@@ -16,6 +16,8 @@
 use nalgebra::{Matrix3, Vector3};
 use thiserror::Error;
 
+use crate::interval::Scalar;
+
 /// Joint centres and screw bounds of one leg. All six legs share it (the robot is symmetric and
 /// each leg is symmetric about its own x-z plane).
 #[derive(Debug, Clone, PartialEq)]
@@ -134,26 +136,37 @@ impl LegGeometry {
         let n = x.len();
         assert!(y.len() == n && z.len() == n && screws.iter().all(|s| s.len() == n));
         let [l1, l2, l3] = screws;
-        let [e2, e3] = self.ups_shin_joints_m;
-        let [a2, a3] = self.ups_hip_joints_m;
-        let offset = self.up_screw_offset_m;
         for k in 0..n {
-            let (px, py, pz) = (x[k], y[k], z[k]);
-            let rho = (py * py + pz * pz).sqrt();
-            let r = (px * px + rho * rho).sqrt();
-            let (sb, cb) = (-px / r, rho / r);
-            let (sa, ca) = (py / rho, -pz / rho);
-            // The rows of R_s = Rx(alpha) Ry(beta), as in `shin_rotation`.
-            let length = |e: &Vector3<f64>, a: &Vector3<f64>| {
-                let bx = px + cb * e.x + sb * e.z - a.x;
-                let by = py + sa * sb * e.x + ca * e.y - sa * cb * e.z - a.y;
-                let bz = pz - ca * sb * e.x + sa * e.y + ca * cb * e.z - a.z;
-                (bx * bx + by * by + bz * bz).sqrt()
-            };
-            l1[k] = r + offset;
-            l2[k] = length(&e2, &a2);
-            l3[k] = length(&e3, &a3);
+            [l1[k], l2[k], l3[k]] = self.screw_lengths([x[k], y[k], z[k]]);
         }
+    }
+
+    /// The closed-form inverse kinematics (eq. 1) in any [`Scalar`]: on `f64` the formula of
+    /// [`Self::inverse_columns`] (branch-free: NaN or infinite where it has no answer), on a
+    /// [`crate::interval::Jet`] enclosures of the screw lengths and their rates over a stretch of
+    /// foot positions.
+    #[inline(always)]
+    pub fn screw_lengths<T: Scalar>(&self, [px, py, pz]: [T; 3]) -> [T; 3] {
+        let rho = (py.square() + pz.square()).sqrt();
+        let r = (px.square() + rho.square()).sqrt();
+        let (inverse_r, inverse_rho) = (r.recip(), rho.recip());
+        let (sb, cb) = (-(px * inverse_r), rho * inverse_r);
+        let (sa, ca) = (py * inverse_rho, -(pz * inverse_rho));
+        // The rows of R_s = Rx(alpha) Ry(beta), as in `shin_rotation`.
+        let (sa_sb, sa_cb, ca_sb, ca_cb) = (sa * sb, sa * cb, ca * sb, ca * cb);
+        let length = |e: &Vector3<f64>, a: &Vector3<f64>| {
+            let bx = (px + cb.scale(e.x) + sb.scale(e.z)).offset(-a.x);
+            let by = (py + sa_sb.scale(e.x) + ca.scale(e.y) - sa_cb.scale(e.z)).offset(-a.y);
+            let bz = (pz - ca_sb.scale(e.x) + sa.scale(e.y) + ca_cb.scale(e.z)).offset(-a.z);
+            (bx.square() + by.square() + bz.square()).sqrt()
+        };
+        let [e2, e3] = &self.ups_shin_joints_m;
+        let [a2, a3] = &self.ups_hip_joints_m;
+        [
+            r.offset(self.up_screw_offset_m),
+            length(e2, a2),
+            length(e3, a3),
+        ]
     }
 
     /// Screw lengths and their Jacobian `dL/dp` (rows L1, L2, L3).
@@ -388,5 +401,50 @@ mod tests {
             matches!(err, KinematicsError::NoConvergence { .. }),
             "{err}"
         );
+    }
+
+    proptest::proptest! {
+        /// Along a foot path through the workspace, the screw-length jets over a time interval
+        /// hold every sampled length and every finite-difference rate and acceleration, and the
+        /// instant (dual) rate matches the finite difference.
+        #[test]
+        fn screw_jets_enclose_the_lengths_and_their_rates_along_a_path(
+            start in proptest::array::uniform3(-0.15f64..0.15),
+            velocity in proptest::array::uniform3(-0.2f64..0.2),
+            t0 in 0.0f64..1.0,
+            width in 1e-3f64..0.3,
+        ) {
+            use crate::interval::{Dual, Jet, Scalar};
+            let leg = leg();
+            let base = Vector3::new(start[0], start[1], start[2] - 0.75);
+            let v = Vector3::from(velocity);
+            // A curved path: p(t) = base + v t + (v.yzx) t^2 / 2.
+            let curve = Vector3::new(v.y, v.z, v.x);
+            let at = |t: f64| base + v * t + curve * (0.5 * t * t);
+            let path = |t: Jet| -> [Jet; 3] {
+                std::array::from_fn(|r| t.square().scale(0.5 * curve[r]) + t.affine(base[r], v[r]))
+            };
+            let t1 = t0 + width;
+            let jets = leg.screw_lengths(path(Jet::time(t0, t1)));
+            let h = width / 32.0;
+            for k in 1..32 {
+                let t = t0 + k as f64 * h;
+                let [a, b, c] = [t - h, t, t + h].map(|t| leg.inverse(&at(t)).unwrap());
+                let tm = Dual::time(t);
+                let duals = leg.screw_lengths([0, 1, 2].map(|r| {
+                    tm.square().scale(0.5 * curve[r]) + tm.affine(base[r], v[r])
+                }));
+                for s in 0..3 {
+                    proptest::prop_assert!(jets[s].value.contains(b[s]));
+                    let rate = (c[s] - a[s]) / (2.0 * h);
+                    let accel = (c[s] - 2.0 * b[s] + a[s]) / (h * h);
+                    let noise = 1e-14 / (h * h);
+                    proptest::prop_assert!(jets[s].rate.lo - 1e-12 <= rate && rate <= jets[s].rate.hi + 1e-12);
+                    proptest::prop_assert!(jets[s].accel.lo - noise <= accel && accel <= jets[s].accel.hi + noise);
+                    proptest::prop_assert!((duals[s].value - b[s]).abs() < 1e-12);
+                    proptest::prop_assert!((duals[s].rate - rate).abs() < 1e-6 + 1e-3 * rate.abs() + h);
+                }
+            }
+        }
     }
 }

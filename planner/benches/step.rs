@@ -2,7 +2,8 @@
 //! orientation, trajectory, validation at 1 ms) and the program alone, on the paper's stairs.
 //! Targets: whole step median <= 2 ms and p99 <= 5 ms, program median <= 1.5 ms. Beside them in
 //! the same run: the program on a fresh solver each time (the baseline the persistent solver
-//! saves on), and the validation alone.
+//! saves on), and the validation alone, by bounds (as the planner runs it) and sample by sample
+//! (its reference).
 
 use std::hint::black_box;
 use std::path::Path;
@@ -12,7 +13,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
 use hexapod_model::{BodyPose, LegId, RobotModel};
 use hexapod_planner::program::solver::StepProgram;
-use hexapod_planner::validate::validate;
+use hexapod_planner::validate::{validate, validate_every_sample};
 use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
 use hexapod_terrain::{Generator, GeneratorParams, HeightField};
 
@@ -123,18 +124,34 @@ fn step(c: &mut Criterion) {
         outcome.trajectory.duration_s(),
         report
     );
-    g.bench_function("validation_1ms", |b| {
-        b.iter(|| {
-            validate(
-                black_box(&outcome.trajectory),
-                &swing,
-                &model,
-                &map,
-                &validation,
-            )
-            .unwrap()
-        })
-    });
+    type Validation = fn(
+        &hexapod_planner::trajectory::StepTrajectory,
+        &[(LegId, &hexapod_planner::profile::TerrainProfile)],
+        &RobotModel,
+        &TerrainMap,
+        &hexapod_planner::validate::ValidationSettings,
+    ) -> Result<
+        hexapod_planner::validate::ValidationReport,
+        hexapod_planner::validate::ValidationError,
+    >;
+    let validations: [(&str, Validation); 2] = [
+        ("validation_1ms", validate),
+        ("baseline_validation_every_sample", validate_every_sample),
+    ];
+    for (name, check) in validations {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                check(
+                    black_box(&outcome.trajectory),
+                    &swing,
+                    &model,
+                    &map,
+                    &validation,
+                )
+                .unwrap()
+            })
+        });
+    }
     g.finish();
 }
 

@@ -231,6 +231,37 @@ impl TerrainMap {
         self.height(c, r)
     }
 
+    /// Highest cell holding any point of the box `[x0, x1] x [y0, y1]` (the cells
+    /// [`Self::height_at`] reads there). `Err` with the first unknown cell's centre, or with the
+    /// box's corner when it is not finite or spans more than `max_cells` cells a side.
+    pub fn max_height_in_box(
+        &self,
+        x0: f64,
+        y0: f64,
+        x1: f64,
+        y1: f64,
+        max_cells: i64,
+    ) -> Result<f64, (f64, f64)> {
+        if !(x0.is_finite() && y0.is_finite() && x1.is_finite() && y1.is_finite()) {
+            return Err((x0, y0));
+        }
+        let (c0, r0) = self.index_of(x0, y0);
+        let (c1, r1) = self.index_of(x1, y1);
+        if c1 - c0 >= max_cells || r1 - r0 >= max_cells {
+            return Err((x0, y0));
+        }
+        let mut best = f64::NEG_INFINITY;
+        for row in r0..=r1 {
+            for col in c0..=c1 {
+                match self.height(col, row) {
+                    Some(h) => best = best.max(h),
+                    None => return Err(self.cell_centre_m(col, row)),
+                }
+            }
+        }
+        Ok(best)
+    }
+
     /// Highest cell whose centre lies within `radius_m` of the convex hull of `points` (the
     /// cells holding the points always count). `Err` with the first unknown cell's centre if any
     /// cell there is unknown.

@@ -11,7 +11,8 @@ use thiserror::Error;
 use crate::map::TerrainMap;
 use crate::profile::TerrainProfile;
 use crate::program::constraints::triangle_edges;
-use crate::trajectory::StepTrajectory;
+use crate::trajectory::{interpolate_orientation, StepTrajectory};
+use hexapod_model::interval::{Dual, Interval, Jet, Scalar};
 
 /// What validation checks against.
 #[derive(Debug, Clone, PartialEq)]
@@ -80,7 +81,10 @@ pub enum ValidationError {
 /// Figures of a valid plan.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ValidationReport {
+    /// Samples checked: every one of the step.
     pub samples: usize,
+    /// Of those, the ones computed and checked one by one (the rest passed through bounds).
+    pub samples_computed: usize,
     pub min_stability_margin_m: f64,
     /// Smallest distance of any screw from its bounds.
     pub min_screw_slack_m: f64,
@@ -113,9 +117,19 @@ impl FootStrip {
         }
     }
 
+    fn bin(&self, s: f64) -> usize {
+        ((s / self.bin_m).floor().max(0.0) as usize).min(self.max_height_m.len() - 1)
+    }
+
     fn at(&self, s: f64) -> Result<f64, (f64, f64)> {
-        let k = ((s / self.bin_m).floor().max(0.0) as usize).min(self.max_height_m.len() - 1);
-        self.max_height_m[k]
+        self.max_height_m[self.bin(s)]
+    }
+
+    /// The highest of [`Self::at`] over `s0 <= s <= s1`.
+    fn max_over(&self, s0: f64, s1: f64) -> Result<f64, (f64, f64)> {
+        self.max_height_m[self.bin(s0)..=self.bin(s1)]
+            .iter()
+            .try_fold(f64::NEG_INFINITY, |a, h| h.map(|h| a.max(h)))
     }
 }
 
@@ -127,6 +141,11 @@ type Carry = Option<(Screws, Option<Screws>)>;
 /// `value >= bound` failed, NaN included.
 fn short_of(value: f64, bound: f64) -> bool {
     value.is_nan() || value < bound
+}
+
+/// `value <= limit` failed, NaN included.
+fn over(value: f64, limit: f64) -> bool {
+    value.is_nan() || value > limit
 }
 
 /// Samples checked together: the inverse kinematics and the checks of a chunk run as columns.
@@ -149,6 +168,10 @@ struct Prepared<'a> {
     shin_clear_all_step: [Option<f64>; 6],
     required_margin_m: f64,
     total_s: f64,
+    /// When each segment starts, summed as [`StepTrajectory::sample`] sums them.
+    segment_start_s: [f64; 3],
+    /// Start and change of yaw (the short way round), pitch and roll over the step.
+    angle_moves: [(f64, f64); 3],
 }
 
 /// One chunk of samples with their screws (columns per leg and screw).
@@ -158,12 +181,34 @@ struct Chunk {
     screws: Vec<[[f64; CHUNK]; 3]>,
 }
 
+/// Samples a stretch certified by bounds spans at first, and the fewest it is split down to:
+/// a stretch that its bounds do not clear at that size is checked sample by sample.
+const STRETCH_SAMPLES: usize = 256;
+const MIN_STRETCH_SAMPLES: usize = 24;
+
+/// What a bound must clear each limit by: the bounds hold the trajectory computed in real
+/// numbers, the samples are computed in floating point, and the two differ by rounding (about
+/// 1e-15 m).
+const ROUNDING_MARGIN: f64 = 1e-9;
+
+/// How far the screws' lengths and rates at a stretch's middle, computed in floating point
+/// ([`Dual`], a few dozen operations on numbers below ten), may be from the real ones: far more
+/// than their rounding error (about 1e-15).
+const MIDDLE_SLACK: f64 = 1e-12;
+
 /// Sample `trajectory` every `settings.dt_s` and check every configuration. `swing` are the
 /// swing legs with their terrain profiles; the other legs stand. The swing feet move in their
 /// advancing planes (the program constrains them to), so the terrain under them is read from
-/// each plane's strip of the map. Failures are reported in time order: each chunk of samples is
-/// checked as columns, and a chunk with any failure is checked again sample by sample to find
-/// the first.
+/// each plane's strip of the map.
+///
+/// Every sample is checked, most of them through bounds: over a stretch of samples, interval
+/// enclosures of every checked quantity (and of the screws' first and second time derivatives,
+/// which bound their finite-difference speeds and accelerations by the mean value theorem)
+/// that clear every limit pass every sample in it. A stretch whose bounds do not clear is split
+/// in two, down to a few samples, which are checked one by one. So the result is the same as
+/// [`validate_every_sample`]'s: the same first failure, in time order; a passing plan's figures
+/// are bounds (the true least slack, margin and clearances are at least those reported, the true
+/// highest speed at most).
 pub fn validate(
     trajectory: &StepTrajectory,
     swing: &[(LegId, &TerrainProfile)],
@@ -171,89 +216,371 @@ pub fn validate(
     map: &TerrainMap,
     settings: &ValidationSettings,
 ) -> Result<ValidationReport, ValidationError> {
-    let stance: Vec<LegId> = LegId::all()
-        .filter(|l| swing.iter().all(|(s, _)| s != l))
-        .collect();
-    let stance_corners = [0, 1, 2].map(|k| trajectory.configurations[0].feet_m[stance[k].index()]);
-    let shin_reach = settings
-        .shin_check_distances_m
-        .iter()
-        .fold(0.0f64, |a, d| a.max(*d));
-    let prepared = Prepared {
-        trajectory,
-        swing,
-        model,
-        map,
-        settings,
-        hip_rotation_t: std::array::from_fn(|i| {
-            model.hip(LegId::from_index(i)).rotation().transpose()
-        }),
-        hip_position: std::array::from_fn(|i| model.hip(LegId::from_index(i)).position_m),
-        edges: triangle_edges(&stance_corners),
-        strips: swing
-            .iter()
-            .map(|(_, profile)| FootStrip::new(map, profile, settings.foot_radius_m))
-            .collect(),
-        // The highest terrain any shin point of a leg can be over during the step: a shin
-        // point above it needs no lookup.
-        shin_ceiling: std::array::from_fn(|i| {
-            let feet = trajectory.configurations.map(|c| c.feet_m[i]);
-            let centre = feet.iter().sum::<Vector3<f64>>() / 4.0;
-            let radius = feet
-                .iter()
-                .map(|f| (f - centre).xy().norm())
-                .fold(0.0f64, f64::max)
-                + shin_reach;
-            map.max_height_in_disc(centre.x, centre.y, radius).ok()
-        }),
-        shin_clear_all_step: [None; 6],
-        required_margin_m: settings.stability_margin_m - settings.stability_tolerance_m,
-        total_s: trajectory.duration_s(),
-    };
-    let mut prepared = prepared;
-    prepared.shin_clear_all_step = std::array::from_fn(|i| prepared.shin_bound_over_step(i));
-    let mut report = ValidationReport {
-        samples: 0,
-        min_stability_margin_m: f64::INFINITY,
-        min_screw_slack_m: f64::INFINITY,
-        max_screw_speed_m_s: 0.0,
-        min_swing_clearance_m: f64::INFINITY,
-        min_shin_clearance_m: f64::INFINITY,
-    };
-    let dt = settings.dt_s;
-    let n_samples = (prepared.total_s / dt).ceil() as usize + 1;
-    let mut chunk = Chunk {
-        samples: Vec::with_capacity(CHUNK),
-        rotations: Vec::with_capacity(CHUNK),
-        screws: vec![[[0.0; CHUNK]; 3]; 6],
-    };
-    // The screws and rates of the sample before the chunk.
-    let mut before: Carry = None;
-    for chunk_start in (0..n_samples).step_by(CHUNK) {
-        let len = CHUNK.min(n_samples - chunk_start);
-        prepared.fill(&mut chunk, chunk_start, len);
-        let mut fast = report;
-        if !prepared.chunk_passes(&chunk, before, &mut fast) {
-            // Find and report the first failure.
-            prepared.check_each(&chunk, before, &mut report)?;
-        }
-        report = fast;
-        report.samples += len;
-        let last = len - 1;
-        let screws_at =
-            |c: usize| std::array::from_fn(|i| [0, 1, 2].map(|k| chunk.screws[i][k][c]));
-        let rate = (len >= 2 || before.is_some()).then(|| {
-            let prev: [[f64; 3]; 6] = if len >= 2 {
-                screws_at(last - 1)
-            } else {
-                before.expect("checked").0
-            };
-            let now = screws_at(last);
-            std::array::from_fn(|i| [0, 1, 2].map(|k| (now[i][k] - prev[i][k]) / dt))
-        });
-        before = Some((screws_at(last), rate));
+    let prepared = Prepared::new(trajectory, swing, model, map, settings);
+    let n = prepared.samples();
+    let mut report = ValidationReport::empty(n);
+    // The last samples (the final one clamped to the step's end, a shorter interval than the
+    // rest) go one by one. Stretches overlap by a sample, so that every triple of consecutive
+    // samples (an acceleration) lies within one.
+    let tail = n.saturating_sub(MIN_STRETCH_SAMPLES);
+    let mut first = 0;
+    while tail > first + 1 {
+        let last = (first + STRETCH_SAMPLES).min(tail);
+        prepared.certify_or_split(first, last, &mut report)?;
+        first = last - 1;
     }
+    prepared.check_range(first, n - 1, &mut report)?;
     Ok(report)
+}
+
+/// [`validate`] by computing and checking every sample, the reference it is tested against.
+/// Its figures are the samples' own.
+pub fn validate_every_sample(
+    trajectory: &StepTrajectory,
+    swing: &[(LegId, &TerrainProfile)],
+    model: &RobotModel,
+    map: &TerrainMap,
+    settings: &ValidationSettings,
+) -> Result<ValidationReport, ValidationError> {
+    let prepared = Prepared::new(trajectory, swing, model, map, settings);
+    let n = prepared.samples();
+    let mut report = ValidationReport::empty(n);
+    prepared.check_range(0, n - 1, &mut report)?;
+    Ok(report)
+}
+
+impl ValidationReport {
+    fn empty(samples: usize) -> Self {
+        Self {
+            samples,
+            samples_computed: 0,
+            min_stability_margin_m: f64::INFINITY,
+            min_screw_slack_m: f64::INFINITY,
+            max_screw_speed_m_s: 0.0,
+            min_swing_clearance_m: f64::INFINITY,
+            min_shin_clearance_m: f64::INFINITY,
+        }
+    }
+}
+
+impl<'a> Prepared<'a> {
+    fn new(
+        trajectory: &'a StepTrajectory,
+        swing: &'a [(LegId, &'a TerrainProfile)],
+        model: &'a RobotModel,
+        map: &'a TerrainMap,
+        settings: &'a ValidationSettings,
+    ) -> Self {
+        let stance: Vec<LegId> = LegId::all()
+            .filter(|l| swing.iter().all(|(s, _)| s != l))
+            .collect();
+        let stance_corners =
+            [0, 1, 2].map(|k| trajectory.configurations[0].feet_m[stance[k].index()]);
+        let shin_reach = settings
+            .shin_check_distances_m
+            .iter()
+            .fold(0.0f64, |a, d| a.max(*d));
+        let (start, end) = (&trajectory.start_orientation, &trajectory.end_orientation);
+        let wrapped_yaw = interpolate_orientation(start, end, 1.0).yaw_rad - start.yaw_rad;
+        let mut segment_start_s = [0.0; 3];
+        for k in 1..3 {
+            segment_start_s[k] = segment_start_s[k - 1] + trajectory.durations_s[k - 1];
+        }
+        let mut prepared = Prepared {
+            trajectory,
+            swing,
+            model,
+            map,
+            settings,
+            hip_rotation_t: std::array::from_fn(|i| {
+                model.hip(LegId::from_index(i)).rotation().transpose()
+            }),
+            hip_position: std::array::from_fn(|i| model.hip(LegId::from_index(i)).position_m),
+            edges: triangle_edges(&stance_corners),
+            strips: swing
+                .iter()
+                .map(|(_, profile)| FootStrip::new(map, profile, settings.foot_radius_m))
+                .collect(),
+            // The highest terrain any shin point of a leg can be over during the step: a shin
+            // point above it needs no lookup.
+            shin_ceiling: std::array::from_fn(|i| {
+                let feet = trajectory.configurations.map(|c| c.feet_m[i]);
+                let centre = feet.iter().sum::<Vector3<f64>>() / 4.0;
+                let radius = feet
+                    .iter()
+                    .map(|f| (f - centre).xy().norm())
+                    .fold(0.0f64, f64::max)
+                    + shin_reach;
+                map.max_height_in_disc(centre.x, centre.y, radius).ok()
+            }),
+            shin_clear_all_step: [None; 6],
+            required_margin_m: settings.stability_margin_m - settings.stability_tolerance_m,
+            total_s: trajectory.duration_s(),
+            segment_start_s,
+            angle_moves: [
+                (start.yaw_rad, wrapped_yaw),
+                (start.pitch_rad, end.pitch_rad - start.pitch_rad),
+                (start.roll_rad, end.roll_rad - start.roll_rad),
+            ],
+        };
+        prepared.shin_clear_all_step = std::array::from_fn(|i| prepared.shin_bound_over_step(i));
+        prepared
+    }
+
+    /// How many samples the step has: every `dt_s` from 0, the end included.
+    fn samples(&self) -> usize {
+        (self.total_s / self.settings.dt_s).ceil() as usize + 1
+    }
+
+    /// Certify samples `first..=last` by bounds, or split them in two (overlapping by a sample)
+    /// and try each, in time order; a stretch too short to split is checked sample by sample.
+    fn certify_or_split(
+        &self,
+        first: usize,
+        last: usize,
+        report: &mut ValidationReport,
+    ) -> Result<(), ValidationError> {
+        if last - first < MIN_STRETCH_SAMPLES {
+            return self.check_range(first, last, report);
+        }
+        if self.certify(first, last, report) {
+            return Ok(());
+        }
+        let middle = (first + last) / 2;
+        self.certify_or_split(first, middle, report)?;
+        self.certify_or_split(middle - 1, last, report)
+    }
+
+    /// Check samples `from..=to` one by one (rates from `from + 1`, accelerations from
+    /// `from + 2`), in chunks checked as columns; a chunk with any failure is checked again
+    /// sample by sample to find the first.
+    fn check_range(
+        &self,
+        from: usize,
+        to: usize,
+        report: &mut ValidationReport,
+    ) -> Result<(), ValidationError> {
+        let dt = self.settings.dt_s;
+        let mut chunk = Chunk {
+            samples: Vec::with_capacity(CHUNK),
+            rotations: Vec::with_capacity(CHUNK),
+            screws: vec![[[0.0; CHUNK]; 3]; 6],
+        };
+        // The screws and rates of the sample before the chunk.
+        let mut before: Carry = None;
+        for chunk_start in (from..=to).step_by(CHUNK) {
+            let len = CHUNK.min(to + 1 - chunk_start);
+            self.fill(&mut chunk, chunk_start, len);
+            let mut fast = *report;
+            if !self.chunk_passes(&chunk, before, &mut fast) {
+                // Find and report the first failure.
+                self.check_each(&chunk, before, report)?;
+            }
+            *report = fast;
+            report.samples_computed += len;
+            let last = len - 1;
+            let screws_at =
+                |c: usize| std::array::from_fn(|i| [0, 1, 2].map(|k| chunk.screws[i][k][c]));
+            let rate = (len >= 2 || before.is_some()).then(|| {
+                let prev: [[f64; 3]; 6] = if len >= 2 {
+                    screws_at(last - 1)
+                } else {
+                    before.expect("checked").0
+                };
+                let now = screws_at(last);
+                std::array::from_fn(|i| [0, 1, 2].map(|k| (now[i][k] - prev[i][k]) / dt))
+            });
+            before = Some((screws_at(last), rate));
+        }
+        Ok(())
+    }
+
+    /// Whether bounds over samples `first..=last` (none of them the clamped final sample) pass
+    /// every check; if so their figures are merged into `report`. The stretch is cut at the
+    /// segment ends, where the time law changes: each piece is bounded on its own.
+    fn certify(&self, first: usize, last: usize, report: &mut ValidationReport) -> bool {
+        let dt = self.settings.dt_s;
+        let (t0, t1) = (first as f64 * dt, last as f64 * dt);
+        let mut bounds = *report;
+        for k in 0..3 {
+            let start = self.segment_start_s[k];
+            let end = start + self.trajectory.durations_s[k];
+            let (p0, p1) = (t0.max(start), t1.min(end));
+            if p0 <= p1 && !self.certify_piece(k, p0, p1, &mut bounds) {
+                return false;
+            }
+        }
+        *report = bounds;
+        true
+    }
+
+    /// Bounds over `[t0, t1]` within segment `k`: every check, figures into `bounds`.
+    fn certify_piece(&self, k: usize, t0: f64, t1: f64, bounds: &mut ValidationReport) -> bool {
+        let model = self.model;
+        let time = Jet::time(t0, t1);
+        let margin = ROUNDING_MARGIN;
+        let (v_max, a_max) = (model.screw_max_speed_m_s, model.screw_max_accel_m_s2);
+        let (body, rotation, feet, screws) = self.pose(k, time);
+        // The screws' enclosures narrowed about the middle of the interval.
+        let t_mid = 0.5 * (t0 + t1);
+        let (.., screws_mid) = self.pose(k, Dual::time(t_mid));
+        for i in 0..6 {
+            for s in 0..3 {
+                let mid = screws_mid[i][s].widened(MIDDLE_SLACK);
+                let screw = screws[i][s].centred(mid, t0, t_mid, t1);
+                let (lo, hi) = (model.leg.screw_min_m[s], model.leg.screw_max_m[s]);
+                let slack = (screw.value.lo - lo).min(hi - screw.value.hi);
+                let (speed, accel) = (screw.rate.magnitude(), screw.accel.magnitude());
+                if short_of(slack, margin)
+                    || over(speed, v_max - margin)
+                    || over(accel, a_max - margin)
+                {
+                    return false;
+                }
+                bounds.min_screw_slack_m = bounds.min_screw_slack_m.min(slack);
+                bounds.max_screw_speed_m_s = bounds.max_screw_speed_m_s.max(speed);
+            }
+        }
+        let rotation = rotation.map(|row| row.map(|j| j.value));
+        let body = body.map(|j| j.value);
+        let feet = feet.map(|f| f.map(|j| j.value));
+        // Stability: the COG is affine in the body position and orientation.
+        let cog_offset = &model.body.cog_offset_m;
+        let cog: [Interval; 2] = std::array::from_fn(|r| {
+            body[r]
+                + rotation[r][0].scale(cog_offset.x)
+                + rotation[r][1].scale(cog_offset.y)
+                + rotation[r][2].scale(cog_offset.z)
+        });
+        for (n, corner) in &self.edges {
+            let distance =
+                cog[0].offset(-corner.x).scale(n.x) + cog[1].offset(-corner.y).scale(n.y);
+            if short_of(distance.lo, self.required_margin_m + margin) {
+                return false;
+            }
+            bounds.min_stability_margin_m = bounds.min_stability_margin_m.min(distance.lo);
+        }
+        // Swing feet over their strips.
+        for (k, (leg, profile)) in self.swing.iter().enumerate() {
+            let foot = &feet[leg.index()];
+            let along = (0..3).fold(Interval::ZERO, |acc, r| {
+                acc + foot[r]
+                    .offset(-profile.start_m[r])
+                    .scale(profile.direction[r])
+            });
+            let r = self.settings.foot_radius_m;
+            let (s0, s1) = (along.lo.max(r), along.hi.min(profile.length_m - r));
+            if along.lo.is_nan() || along.hi.is_nan() || foot[2].lo.is_nan() {
+                return false;
+            }
+            if s0 > s1 {
+                continue; // on (or over the edge of) a foothold all stretch long
+            }
+            let Ok(terrain) = self.strips[k].max_over(s0, s1) else {
+                return false;
+            };
+            let clearance = foot[2].lo - terrain;
+            if short_of(clearance, margin) {
+                return false;
+            }
+            bounds.min_swing_clearance_m = bounds.min_swing_clearance_m.min(clearance);
+        }
+        // Shins.
+        for (i, foot) in feet.iter().enumerate() {
+            if let Some(bound) = self.shin_clear_all_step[i] {
+                bounds.min_shin_clearance_m = bounds.min_shin_clearance_m.min(bound);
+                continue;
+            }
+            let h = &self.hip_position[i];
+            let axis: [Interval; 3] = std::array::from_fn(|r| {
+                body[r]
+                    + rotation[r][0].scale(h.x)
+                    + rotation[r][1].scale(h.y)
+                    + rotation[r][2].scale(h.z)
+                    - foot[r]
+            });
+            let inverse_length = (axis[0].square() + axis[1].square() + axis[2].square())
+                .sqrt()
+                .recip();
+            for &d in &self.settings.shin_check_distances_m {
+                let p: [Interval; 3] =
+                    std::array::from_fn(|r| foot[r] + (axis[r] * inverse_length).scale(d));
+                if !p.iter().all(|c| c.lo.is_finite() && c.hi.is_finite()) {
+                    return false;
+                }
+                let clearance = match self.shin_ceiling[i] {
+                    Some(ceiling) if p[2].lo >= ceiling => p[2].lo - ceiling,
+                    _ => match self
+                        .map
+                        .max_height_in_box(p[0].lo, p[1].lo, p[0].hi, p[1].hi, 16)
+                    {
+                        Ok(terrain) => p[2].lo - terrain,
+                        Err(_) => return false,
+                    },
+                };
+                if short_of(clearance, margin) {
+                    return false;
+                }
+                bounds.min_shin_clearance_m = bounds.min_shin_clearance_m.min(clearance);
+            }
+        }
+        true
+    }
+
+    /// The body position, its rotation, the feet (ground frame) and each leg's screws at `time`
+    /// within segment `k`: enclosures over an interval ([`Jet`]), or values and rates at an
+    /// instant ([`Dual`]).
+    #[allow(clippy::type_complexity)]
+    fn pose<T: Scalar>(
+        &self,
+        k: usize,
+        time: T,
+    ) -> ([T; 3], [[T; 3]; 3], [[T; 3]; 6], [[T; 3]; 6]) {
+        use std::f64::consts::PI;
+        // Eq. (23) within the segment, eq. (24) over the step: w = (1 - cos(pi t / T)) / 2.
+        let weight = |t: T, period_s: f64| t.scale(PI / period_s).sin_cos().1.affine(0.5, -0.5);
+        let w = weight(
+            time.offset(-self.segment_start_s[k]),
+            self.trajectory.durations_s[k],
+        );
+        let w_step = weight(time, self.total_s);
+        let (a, b) = (
+            &self.trajectory.configurations[k],
+            &self.trajectory.configurations[k + 1],
+        );
+        let mix = |p: &Vector3<f64>, q: &Vector3<f64>| -> [T; 3] {
+            [0, 1, 2].map(|r| w.affine(p[r], q[r] - p[r]))
+        };
+        let body = mix(&a.body_m, &b.body_m);
+        // Rz(yaw) Ry(pitch) Rx(roll), the angles moved by eq. (24).
+        let [(sy, cy), (sp, cp), (sr, cr)] = self
+            .angle_moves
+            .map(|(start, change)| w_step.affine(start, change).sin_cos());
+        let rotation = [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ];
+        let feet: [[T; 3]; 6] = std::array::from_fn(|i| mix(&a.feet_m[i], &b.feet_m[i]));
+        let screws = std::array::from_fn(|i| {
+            let relative: [T; 3] = std::array::from_fn(|r| feet[i][r] - body[r]);
+            // Body frame (R^T), then the leg frame.
+            let foot_body: [T; 3] = std::array::from_fn(|r| {
+                rotation[0][r] * relative[0]
+                    + rotation[1][r] * relative[1]
+                    + rotation[2][r] * relative[2]
+            });
+            let (h, ht) = (&self.hip_position[i], &self.hip_rotation_t[i]);
+            let from_hip: [T; 3] = std::array::from_fn(|c| foot_body[c].offset(-h[c]));
+            let foot_leg: [T; 3] = std::array::from_fn(|r| {
+                from_hip[0].scale(ht[(r, 0)])
+                    + from_hip[1].scale(ht[(r, 1)])
+                    + from_hip[2].scale(ht[(r, 2)])
+            });
+            self.model.leg.screw_lengths(foot_leg)
+        });
+        (body, rotation, feet, screws)
+    }
 }
 
 impl Prepared<'_> {

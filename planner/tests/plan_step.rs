@@ -306,6 +306,18 @@ fn every_row_of_the_solved_program_holds_in_clarabels_own_form() {
     );
 }
 
+/// The swing legs of a planned step with their terrain profiles, as validation takes them.
+fn swing_profiles(
+    outcome: &hexapod_planner::StepOutcome,
+) -> Vec<(LegId, &hexapod_planner::profile::TerrainProfile)> {
+    outcome
+        .swing
+        .iter()
+        .copied()
+        .zip(outcome.profiles.iter())
+        .collect()
+}
+
 #[test]
 fn validation_catches_injected_violations() {
     use hexapod_planner::validate::{validate, ValidationError};
@@ -314,12 +326,7 @@ fn validation_catches_injected_violations() {
     let map = true_map(&ground, 1.0);
     let robot = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
     let outcome = planner.plan_step(&robot, &map, &AHEAD).unwrap();
-    let swing: Vec<_> = outcome
-        .swing
-        .iter()
-        .copied()
-        .zip(outcome.profiles.iter())
-        .collect();
+    let swing = swing_profiles(&outcome);
     let check = |t: &hexapod_planner::trajectory::StepTrajectory| {
         validate(t, &swing, model(), &map, &planner.validation)
     };
@@ -403,4 +410,134 @@ fn validation_catches_injected_violations() {
         "{:?}",
         check(&t)
     );
+}
+
+/// Plans to validate again: steps up the stairs and over the obstacles, and one on flat
+/// ground, each with its swing legs, profiles and map.
+fn validation_cases() -> &'static Vec<(hexapod_planner::StepOutcome, TerrainMap)> {
+    static CASES: OnceLock<Vec<(hexapod_planner::StepOutcome, TerrainMap)>> = OnceLock::new();
+    CASES.get_or_init(|| {
+        let mut cases = vec![];
+        for (kind, steps) in [
+            (Generator::Stairs, 4),
+            (Generator::Obstacles, 3),
+            (Generator::Flat, 1),
+        ] {
+            let mut planner = planner();
+            let ground = terrain(kind, 1.6);
+            let mut robot =
+                RobotSnapshot::standstill(model(), &true_map(&ground, 1.0), 1.0, 0.0, 0.0, 0)
+                    .unwrap();
+            for _ in 0..steps {
+                let map = true_map(&ground, robot.body.position_m[0]);
+                let outcome = planner.plan_step(&robot, &map, &AHEAD).unwrap();
+                let end = outcome.trajectory.configurations[3];
+                robot.feet_m = end.feet_m;
+                robot.body =
+                    hexapod_model::BodyPose::new(end.body_m, outcome.trajectory.end_orientation);
+                robot.step_index += 1;
+                cases.push((outcome, map));
+            }
+        }
+        cases
+    })
+}
+
+/// Validation by bounds against validation sample by sample: the same first failure, or both
+/// pass with the bounds' figures no better than the samples' own.
+fn assert_validations_agree(
+    outcome: &hexapod_planner::StepOutcome,
+    trajectory: &hexapod_planner::trajectory::StepTrajectory,
+    map: &TerrainMap,
+) -> Result<Option<hexapod_planner::validate::ValidationReport>, String> {
+    use hexapod_planner::validate::{validate, validate_every_sample};
+    let planner = planner();
+    let swing = swing_profiles(outcome);
+    let bounds = validate(trajectory, &swing, model(), map, &planner.validation);
+    let samples = validate_every_sample(trajectory, &swing, model(), map, &planner.validation);
+    match (bounds, samples) {
+        (Err(a), Err(b)) if a == b => Ok(None),
+        (Ok(a), Ok(b)) => {
+            let tol = 1e-12;
+            let no_better = a.samples == b.samples
+                && a.min_stability_margin_m <= b.min_stability_margin_m + tol
+                && a.min_screw_slack_m <= b.min_screw_slack_m + tol
+                && a.max_screw_speed_m_s >= b.max_screw_speed_m_s - tol
+                && a.min_swing_clearance_m <= b.min_swing_clearance_m + tol
+                && a.min_shin_clearance_m <= true_shin_clearance(trajectory, map) + tol;
+            if no_better {
+                Ok(Some(a))
+            } else {
+                Err(format!("bounds {a:?} better than the samples' {b:?}"))
+            }
+        }
+        (a, b) => Err(format!("by bounds {a:?}, sample by sample {b:?}")),
+    }
+}
+
+/// The least clearance over the map of any shin point at any sample, looked up cell by cell
+/// (both validations report lower bounds of it, reached in different ways).
+fn true_shin_clearance(
+    trajectory: &hexapod_planner::trajectory::StepTrajectory,
+    map: &TerrainMap,
+) -> f64 {
+    let planner = planner();
+    let mut least = f64::INFINITY;
+    for sample in trajectory.samples(planner.validation.dt_s) {
+        let rotation = sample.orientation.rotation();
+        for leg in LegId::all() {
+            let foot = sample.feet_m[leg.index()];
+            let hip = sample.body_m + rotation * model().hip(leg).position_m;
+            let axis = (hip - foot).normalize();
+            for d in &planner.validation.shin_check_distances_m {
+                let p = foot + axis * *d;
+                if let Some(h) = map.height_at(p.x, p.y) {
+                    least = least.min(p.z - h);
+                }
+            }
+        }
+    }
+    least
+}
+
+#[test]
+fn validation_by_bounds_passes_planned_steps_computing_few_samples() {
+    for (k, (outcome, map)) in validation_cases().iter().enumerate() {
+        let report = assert_validations_agree(outcome, &outcome.trajectory, map)
+            .unwrap_or_else(|e| panic!("case {k}: {e}"))
+            .unwrap_or_else(|| panic!("case {k}: a planned step failed validation"));
+        assert!(
+            report.samples_computed * 10 < report.samples,
+            "case {k}: {} of {} samples computed one by one",
+            report.samples_computed,
+            report.samples
+        );
+    }
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(128))]
+    /// Planned steps with a waypoint of the body or of a foot moved and the segments retimed,
+    /// from harmless changes to ones that break every kind of check: validation by bounds
+    /// decides each exactly as checking every sample does.
+    #[test]
+    fn validation_by_bounds_agrees_with_checking_every_sample(
+        case in 0usize..8,
+        waypoint in 1usize..3,
+        part in 0usize..7,
+        shift in proptest::array::uniform3(-0.12f64..0.12),
+        timing in proptest::array::uniform3(0.6f64..2.5),
+    ) {
+        let (outcome, map) = &validation_cases()[case % validation_cases().len()];
+        let mut trajectory = outcome.trajectory.clone();
+        let c = &mut trajectory.configurations[waypoint];
+        let point = if part == 6 { &mut c.body_m } else { &mut c.feet_m[part] };
+        *point += nalgebra::Vector3::from(shift);
+        for (d, f) in trajectory.durations_s.iter_mut().zip(timing) {
+            *d *= f;
+        }
+        if let Err(e) = assert_validations_agree(outcome, &trajectory, map) {
+            proptest::prop_assert!(false, "{}", e);
+        }
+    }
 }
