@@ -99,6 +99,13 @@ fn step(c: &mut Criterion) {
         black_box(planner.plan_step(&state, &map, &path).unwrap());
     });
     let mut program = StepProgram::new();
+    let solution = program.solve(&input, &model, &settings).unwrap();
+    println!(
+        "program: {} variables, {} iterations, status {}",
+        solution.x.len(),
+        solution.iterations,
+        solution.status
+    );
     percentiles("program (persistent solver)", || {
         black_box(program.solve(&input, &model, &settings).unwrap());
     });

@@ -200,6 +200,13 @@ impl StepProgram {
             // In-place data updates need the problem as given.
             .presolve_enable(false)
             .max_iter(100)
+            // The program is in metres throughout, already well scaled: Ruiz equilibration,
+            // redone on every data update, cost more than it saved (11 iterations with it, 8
+            // without, on the benchmark's stairs step). Iterative refinement of each KKT solve
+            // took a third of the solve time and changed no plan over 80 steps on four
+            // terrains; the solution is checked row by row against FEASIBILITY_TOLERANCE anyway.
+            .equilibrate_enable(false)
+            .iterative_refinement_enable(false)
             .build()
             .expect("valid solver settings");
         Self {
