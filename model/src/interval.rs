@@ -240,12 +240,6 @@ impl Interval {
         Self { lo: v, hi: v }
     }
 
-    /// The smallest interval holding both.
-    #[inline]
-    pub fn hull(self, other: Self) -> Self {
-        Self::new(self.lo.min(other.lo), self.hi.max(other.hi))
-    }
-
     /// The largest absolute value in the interval (NaN if either end is).
     #[inline]
     pub fn magnitude(self) -> f64 {
@@ -404,14 +398,6 @@ pub struct Jet {
 }
 
 impl Jet {
-    pub const fn constant(v: f64) -> Self {
-        Self {
-            value: Interval::point(v),
-            rate: Interval::ZERO,
-            accel: Interval::ZERO,
-        }
-    }
-
     /// Time itself over `[t0, t1]`.
     pub const fn time(t0_s: f64, t1_s: f64) -> Self {
         Self {
@@ -582,6 +568,17 @@ mod tests {
             "a negative interval has no square root"
         );
         assert_eq!(a.magnitude(), 2.0);
+        assert!(
+            a.intersect(b).lo.is_nan(),
+            "disjoint enclosures of one quantity are unusable"
+        );
+        assert_eq!(
+            a.intersect(Interval::new(0.5, 3.0)),
+            Interval::new(0.5, 2.0)
+        );
+        let unusable = Interval::new(f64::NAN, f64::NAN);
+        assert!(unusable.intersect(b).lo.is_nan() && (unusable * b).hi.is_nan());
+        assert!(unusable.sin_cos().0.lo.is_nan() && unusable.square().hi.is_nan());
         // Outward rounding: 0.1 + 0.2 is not 0.3 in binary, and the sum holds the real one.
         let sum = Interval::point(0.1) + Interval::point(0.2);
         assert!(sum.lo < sum.hi && sum.contains(0.30000000000000004));

@@ -347,6 +347,31 @@ mod tests {
     }
 
     #[test]
+    fn the_box_query_takes_every_cell_the_box_touches_and_refuses_what_it_cannot_bound() {
+        // A 10 x 10 grid of 0.1 m cells: height 1 everywhere but 5 m at cell (7, 2) and unknown
+        // at (2, 8).
+        let mut heights = vec![1.0; 100];
+        heights[2 * 10 + 7] = 5.0;
+        heights[8 * 10 + 2] = f64::NAN;
+        let map = TerrainMap::new((0.0, 0.0), 0.1, 10, heights, vec![0.0; 100]).unwrap();
+        // Columns 5-6 of rows 1-3 stop short of the spike; a box reaching 0.701 touches it.
+        assert_eq!(map.max_height_in_box(0.5, 0.15, 0.699, 0.35, 16), Ok(1.0));
+        assert_eq!(map.max_height_in_box(0.5, 0.15, 0.701, 0.35, 16), Ok(5.0));
+        // A point box is its own cell.
+        assert_eq!(map.max_height_in_box(0.75, 0.25, 0.75, 0.25, 16), Ok(5.0));
+        // The unknown cell, off the grid, too many cells, not finite: refused.
+        let (x, y) = map.max_height_in_box(0.2, 0.8, 0.3, 0.9, 16).unwrap_err();
+        assert!(
+            (x - 0.25).abs() < 1e-9 && (y - 0.85).abs() < 1e-9,
+            "({x}, {y})"
+        );
+        assert!(map.max_height_in_box(0.95, 0.5, 1.05, 0.6, 16).is_err());
+        assert!(map.max_height_in_box(0.0, 0.0, 0.45, 0.1, 4).is_err());
+        assert!(map.max_height_in_box(0.0, 0.0, 0.35, 0.1, 4).is_ok());
+        assert!(map.max_height_in_box(f64::NAN, 0.0, 0.1, 0.1, 16).is_err());
+    }
+
+    #[test]
     fn the_hull_query_takes_the_cells_near_the_hull_and_no_others() {
         // A 10 x 10 grid of 0.1 m cells: height 1 everywhere but a 5 m spike at cell (7, 2) and
         // an unknown cell at (2, 8).
