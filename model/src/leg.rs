@@ -141,10 +141,11 @@ impl LegGeometry {
         }
     }
 
-    /// The closed-form inverse kinematics (eq. 1) in any [`Scalar`]: on `f64` the formula of
-    /// [`Self::inverse_columns`] (branch-free: NaN or infinite where it has no answer), on a
-    /// [`crate::interval::Jet`] enclosures of the screw lengths and their rates over a stretch of
-    /// foot positions.
+    /// The closed-form inverse kinematics (eq. 1) in any [`Scalar`], the one formula behind
+    /// [`Self::inverse_columns`] (on `f64`: branch-free, NaN or infinite where it has no answer),
+    /// the validation's bounds (on a [`crate::interval::Jet`]: enclosures of the screw lengths
+    /// and their first and second time derivatives over a stretch of foot positions) and their
+    /// centres (on a [`crate::interval::Dual`]: lengths and rates at an instant).
     #[inline(always)]
     pub fn screw_lengths<T: Scalar>(&self, [px, py, pz]: [T; 3]) -> [T; 3] {
         let rho = (py.square() + pz.square()).sqrt();
