@@ -8,6 +8,8 @@
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::interval::Scalar;
+
 /// Body orientation as yaw-pitch-roll Euler angles (radians), eq. (24) interpolates these.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -29,6 +31,16 @@ impl YawPitchRoll {
     /// `R(psi) = Rz(yaw) Ry(pitch) Rx(roll)`: maps body-frame vectors into the ground frame.
     pub fn rotation(&self) -> Matrix3<f64> {
         Rotation3::from_euler_angles(self.roll_rad, self.pitch_rad, self.yaw_rad).into_inner()
+    }
+
+    /// The rows of [`Self::rotation`] from the sines and cosines `(s, c)` of yaw, pitch and roll
+    /// in any [`Scalar`]: on intervals, enclosures of the rotation over a range of angles.
+    pub fn rotation_of<T: Scalar>([(sy, cy), (sp, cp), (sr, cr)]: [(T, T); 3]) -> [[T; 3]; 3] {
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
     }
 
     /// The yaw-pitch-roll angles of a rotation matrix (pitch in [-pi/2, pi/2]).
@@ -179,6 +191,21 @@ pub fn fit_rigid(
 mod tests {
     use super::*;
     use std::f64::consts::FRAC_PI_2;
+
+    #[test]
+    fn the_rotation_from_sines_and_cosines_is_the_euler_rotation() {
+        for angles in [(0.3, -0.2, 0.1), (2.9, 0.7, -1.2), (-1.0, -1.4, 3.0)] {
+            let o = YawPitchRoll::new(angles.0, angles.1, angles.2);
+            let rows =
+                YawPitchRoll::rotation_of([o.yaw_rad, o.pitch_rad, o.roll_rad].map(f64::sin_cos));
+            let r = o.rotation();
+            for (i, row) in rows.iter().enumerate() {
+                for (j, v) in row.iter().enumerate() {
+                    assert!((v - r[(i, j)]).abs() < 1e-15, "{angles:?} ({i}, {j})");
+                }
+            }
+        }
+    }
 
     #[test]
     fn yaw_of_ninety_degrees_turns_x_into_y() {

@@ -32,10 +32,14 @@ pub struct StepTrajectory {
     pub durations_s: [f64; 3],
 }
 
-/// `a + (b - a) w` on angles, the short way round (for yaw across +-pi).
+/// `b - a` on angles, the short way round (for yaw across +-pi).
+pub fn angle_change(a: f64, b: f64) -> f64 {
+    (b - a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+/// `a + (b - a) w` on angles, the short way round.
 fn lerp_angle(a: f64, b: f64, w: f64) -> f64 {
-    let d = (b - a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    a + d * w
+    a + angle_change(a, b) * w
 }
 
 /// The weight of the end point at phase `t / T` under eq. (23)/(24): `(1 - cos(pi t / T)) / 2`.

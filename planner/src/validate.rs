@@ -4,14 +4,14 @@
 //! kinematics, screw speeds and accelerations within the drives' limits, the stability margin,
 //! and clearance of the swing feet and of every shin above the mapped terrain.
 
-use hexapod_model::{LegId, RobotModel};
+use hexapod_model::{LegId, RobotModel, YawPitchRoll};
 use nalgebra::{Matrix3, Vector3};
 use thiserror::Error;
 
 use crate::map::TerrainMap;
 use crate::profile::TerrainProfile;
 use crate::program::constraints::triangle_edges;
-use crate::trajectory::{interpolate_orientation, StepTrajectory};
+use crate::trajectory::{angle_change, StepTrajectory};
 use hexapod_model::interval::{Dual, Interval, Jet, Scalar};
 
 /// What validation checks against.
@@ -281,7 +281,6 @@ impl<'a> Prepared<'a> {
             .iter()
             .fold(0.0f64, |a, d| a.max(*d));
         let (start, end) = (&trajectory.start_orientation, &trajectory.end_orientation);
-        let wrapped_yaw = interpolate_orientation(start, end, 1.0).yaw_rad - start.yaw_rad;
         let mut segment_start_s = [0.0; 3];
         for k in 1..3 {
             segment_start_s[k] = segment_start_s[k - 1] + trajectory.durations_s[k - 1];
@@ -318,7 +317,7 @@ impl<'a> Prepared<'a> {
             total_s: trajectory.duration_s(),
             segment_start_s,
             angle_moves: [
-                (start.yaw_rad, wrapped_yaw),
+                (start.yaw_rad, angle_change(start.yaw_rad, end.yaw_rad)),
                 (start.pitch_rad, end.pitch_rad - start.pitch_rad),
                 (start.roll_rad, end.roll_rad - start.roll_rad),
             ],
@@ -552,15 +551,11 @@ impl<'a> Prepared<'a> {
             [0, 1, 2].map(|r| w.affine(p[r], q[r] - p[r]))
         };
         let body = mix(&a.body_m, &b.body_m);
-        // Rz(yaw) Ry(pitch) Rx(roll), the angles moved by eq. (24).
-        let [(sy, cy), (sp, cp), (sr, cr)] = self
-            .angle_moves
-            .map(|(start, change)| w_step.affine(start, change).sin_cos());
-        let rotation = [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ];
+        // The angles moved by eq. (24).
+        let rotation = YawPitchRoll::rotation_of(
+            self.angle_moves
+                .map(|(start, change)| w_step.affine(start, change).sin_cos()),
+        );
         let feet: [[T; 3]; 6] = std::array::from_fn(|i| mix(&a.feet_m[i], &b.feet_m[i]));
         let screws = std::array::from_fn(|i| {
             let relative: [T; 3] = std::array::from_fn(|r| feet[i][r] - body[r]);
