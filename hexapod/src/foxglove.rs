@@ -7,8 +7,8 @@
 //! generated from these types); field names follow docs.foxglove.dev.
 
 use hexapod_model::messages::{QuaternionMsg, RobotState, SimTruth, StepPlan, Time, Vector3Msg};
+use hexapod_model::trajectory::StepTrajectory;
 use hexapod_model::{BodyPose, LegId, RobotModel};
-use hexapod_planner::trajectory::StepTrajectory;
 use nalgebra::{UnitQuaternion, Vector3};
 use schemars::JsonSchema;
 use serde::Serialize;

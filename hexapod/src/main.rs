@@ -262,22 +262,7 @@ enum KinCommand {
 }
 
 fn parse_vector(text: &str) -> Result<Vector3<f64>, String> {
-    let parts: Vec<&str> = text.split(',').collect();
-    if parts.len() != 3 {
-        return Err(format!(
-            "expected three comma-separated numbers, got `{text}`"
-        ));
-    }
-    let mut v = Vector3::zeros();
-    for (i, p) in parts.iter().enumerate() {
-        v[i] = p
-            .trim()
-            .parse::<f64>()
-            .ok()
-            .filter(|x| x.is_finite())
-            .ok_or_else(|| format!("`{p}` is not a finite number"))?;
-    }
-    Ok(v)
+    hexapod_node::process::parse_numbers::<3>(text, "X,Y,Z").map(Vector3::from)
 }
 
 fn leg_id(number: u8) -> Result<LegId> {

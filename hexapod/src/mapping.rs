@@ -36,20 +36,7 @@ pub struct MapArgs {
 
 /// `N` comma-separated finite numbers, as the form `shape` (e.g. `X,Y`) says.
 pub(crate) fn parse_numbers<const N: usize>(text: &str, shape: &str) -> Result<[f64; N]> {
-    let parts: Vec<&str> = text.split(',').collect();
-    if parts.len() != N {
-        anyhow::bail!("`{text}` is not {shape}");
-    }
-    let mut out = [0.0; N];
-    for (o, v) in out.iter_mut().zip(parts) {
-        *o = v
-            .trim()
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .with_context(|| format!("`{v}` in `{text}` is not a finite number"))?;
-    }
-    Ok(out)
+    hexapod_node::process::parse_numbers(text, shape).map_err(anyhow::Error::msg)
 }
 
 pub(crate) fn parse_point(text: &str) -> Result<(f64, f64)> {

@@ -97,10 +97,7 @@ pub fn run(set: &ConfigSet, args: &PlanArgs) -> Result<Value> {
         TerrainMap::from_message(&mapper.map.to_message(robot.stamp_ns, 0))?
     };
     let goal = args.goal.as_deref().map(parse_point).transpose()?;
-    let end = goal.unwrap_or((p.x + 1000.0 * heading.cos(), p.y + 1000.0 * heading.sin()));
-    let path = ReferencePath::Waypoints {
-        points_m: vec![[p.x, p.y], [end.0, end.1]],
-    };
+    let path = ReferencePath::toward([p.x, p.y], heading, goal.map(|(x, y)| [x, y]));
     let mut planner = Planner::new(model, set.planner.clone());
     let started = Instant::now();
     let result = planner.plan_step(&robot, &map, &path);

@@ -1,13 +1,40 @@
 //! Plane geometry shared by the processes: convex hulls of a few points and the signed margin
 //! of a point inside one (the stability margin of a COG over its support polygon).
 
-use nalgebra::Vector2;
+use nalgebra::{Vector2, Vector3};
 
 /// Signed distance of `p` inside the convex hull of `points` (negative outside, minus infinity
 /// for fewer than three points). To test many points against one polygon, build a
 /// [`ConvexPolygon`] once.
 pub fn margin_in_hull(p: &Vector2<f64>, points: &[Vector2<f64>]) -> f64 {
     ConvexPolygon::hull_of(points).margin(p)
+}
+
+/// Inward unit normals and corners of a support triangle's edges in the horizontal plane (any winding).
+pub fn triangle_edges(corners: &[Vector3<f64>; 3]) -> [(Vector2<f64>, Vector2<f64>); 3] {
+    let p = corners.map(|c| Vector2::new(c.x, c.y));
+    let ccw = (p[1] - p[0]).perp(&(p[2] - p[0])) >= 0.0;
+    std::array::from_fn(|k| {
+        let (a, b) = if ccw {
+            (p[k], p[(k + 1) % 3])
+        } else {
+            (p[(k + 1) % 3], p[k])
+        };
+        let d = b - a;
+        let n = Vector2::new(-d.y, d.x) / d.norm().max(1e-12);
+        (n, a)
+    })
+}
+
+/// The stability margin of a point over a support triangle: the least signed distance of its
+/// horizontal projection to the edges (negative outside). Inside, it equals
+/// [`ConvexPolygon::margin`]; the planner's rows and checks are linear in these edges.
+pub fn triangle_margin_m(corners: &[Vector3<f64>; 3], point: &Vector3<f64>) -> f64 {
+    let q = Vector2::new(point.x, point.y);
+    triangle_edges(corners)
+        .iter()
+        .map(|(n, a)| n.dot(&(q - a)))
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// A convex polygon, counter-clockwise, without collinear vertices.
@@ -119,6 +146,28 @@ pub fn plane_through(points: &[nalgebra::Vector3<f64>]) -> Option<[f64; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_triangle_margin_is_the_hull_margin_inside_for_either_winding() {
+        let ccw = [
+            Vector3::new(0.0, 0.0, 0.3),
+            Vector3::new(1.0, 0.0, -0.2),
+            Vector3::new(0.0, 2.0, 0.0),
+        ];
+        let cw = [ccw[0], ccw[2], ccw[1]];
+        let hull = ConvexPolygon::hull_of(&ccw.map(|c| Vector2::new(c.x, c.y)));
+        for (x, y) in [(0.2, 0.2), (0.1, 1.5), (0.45, 0.05), (0.3, 0.6)] {
+            let p = Vector3::new(x, y, 5.0);
+            let expected = hull.margin(&Vector2::new(x, y));
+            assert!(expected > 0.0);
+            for corners in [&ccw, &cw] {
+                assert!((triangle_margin_m(corners, &p) - expected).abs() < 1e-12);
+            }
+        }
+        // Outside: negative, the distance to the nearest edge's line.
+        let outside = triangle_margin_m(&ccw, &Vector3::new(0.5, -0.25, 0.0));
+        assert!((outside + 0.25).abs() < 1e-12, "{outside}");
+    }
 
     #[test]
     fn hull_margins_are_distances_to_the_nearest_edge() {

@@ -10,9 +10,10 @@ pub mod leg;
 pub mod messages;
 pub mod pose;
 pub mod robot;
+pub mod trajectory;
 pub mod workspace;
 
 pub use leg::{KinematicsError, LegGeometry};
 pub use pose::{BodyPose, HipPose, LegFrameMap, YawPitchRoll};
-pub use robot::{LegId, ModelError, RobotModel};
+pub use robot::{LegId, ModelError, RobotModel, Screws};
 pub use workspace::ConvexWorkspace;

@@ -80,6 +80,9 @@ pub enum ModelError {
     Kinematics(#[from] KinematicsError),
 }
 
+/// Screw lengths L1, L2, L3 of the six legs, metres, legs 1-6.
+pub type Screws = [[f64; 3]; LEG_COUNT];
+
 /// Body properties used by the planner and the simulator.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Body {

@@ -5,10 +5,13 @@
 //! The pure logic of each process never sees this crate: its node module does.
 
 pub mod clock;
+pub mod event_loop;
 pub mod process;
 pub mod virtual_can;
 
 use std::path::{Path, PathBuf};
+
+pub use event_loop::{Event, InitError, LocalSender, Node, ProcessArgs};
 
 use hexapod_model::config::ZENOH_FILE;
 use hexapod_model::messages::{self, Message, MessageError};
@@ -26,7 +29,8 @@ pub enum NodeError {
 }
 
 impl NodeError {
-    fn zenoh(e: impl std::fmt::Display) -> Self {
+    /// The one conversion of Zenoh's errors (boxed, without a type to match on).
+    pub fn zenoh(e: impl std::fmt::Display) -> Self {
         NodeError::Zenoh(e.to_string())
     }
 }

@@ -30,6 +30,30 @@ pub fn exit_code<E: std::fmt::Display>(result: Result<(), E>) -> std::process::E
     }
 }
 
+/// `N` comma-separated finite numbers, as the form `shape` (e.g. `X,Y`) says: the one parser of
+/// every command line's points and poses.
+pub fn parse_numbers<const N: usize>(text: &str, shape: &str) -> Result<[f64; N], String> {
+    let parts: Vec<&str> = text.split(',').collect();
+    if parts.len() != N {
+        return Err(format!("`{text}` is not {shape}"));
+    }
+    let mut out = [0.0; N];
+    for (o, v) in out.iter_mut().zip(parts) {
+        *o = v
+            .trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("`{v}` in `{text}` is not a finite number"))?;
+    }
+    Ok(out)
+}
+
+/// `X,Y` as two finite numbers.
+pub fn parse_point(text: &str) -> Result<[f64; 2], String> {
+    parse_numbers(text, "X,Y")
+}
+
 /// Which CAN transport a process uses: always said on the command line (default SocketCAN);
 /// the virtual bus is never chosen in its place.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

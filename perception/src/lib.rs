@@ -8,6 +8,7 @@ pub mod map;
 pub mod message;
 pub mod node;
 pub mod pose_history;
+pub mod process;
 
 pub use ingest::{
     CloudPoints, CloudRejection, Counters, InstructionSet, Mapper, NoiseModel, CLOUD_FRAME,

@@ -132,7 +132,7 @@ fn step(c: &mut Criterion) {
         report
     );
     type Validation = fn(
-        &hexapod_planner::trajectory::StepTrajectory,
+        &hexapod_model::trajectory::StepTrajectory,
         &[(LegId, &hexapod_planner::profile::TerrainProfile)],
         &RobotModel,
         &TerrainMap,

@@ -9,10 +9,11 @@ pub mod message;
 pub mod node;
 pub mod orientation;
 pub mod planner;
+pub mod process;
 pub mod profile;
 pub mod program;
 pub mod search;
-pub mod trajectory;
+pub mod timing;
 pub mod validate;
 
 pub use cost::FootstepCost;

@@ -19,8 +19,9 @@ use crate::profile::{ProfileError, TerrainProfile, Trapezoid};
 use crate::program::solver::{ProgramError, Solution, StepProgram};
 use crate::program::{ProgramInput, ProgramSettings, SwingReference};
 use crate::search::{estimated_end_pose, search_box, search_centre, ReferencePath, SearchResult};
-use crate::trajectory::{segment_durations, Configuration, StepTrajectory};
+use crate::timing::segment_durations;
 use crate::validate::{validate, ValidationError, ValidationReport, ValidationSettings};
+use hexapod_model::trajectory::{Configuration, StepTrajectory};
 
 /// The robot as the planner sees it at the start of a step: all six feet on the ground.
 #[derive(Debug, Clone, PartialEq)]

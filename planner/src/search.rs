@@ -20,6 +20,17 @@ pub enum ReferencePath {
 }
 
 impl ReferencePath {
+    /// From `from` (ground frame) to `goal`, or 1 km straight ahead along `yaw_rad`.
+    pub fn toward(from: [f64; 2], yaw_rad: f64, goal: Option<[f64; 2]>) -> Self {
+        let end = goal.unwrap_or_else(|| {
+            let (s, c) = yaw_rad.sin_cos();
+            [from[0] + 1000.0 * c, from[1] + 1000.0 * s]
+        });
+        Self::Waypoints {
+            points_m: vec![from, end],
+        }
+    }
+
     /// The point `distance_m` further along the path from the point of the path nearest to
     /// `from`, and the path's heading there. A polyline ends at its last point, so the distance
     /// achieved can be shorter (returned third).

@@ -4,15 +4,15 @@
 //! kinematics, screw speeds and accelerations within the drives' limits, the stability margin,
 //! and clearance of the swing feet and of every shin above the mapped terrain.
 
-use hexapod_model::{LegId, RobotModel, YawPitchRoll};
+use hexapod_model::{LegId, RobotModel, Screws, YawPitchRoll};
 use nalgebra::{Matrix3, Vector3};
 use thiserror::Error;
 
 use crate::map::TerrainMap;
 use crate::profile::TerrainProfile;
-use crate::program::constraints::triangle_edges;
-use crate::trajectory::{angle_change, StepTrajectory};
+use hexapod_model::geometry::triangle_edges;
 use hexapod_model::interval::{Dual, Interval, Jet, Scalar};
+use hexapod_model::trajectory::{angle_change, StepTrajectory};
 
 /// What validation checks against.
 #[derive(Debug, Clone, PartialEq)]
@@ -133,8 +133,6 @@ impl FootStrip {
     }
 }
 
-/// Screw lengths or rates of the six legs.
-type Screws = [[f64; 3]; 6];
 /// The screws and rates of the sample before a chunk.
 type Carry = Option<(Screws, Option<Screws>)>;
 
@@ -176,7 +174,7 @@ struct Prepared<'a> {
 
 /// One chunk of samples with their screws (columns per leg and screw).
 struct Chunk {
-    samples: Vec<crate::trajectory::Sample>,
+    samples: Vec<hexapod_model::trajectory::Sample>,
     rotations: Vec<Matrix3<f64>>,
     screws: Vec<[[f64; CHUNK]; 3]>,
 }
@@ -712,7 +710,11 @@ impl Prepared<'_> {
         ok
     }
 
-    fn stability_margin(&self, sample: &crate::trajectory::Sample, rotation: &Matrix3<f64>) -> f64 {
+    fn stability_margin(
+        &self,
+        sample: &hexapod_model::trajectory::Sample,
+        rotation: &Matrix3<f64>,
+    ) -> f64 {
         let cog = sample.body_m + rotation * self.model.body.cog_offset_m;
         self.edges
             .iter()
@@ -724,7 +726,7 @@ impl Prepared<'_> {
     /// the edge of) a foothold, `Err` with the unknown cell.
     fn swing_clearance(
         &self,
-        sample: &crate::trajectory::Sample,
+        sample: &hexapod_model::trajectory::Sample,
         leg: LegId,
         profile: &TerrainProfile,
         k: usize,
@@ -767,7 +769,7 @@ impl Prepared<'_> {
     /// `Err` with the first unknown cell.
     fn shin_clearances(
         &self,
-        sample: &crate::trajectory::Sample,
+        sample: &hexapod_model::trajectory::Sample,
         rotation: &Matrix3<f64>,
         i: usize,
         out: &mut [f64],

@@ -5,8 +5,8 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
+use hexapod_model::geometry::triangle_margin_m;
 use hexapod_model::{LegId, RobotModel};
-use hexapod_planner::program::constraints::triangle_margin_m;
 use hexapod_planner::{PlanError, Planner, ReferencePath, RobotSnapshot, TerrainMap};
 use hexapod_terrain::{Generator, GeneratorParams, HeightField};
 
@@ -327,7 +327,7 @@ fn validation_catches_injected_violations() {
     let robot = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
     let outcome = planner.plan_step(&robot, &map, &AHEAD).unwrap();
     let swing = swing_profiles(&outcome);
-    let check = |t: &hexapod_planner::trajectory::StepTrajectory| {
+    let check = |t: &hexapod_model::trajectory::StepTrajectory| {
         validate(t, &swing, model(), &map, &planner.validation)
     };
     check(&outcome.trajectory).unwrap();
@@ -447,7 +447,7 @@ fn validation_cases() -> &'static Vec<(hexapod_planner::StepOutcome, TerrainMap)
 /// pass with the bounds' figures no better than the samples' own.
 fn assert_validations_agree(
     outcome: &hexapod_planner::StepOutcome,
-    trajectory: &hexapod_planner::trajectory::StepTrajectory,
+    trajectory: &hexapod_model::trajectory::StepTrajectory,
     map: &TerrainMap,
 ) -> Result<Option<hexapod_planner::validate::ValidationReport>, String> {
     use hexapod_planner::validate::{validate, validate_every_sample};
@@ -478,7 +478,7 @@ fn assert_validations_agree(
 /// The least clearance over the map of any shin point at any sample, looked up cell by cell
 /// (both validations report lower bounds of it, reached in different ways).
 fn true_shin_clearance(
-    trajectory: &hexapod_planner::trajectory::StepTrajectory,
+    trajectory: &hexapod_model::trajectory::StepTrajectory,
     map: &TerrainMap,
 ) -> f64 {
     let planner = planner();

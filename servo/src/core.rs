@@ -12,10 +12,12 @@
 // Legs and screws index several parallel arrays at once (commands, rates, measurements).
 #![allow(clippy::needless_range_loop)]
 
+use hexapod_bridge::master::HeartbeatLost;
+use hexapod_bridge::units::UnitError;
 use hexapod_model::config::TouchdownConfig;
 use hexapod_model::messages::{Message, StepPhase, StepPlan};
-use hexapod_model::{BodyPose, LegId, RobotModel};
-use hexapod_planner::trajectory::StepTrajectory;
+use hexapod_model::trajectory::StepTrajectory;
+use hexapod_model::{BodyPose, LegId, RobotModel, Screws};
 use nalgebra::Vector3;
 use thiserror::Error;
 
@@ -38,8 +40,29 @@ pub enum ServoFault {
     },
     #[error("leg {leg} found no ground within {max_extension_m} m below its foothold")]
     NoGround { leg: u8, max_extension_m: f64 },
-    #[error("{0}")]
-    Drive(String),
+    #[error("bus {interface} node {node}: EMCY 0x{error_code:04X}")]
+    Emcy {
+        interface: String,
+        node: u8,
+        error_code: u16,
+    },
+    #[error("bus {interface} node {node}: in Fault")]
+    DriveFault { interface: String, node: u8 },
+    #[error("bus {interface}: {source}")]
+    Heartbeat {
+        interface: String,
+        #[source]
+        source: HeartbeatLost,
+    },
+    #[error("bus {interface}: {detail}")]
+    Bus { interface: String, detail: String },
+    #[error("leg {leg} screw L{screw}: command has no drive target: {source}")]
+    Counts {
+        leg: u8,
+        screw: usize,
+        #[source]
+        source: UnitError,
+    },
 }
 
 /// Why a plan was not taken.
@@ -139,9 +162,6 @@ impl Active {
 /// How fast the plan clock's rate may rise again, per second, so the screws' accelerations
 /// stay near the plan's. It falls as fast as the braking curve asks, which is gradual itself.
 const CLOCK_RATE_RISE_PER_S: f64 = 4.0;
-
-/// Screw lengths of six legs.
-pub type Screws = [[f64; 3]; 6];
 
 /// The servo core of one robot.
 #[derive(Debug, Clone)]

@@ -8,7 +8,11 @@ pub mod answers;
 pub mod core;
 pub mod node;
 pub mod odometry;
+pub mod servo_loop;
 pub mod touchdown;
 
 pub use crate::core::{PlanRejected, ServoCore, ServoFault};
 pub use crate::odometry::{LegOdometry, OdometryError};
+pub use crate::servo_loop::{
+    BusLayout, Outbox, ServoError, ServoEvent, ServoLoop, ServoSetupError, StartPose, Tick,
+};

@@ -11,11 +11,10 @@
 //! the press after the touchdown is not counted into the ground.
 
 use hexapod_model::pose::fit_rigid;
-use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, YawPitchRoll};
+use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, Screws, YawPitchRoll};
 use nalgebra::{Rotation3, Vector3};
 use thiserror::Error;
 
-use crate::core::Screws;
 use crate::touchdown::Recent;
 
 /// Time constant of the IMU's levelling of the estimate, seconds: long against the IMU's noise

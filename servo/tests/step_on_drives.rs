@@ -1,21 +1,25 @@
-//! The servo core driving 18 simulated CiA 402 drives (one bus per leg, frames exchanged every
-//! millisecond): bring-up, a planned step tracked within tolerance, early and late touchdown,
-//! and a drive fault leading to a quick stop of every drive.
+//! The servo process's real loop ([`ServoLoop`]) driving 18 simulated CiA 402 drives, one bus
+//! per leg, frames exchanged every millisecond: bring-up, a planned step tracked within
+//! tolerance, early and late touchdown, and each safety check (screw bounds, the SYNC-answer
+//! gate, heartbeat loss, EMCY, the quick stop) by a test that fails when the check is removed.
 
 use std::path::Path;
 use std::sync::OnceLock;
 
-use hexapod_bridge::canopen::{sync_frame, Emcy};
-use hexapod_bridge::cia402::{controlword, State};
-use hexapod_bridge::master::{command_frame, BringUp, DriveSetup};
+use hexapod_bridge::canopen::{Emcy, Function};
+use hexapod_bridge::cia402::State;
+use hexapod_bridge::master::pdo_layout;
 use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_bridge::units::Scaling;
-use hexapod_bridge::{canopen::NodeId, CanFrame};
+use hexapod_bridge::CanFrame;
 use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
 use hexapod_model::messages::{StepPhase, StepPlan};
-use hexapod_model::{LegId, RobotModel};
+use hexapod_model::trajectory::StepTrajectory;
+use hexapod_model::{LegId, RobotModel, YawPitchRoll};
 use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
-use hexapod_servo::{PlanRejected, ServoCore, ServoFault};
+use hexapod_servo::{
+    BusLayout, Outbox, PlanRejected, ServoCore, ServoEvent, ServoFault, ServoLoop, StartPose, Tick,
+};
 use hexapod_terrain::HeightField;
 
 fn config_dir() -> &'static Path {
@@ -44,189 +48,257 @@ fn planned_step(ground: &HeightField) -> (RobotSnapshot, StepPlan) {
     (robot.clone(), outcome.step_plan(0, 1, 0))
 }
 
-/// The robot's hardware: six buses of three drives, and the ground they press on.
+/// Which frames from the drives reach the servo, by bus, node, function and time.
+type Deliver = Box<dyn FnMut(usize, &CanFrame, u64) -> Delivery>;
+
+enum Delivery {
+    Now,
+    /// Held back this many milliseconds (a loaded bus).
+    After(u64),
+    Never,
+}
+
+/// The robot's hardware (six buses of three drives, and the ground they press on) and the
+/// servo's loop, run millisecond by millisecond as the servo process runs it.
 struct Rig {
+    servo: ServoLoop,
+    layout: Vec<BusLayout>,
+    /// The drives of each bus, in the loop's bus and node order.
     buses: Vec<Vec<SimDrive>>,
     scaling: Scaling,
     ground: HeightField,
     now_ms: u64,
+    out: Outbox,
+    deliver: Deliver,
+    /// Frames held back: (due, bus, frame).
+    delayed: Vec<(u64, usize, CanFrame)>,
+    /// Every event of the loop, in order.
+    events: Vec<ServoEvent>,
+    /// EMCYs the drives sent: (bus, drive, EMCY).
     emcy: Vec<(usize, usize, Emcy)>,
+    /// Every target the loop sent, (leg, screw, metres).
+    targets: Vec<(usize, usize, f64)>,
 }
 
 impl Rig {
     fn new(robot: &RobotSnapshot, ground: HeightField) -> Self {
         let c = robot_config();
-        let scaling = Scaling {
-            metres_per_count: c.drives.metres_per_count,
-        };
-        let buses = LegId::all()
-            .map(|leg| {
-                let i = leg.index();
-                let screws = model()
-                    .screws_from_ground(leg, &robot.body, &robot.feet_m[i])
-                    .unwrap();
-                (0..3)
-                    .map(|s| {
-                        SimDrive::new(DriveSettings::of_robot(
-                            c,
-                            NodeId::new(c.legs[i].node_ids[s]).unwrap(),
-                            screws[s],
-                        ))
+        let layout = BusLayout::of_robot(c).unwrap();
+        let buses = layout
+            .iter()
+            .map(|bus| {
+                bus.drives
+                    .iter()
+                    .map(|d| {
+                        let leg = LegId::from_index(d.leg);
+                        let screws = model()
+                            .screws_from_ground(leg, &robot.body, &robot.feet_m[d.leg])
+                            .unwrap();
+                        SimDrive::new(DriveSettings::of_robot(c, d.node, screws[d.screw]))
                     })
                     .collect()
             })
             .collect();
+        let start = StartPose {
+            x_m: robot.body.position().x,
+            y_m: robot.body.position().y,
+            yaw_rad: robot.body.orientation.yaw_rad,
+        };
+        let servo =
+            ServoLoop::new(model().clone(), c, layout.clone(), start, "in-process", 0).unwrap();
         Self {
+            servo,
+            layout,
             buses,
-            scaling,
+            scaling: Scaling {
+                metres_per_count: c.drives.metres_per_count,
+            },
             ground,
             now_ms: 0,
+            out: Outbox::default(),
+            deliver: Box::new(|_, _, _| Delivery::Now),
+            delayed: Vec::new(),
+            events: Vec::new(),
             emcy: Vec::new(),
+            targets: Vec::new(),
         }
     }
 
-    /// One millisecond: frames to each bus, the drives step; what each bus sent back.
-    fn exchange(&mut self, to_buses: &[Vec<CanFrame>]) -> Vec<Vec<CanFrame>> {
+    /// The leg and screw of drive `k` of bus `b`.
+    fn drive_at(&self, b: usize, k: usize) -> (usize, usize) {
+        let d = self.layout[b].drives[k];
+        (d.leg, d.screw)
+    }
+
+    /// One millisecond: the loop's call, its frames to the drives, the drives' step, and what
+    /// they sent back to the loop.
+    fn tick(&mut self) {
+        self.contact();
+        let tick = Tick {
+            drive_ms: self.now_ms,
+            stamp_ns: 1_000_000_000 + self.now_ms * 1_000_000,
+        };
+        self.servo.step(tick, &mut self.out).unwrap();
+        self.events.append(&mut self.out.events);
         self.now_ms += 1;
         let now = self.now_ms;
-        self.buses
-            .iter_mut()
-            .zip(to_buses)
-            .enumerate()
-            .map(|(b, (drives, frames))| {
-                let mut out = Vec::new();
-                for (s, d) in drives.iter_mut().enumerate() {
-                    for f in frames {
-                        out.extend(d.on_frame(f, now));
-                    }
-                    let sent = d.step(0.001, now);
-                    for f in &sent {
-                        if let Ok((_, e)) = Emcy::parse(f) {
-                            self.emcy.push((b, s, e));
+        let rpdo1 = pdo_layout()[0].clone();
+        for (b, burst) in self.out.bursts.iter().enumerate() {
+            for f in burst {
+                if let Some((Function::Rpdo(1), Some(node))) = Function::of(f.id()) {
+                    let k = self.layout[b].drives.iter().position(|d| d.node == node);
+                    if let (Some(k), Some(v)) = (k, rpdo1.unpack(f.data())) {
+                        let (leg, screw) = self.drive_at(b, k);
+                        if v[0] != u64::from(hexapod_bridge::cia402::controlword::QUICK_STOP) {
+                            let m = self.scaling.metres(v[1] as u32 as i32);
+                            self.targets.push((leg, screw, m));
                         }
                     }
-                    out.extend(sent);
                 }
-                out
+            }
+        }
+        let mut back: Vec<(usize, CanFrame)> = Vec::new();
+        for (b, drives) in self.buses.iter_mut().enumerate() {
+            for (k, d) in drives.iter_mut().enumerate() {
+                for f in &self.out.bursts[b] {
+                    back.extend(d.on_frame(f, now).into_iter().map(|f| (b, f)));
+                }
+                let sent = d.step(0.001, now);
+                for f in &sent {
+                    if let Ok((_, e)) = Emcy::parse(f) {
+                        self.emcy.push((b, k, e));
+                    }
+                }
+                back.extend(sent.into_iter().map(|f| (b, f)));
+            }
+        }
+        for (b, f) in back {
+            match (self.deliver)(b, &f, now) {
+                Delivery::Now => self.servo.receive(b, &f, now),
+                Delivery::After(ms) => self.delayed.push((now + ms, b, f)),
+                Delivery::Never => {}
+            }
+        }
+        let (due, later): (Vec<_>, Vec<_>) = self.delayed.drain(..).partition(|d| d.0 <= now);
+        self.delayed = later;
+        for (_, b, f) in due {
+            self.servo.receive(b, &f, now);
+        }
+    }
+
+    /// Boot the drives and run until the loop has brought every bus up.
+    fn bring_up(&mut self) {
+        for (b, drives) in self.buses.iter_mut().enumerate() {
+            for d in drives.iter_mut() {
+                for f in d.boot(0) {
+                    self.servo.receive(b, &f, 0);
+                }
+            }
+        }
+        for _ in 0..20_000 {
+            self.tick();
+            if self.servo.is_running() {
+                for d in self.buses.iter().flatten() {
+                    assert_eq!(
+                        d.state(),
+                        State::OperationEnabled,
+                        "drive {}",
+                        d.node().get()
+                    );
+                }
+                return;
+            }
+        }
+        panic!("bring-up did not finish: {:?}", self.events);
+    }
+
+    fn core(&self) -> &ServoCore {
+        self.servo.core().expect("running")
+    }
+
+    /// Screw positions of every drive, legs by screws.
+    fn measured(&self) -> [[f64; 3]; 6] {
+        let mut screws = [[0.0; 3]; 6];
+        for (b, drives) in self.buses.iter().enumerate() {
+            for (k, d) in drives.iter().enumerate() {
+                let (leg, screw) = self.drive_at(b, k);
+                screws[leg][screw] = d.position_m();
+            }
+        }
+        screws
+    }
+
+    /// The ground pushes back on every foot at or below it (a third of the weight each for
+    /// simplicity: touchdown detection only needs the current to rise).
+    fn contact(&mut self) {
+        let Some(body) = self.servo.core().map(ServoCore::planned_body) else {
+            return;
+        };
+        let screws = self.measured();
+        let weight = model().body.total_mass_kg * 9.81;
+        for (b, drives) in self.buses.iter_mut().enumerate() {
+            for (drive, at) in drives.iter_mut().zip(&self.layout[b].drives) {
+                let leg = at.leg;
+                let l = LegId::from_index(leg);
+                let foot =
+                    body.body_to_ground(&model().foot_body_from_screws(l, &screws[leg]).unwrap());
+                let ground = self.ground.height_at(foot.x, foot.y).unwrap();
+                let force = if foot.z <= ground + 1e-3 {
+                    weight / 3.0
+                } else {
+                    0.0
+                };
+                drive.set_load_force(force);
+            }
+        }
+    }
+
+    fn faults(&self) -> Vec<&ServoFault> {
+        self.events
+            .iter()
+            .filter_map(|e| match e {
+                ServoEvent::QuickStop(f) => Some(f),
+                _ => None,
             })
             .collect()
     }
 
-    fn bring_up(&mut self) {
-        let c = robot_config();
-        let window = (c.drives.following_window_m / c.drives.metres_per_count) as u32;
-        let limits = [
-            self.scaling
-                .counts(c.leg.screw_min_m[0].min(c.leg.screw_min_m[1]))
-                .unwrap(),
-            self.scaling
-                .counts(c.leg.screw_max_m[0].max(c.leg.screw_max_m[1]))
-                .unwrap(),
-        ];
-        let mut boot: Vec<Vec<CanFrame>> = self
-            .buses
-            .iter_mut()
-            .map(|drives| drives.iter_mut().flat_map(|d| d.boot(0)).collect())
-            .collect();
-        let mut bring_ups = Vec::new();
-        let mut to_buses = Vec::new();
-        for drives in &self.buses {
-            let setups = drives
-                .iter()
-                .map(|d| DriveSetup {
-                    node: d.node(),
-                    heartbeat_ms: c.drives.heartbeat_ms,
-                    limits_counts: limits,
-                    following_window_counts: window,
-                })
-                .collect();
-            let (b, frames) = BringUp::start(setups, 0, 50, 500);
-            bring_ups.push(b);
-            to_buses.push(frames);
-        }
-        for _ in 0..500 {
-            let mut received = self.exchange(&to_buses);
-            for (r, b) in received.iter_mut().zip(&mut boot) {
-                r.append(b);
-            }
-            to_buses = received
-                .iter()
-                .zip(&mut bring_ups)
-                .map(|(r, b)| b.poll(r, self.now_ms).unwrap())
-                .collect();
-            if bring_ups.iter().all(BringUp::done) {
-                return;
-            }
-        }
-        panic!("bring-up did not finish");
+    fn refusals(&self) -> Vec<&PlanRejected> {
+        self.events
+            .iter()
+            .filter_map(|e| match e {
+                ServoEvent::PlanRefused(r) => Some(r),
+                _ => None,
+            })
+            .collect()
     }
 
-    /// Screw positions and currents of every drive as the TPDOs would report them.
-    fn measured(&self) -> ([[f64; 3]; 6], [[f64; 3]; 6]) {
-        let mut screws = [[0.0; 3]; 6];
-        let mut currents = [[0.0; 3]; 6];
-        for (i, drives) in self.buses.iter().enumerate() {
-            for (s, d) in drives.iter().enumerate() {
-                screws[i][s] = d.position_m();
-                currents[i][s] = f64::from(
-                    d.read(hexapod_bridge::canopen::sdo::Address {
-                        index: 0x6078,
-                        subindex: 0,
-                    })
-                    .map(|b| i16::from_le_bytes([b[0], b[1]]))
-                    .unwrap(),
+    /// Every drive quick-stopped (or faulted) and braked within the deceleration distance of
+    /// 0.1 m/s at 1 m/s^2 (5 mm) of where it stood at `before`.
+    fn assert_all_stopped(&mut self, before: &[[f64; 3]; 6]) {
+        for _ in 0..500 {
+            self.tick();
+        }
+        let now = self.measured();
+        for (b, drives) in self.buses.iter().enumerate() {
+            for (k, d) in drives.iter().enumerate() {
+                assert!(
+                    matches!(d.state(), State::SwitchOnDisabled | State::Fault),
+                    "bus {} drive {} is {:?}",
+                    self.layout[b].interface,
+                    d.node().get(),
+                    d.state()
+                );
+                let (leg, screw) = self.drive_at(b, k);
+                let moved = (now[leg][screw] - before[leg][screw]).abs();
+                assert!(
+                    moved < 0.006,
+                    "leg {} L{} moved {moved} m",
+                    leg + 1,
+                    screw + 1
                 );
             }
         }
-        (screws, currents)
-    }
-
-    /// The ground pushes back on every foot at or below it (a sixth of the weight each for
-    /// simplicity: touchdown detection only needs the current to rise).
-    fn contact(&mut self, servo: &ServoCore) {
-        let (screws, _) = self.measured();
-        let body = servo.planned_body();
-        let weight = model().body.total_mass_kg * 9.81;
-        for leg in LegId::all() {
-            let i = leg.index();
-            let foot =
-                body.body_to_ground(&model().foot_body_from_screws(leg, &screws[i]).unwrap());
-            let ground = self.ground.height_at(foot.x, foot.y).unwrap();
-            let force = if foot.z <= ground + 1e-3 {
-                weight / 3.0
-            } else {
-                0.0
-            };
-            for d in &mut self.buses[i] {
-                d.set_load_force(force);
-            }
-        }
-    }
-
-    /// One servo cycle over the buses.
-    fn cycle(&mut self, servo: &mut ServoCore) -> Result<[[f64; 3]; 6], ServoFault> {
-        self.contact(servo);
-        let (screws, currents) = self.measured();
-        let commands = servo.cycle(&currents, &screws)?;
-        let frames: Vec<Vec<CanFrame>> = self
-            .buses
-            .iter()
-            .enumerate()
-            .map(|(i, drives)| {
-                let mut f: Vec<CanFrame> = drives
-                    .iter()
-                    .enumerate()
-                    .map(|(s, d)| {
-                        let target = self.scaling.counts(commands[i][s]).unwrap();
-                        command_frame(d.node(), controlword::ENABLE_OPERATION, target)
-                    })
-                    .collect();
-                f.push(sync_frame());
-                f
-            })
-            .collect();
-        self.exchange(&frames);
-        Ok(commands)
     }
 }
 
@@ -234,57 +306,74 @@ fn flat(height: impl Fn(f64, f64) -> f64) -> HeightField {
     HeightField::from_fn(-1.0, -2.0, 0.01, 500, 400, height).unwrap()
 }
 
-fn servo_for(robot: &RobotSnapshot, rig: &Rig) -> ServoCore {
-    let (screws, _) = rig.measured();
-    let c = robot_config();
-    ServoCore::new(
-        model().clone(),
-        c.touchdown.clone(),
-        c.drives.cycle_hz,
-        screws,
-        robot.body,
-        0,
-    )
+/// The servo's loop running on drives brought up on flat ground, and the plan for step 0.
+fn on_flat_ground() -> (Rig, StepPlan) {
+    let ground = flat(|_, _| 0.0);
+    let (robot, plan) = planned_step(&ground);
+    let mut rig = Rig::new(&robot, ground);
+    rig.bring_up();
+    (rig, plan)
 }
 
-/// Run the step to its end; the largest tracking error on the way.
-fn run_step(rig: &mut Rig, servo: &mut ServoCore, plan: &StepPlan) -> f64 {
-    servo.accept_plan(plan).unwrap();
-    let limit = (plan.segment_durations_s.iter().sum::<f64>() * 1000.0) as u64 + 5000;
+fn step_limit_ms(plan: &StepPlan) -> u64 {
+    (plan.segment_durations_s.iter().sum::<f64>() * 1000.0) as u64 + 5000
+}
+
+#[test]
+fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
+    let (mut rig, plan) = on_flat_ground();
+    // A plan for another step is refused, and named.
+    let mut wrong = plan.clone();
+    wrong.step_index = 3;
+    rig.servo.plan(wrong);
+    rig.tick();
+    assert!(
+        matches!(
+            rig.refusals()[..],
+            [PlanRejected::WrongStep {
+                expected: 0,
+                got: 3
+            }]
+        ),
+        "{:?}",
+        rig.refusals()
+    );
+    rig.servo.plan(plan.clone());
     let mut worst = 0.0f64;
-    for _ in 0..limit {
-        let commands = rig.cycle(servo).unwrap();
-        let (screws, _) = rig.measured();
+    let mut ended = false;
+    for _ in 0..step_limit_ms(&plan) {
+        rig.tick();
+        let (commands, screws) = (*rig.core().commands_m(), rig.measured());
         for i in 0..6 {
             for s in 0..3 {
                 worst = worst.max((commands[i][s] - screws[i][s]).abs());
             }
         }
-        if servo.phase() == StepPhase::Holding {
-            return worst;
+        if rig.core().step_index() == 1 {
+            ended = true;
+            break;
         }
     }
-    panic!("the step did not end");
-}
-
-#[test]
-fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
-    let ground = flat(|_, _| 0.0);
-    let (robot, plan) = planned_step(&ground);
-    let mut rig = Rig::new(&robot, ground);
-    rig.bring_up();
-    let mut servo = servo_for(&robot, &rig);
-    // A plan for another step, or not from here, is refused.
-    let mut wrong = plan.clone();
-    wrong.step_index = 3;
-    assert!(servo.accept_plan(&wrong).is_err());
-    let worst = run_step(&mut rig, &mut servo, &plan);
+    assert!(ended, "the step did not end");
     assert!(worst < 0.002, "tracking error {worst} m");
-    assert_eq!(servo.step_index(), 1);
+    assert!(rig
+        .events
+        .iter()
+        .any(|e| matches!(e, ServoEvent::PlanAccepted { step_index: 0 })));
+    // The step's end is published with the screws it ended on.
+    let complete = rig
+        .events
+        .iter()
+        .find_map(|e| match e {
+            ServoEvent::StepComplete(c) => Some(c.clone()),
+            _ => None,
+        })
+        .expect("a step-complete event");
+    assert_eq!(complete.step_index, 0);
     // The step ends with the drives at their commands: the next plan starts from the
     // configuration the robot holds.
-    let (held, _) = rig.measured();
-    for (i, (held, commanded)) in held.iter().zip(servo.commands_m()).enumerate() {
+    let held = rig.measured();
+    for (i, (held, commanded)) in held.iter().zip(rig.core().commands_m()).enumerate() {
         for (s, (h, c)) in held.iter().zip(commanded).enumerate() {
             let off = (h - c).abs();
             assert!(
@@ -293,17 +382,18 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
                 i + 1,
                 s + 1
             );
+            assert!((complete.screws_m[i][s] - h).abs() <= 1e-3);
         }
     }
     assert!(rig.emcy.is_empty(), "{:?}", rig.emcy);
+    assert!(rig.faults().is_empty(), "{:?}", rig.faults());
     // The swing feet stand on their footholds.
-    let (screws, _) = rig.measured();
-    let end = servo.planned_body();
+    let end = rig.core().planned_body();
     for leg in [1u8, 3, 5] {
         let leg = LegId::new(leg).unwrap();
         let foot = end.body_to_ground(
             &model()
-                .foot_body_from_screws(leg, &screws[leg.index()])
+                .foot_body_from_screws(leg, &held[leg.index()])
                 .unwrap(),
         );
         let planned = nalgebra::Vector3::from(plan.configurations[3].feet_m[leg.index()]);
@@ -313,6 +403,36 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
             leg.number()
         );
     }
+    // The robot state comes at 100 Hz, numbered as published, with the step's progress and
+    // the odometry's body near the plan's (the drives trail by a little).
+    for _ in 0..10 {
+        rig.tick();
+    }
+    let states: Vec<_> = rig
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            ServoEvent::State(s) => Some(s),
+            _ => None,
+        })
+        .collect();
+    assert!(states.len() > 100, "{} states", states.len());
+    for w in states.windows(2) {
+        assert_eq!(w[1].seq, w[0].seq + 1);
+        let period_ns = w[1].timestamp.as_nanos() - w[0].timestamp.as_nanos();
+        assert_eq!(
+            period_ns, 10_000_000,
+            "states {} and {}",
+            w[0].seq, w[1].seq
+        );
+    }
+    let last = states.last().unwrap();
+    assert_eq!(last.step_index, 1);
+    let odometry_off_m = (last.body_pose.position() - end.position()).norm();
+    assert!(
+        odometry_off_m < 0.005,
+        "odometry {odometry_off_m} m off the plan"
+    );
 }
 
 /// The plan with stance leg 2's foot moved `dz_m` up in every configuration, as if the
@@ -327,32 +447,35 @@ fn with_leg2_shifted(plan: &StepPlan, dz_m: f64) -> StepPlan {
 
 #[test]
 fn a_plan_a_little_off_the_commands_is_joined_without_a_jump_and_one_far_off_is_refused() {
-    let ground = flat(|_, _| 0.0);
-    let (robot, plan) = planned_step(&ground);
-    let mut rig = Rig::new(&robot, ground);
-    rig.bring_up();
-    let mut servo = servo_for(&robot, &rig);
-    match servo.accept_plan(&with_leg2_shifted(&plan, 0.02)) {
-        Err(PlanRejected::NotFromHere {
+    let (mut rig, plan) = on_flat_ground();
+    rig.servo.plan(with_leg2_shifted(&plan, 0.02));
+    rig.tick();
+    match rig.refusals()[..] {
+        [PlanRejected::NotFromHere {
             leg: 2, error_m, ..
-        }) => assert!(error_m > 0.005),
-        other => panic!("a plan 20 mm off was not refused as not from here: {other:?}"),
+        }] => assert!(*error_m > 0.005),
+        ref other => panic!("a plan 20 mm off was not refused as not from here: {other:?}"),
     }
     // 3 mm off: taken, and the offset blended out with the commands never moving faster
     // than a screw can.
     let shifted = with_leg2_shifted(&plan, 0.003);
-    servo.accept_plan(&shifted).unwrap();
+    rig.servo.plan(shifted.clone());
     let c = robot_config();
     let max_step_m = model().screw_max_speed_m_s / c.drives.cycle_hz;
-    let mut last = *servo.commands_m();
+    let mut last = *rig.core().commands_m();
     let mut biggest_m = 0.0f64;
-    while servo.phase() != StepPhase::Holding {
-        let commands = rig.cycle(&mut servo).unwrap();
+    for _ in 0..step_limit_ms(&plan) {
+        rig.tick();
+        let commands = *rig.core().commands_m();
         for s in 0..3 {
             biggest_m = biggest_m.max((commands[1][s] - last[1][s]).abs());
         }
         last = commands;
+        if rig.core().step_index() == 1 {
+            break;
+        }
     }
+    assert_eq!(rig.core().step_index(), 1, "the step did not end");
     assert!(
         biggest_m <= max_step_m,
         "leg 2 moved {biggest_m} m in a cycle, more than the {max_step_m} m a screw can"
@@ -363,7 +486,7 @@ fn a_plan_a_little_off_the_commands_is_joined_without_a_jump_and_one_far_off_is_
     let planned = model()
         .screws_from_ground(
             LegId::new(2).unwrap(),
-            &servo.planned_body(),
+            &rig.core().planned_body(),
             &end.feet_m[1].into(),
         )
         .unwrap();
@@ -396,30 +519,30 @@ fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
     });
     let mut rig = Rig::new(&robot, uneven);
     rig.bring_up();
-    let mut servo = servo_for(&robot, &rig);
     // Cycle by cycle: once leg 1 is on the raised ground, its commanded foot stops, is drawn
     // back up to where its load began, and then stays put in the ground frame while the body
     // finishes the step (held screws would drag it along).
-    servo.accept_plan(&plan).unwrap();
-    let commanded_foot = |servo: &ServoCore, leg: usize| {
-        servo.planned_body().body_to_ground(
+    rig.servo.plan(plan.clone());
+    let commanded_foot = |core: &ServoCore, leg: usize| {
+        core.planned_body().body_to_ground(
             &model()
-                .foot_body_from_screws(LegId::new(leg as u8).unwrap(), &servo.commands_m()[leg - 1])
+                .foot_body_from_screws(LegId::new(leg as u8).unwrap(), &core.commands_m()[leg - 1])
                 .unwrap(),
         )
     };
     // After leg 1's touchdown: its commanded foot and the body, each cycle.
     let mut after_contact: Vec<(nalgebra::Vector3<f64>, nalgebra::Vector3<f64>)> = Vec::new();
     for _ in 0..20_000 {
-        rig.cycle(&mut servo).unwrap();
-        if servo.phase() == StepPhase::Holding {
+        rig.tick();
+        let core = rig.core();
+        if core.step_index() == 1 {
             break;
         }
-        if servo.contacts()[0] {
-            after_contact.push((commanded_foot(&servo, 1), servo.planned_body().position()));
+        if core.contacts()[0] {
+            after_contact.push((commanded_foot(core, 1), core.planned_body().position()));
         }
     }
-    assert_eq!(servo.phase(), StepPhase::Holding, "the step did not end");
+    assert_eq!(rig.core().step_index(), 1, "the step did not end");
     assert!(
         !after_contact.is_empty(),
         "leg 1 never touched the raised ground"
@@ -448,17 +571,17 @@ fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
         moved_m > 0.005,
         "the body moved {moved_m} m after leg 1 settled"
     );
-    let (screws, _) = rig.measured();
-    let end = servo.planned_body();
-    let foot = |leg: u8| {
+    let screws = rig.measured();
+    let end = rig.core().planned_body();
+    let foot_z = |leg: u8| {
         let leg = LegId::new(leg).unwrap();
         end.body_to_ground(
             &model()
                 .foot_body_from_screws(leg, &screws[leg.index()])
                 .unwrap(),
         )
+        .z
     };
-    let foot_z = |leg: u8| foot(leg).z;
     // Standing on the raised ground where its load began (within a cycle's travel and the
     // drives' lag), extended to the low.
     assert!((foot_z(1) - 0.03).abs() < 0.001, "leg 1 at {}", foot_z(1));
@@ -467,63 +590,246 @@ fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
 }
 
 #[test]
-fn a_drive_fault_quick_stops_every_drive() {
-    let ground = flat(|_, _| 0.0);
-    let (robot, plan) = planned_step(&ground);
-    let mut rig = Rig::new(&robot, ground);
-    rig.bring_up();
-    let mut servo = servo_for(&robot, &rig);
-    servo.accept_plan(&plan).unwrap();
-    for k in 0..3000 {
-        if k == 1500 {
-            rig.buses[3][1].inject_fault(0x2310); // leg 4, L2: overcurrent
-        }
-        rig.cycle(&mut servo).unwrap();
-        if let Some((bus, screw, e)) = rig.emcy.first().copied() {
-            // What the servo process does on an EMCY: fault, and quick stop to every drive.
-            servo.fault(ServoFault::Drive(format!(
-                "leg {} L{} EMCY 0x{:04X}",
-                bus + 1,
-                screw + 1,
-                e.error_code
-            )));
-            let stop: Vec<Vec<CanFrame>> = rig
-                .buses
+fn an_emcy_from_one_drive_quick_stops_every_drive() {
+    let (mut rig, plan) = on_flat_ground();
+    rig.servo.plan(plan);
+    for _ in 0..1500 {
+        rig.tick();
+    }
+    // Leg 4, L2: overcurrent.
+    let (b, k) = (0..rig.layout.len())
+        .find_map(|b| {
+            let k = rig.layout[b]
+                .drives
                 .iter()
-                .map(|drives| {
-                    drives
-                        .iter()
-                        .map(|d| command_frame(d.node(), controlword::QUICK_STOP, 0))
-                        .collect()
-                })
-                .collect();
-            rig.exchange(&stop);
+                .position(|d| d.leg == 3 && d.screw == 1)?;
+            Some((b, k))
+        })
+        .unwrap();
+    let node = rig.layout[b].drives[k].node.get();
+    rig.buses[b][k].inject_fault(0x2310);
+    let before = rig.measured();
+    rig.tick();
+    rig.tick();
+    let interface = rig.layout[b].interface.clone();
+    assert!(
+        matches!(
+            rig.faults()[..],
+            [ServoFault::Emcy { interface: ref i, node: n, error_code: 0x2310 }]
+                if *i == interface && *n == node
+        ),
+        "{:?}",
+        rig.faults()
+    );
+    assert_eq!(rig.core().phase(), StepPhase::Fault);
+    rig.assert_all_stopped(&before);
+    // The status names the fault.
+    for _ in 0..1000 {
+        rig.tick();
+    }
+    let status = rig
+        .events
+        .iter()
+        .rev()
+        .find_map(|e| match e {
+            ServoEvent::Status(s) => Some(s),
+            _ => None,
+        })
+        .expect("a status each second");
+    assert!(
+        status
+            .fault
+            .as_deref()
+            .is_some_and(|f| f.contains("EMCY 0x2310")),
+        "{:?}",
+        status.fault
+    );
+}
+
+#[test]
+fn a_drive_whose_heartbeat_stops_is_named_and_every_drive_quick_stops() {
+    let (mut rig, plan) = on_flat_ground();
+    rig.servo.plan(plan);
+    for _ in 0..500 {
+        rig.tick();
+    }
+    // From now on, leg 2's first drive is heard on its PDOs but its heartbeat never arrives.
+    let b = (0..rig.layout.len())
+        .find(|b| rig.layout[*b].drives[0].leg == 1)
+        .unwrap();
+    let node = rig.layout[b].drives[0].node;
+    let silent_from = rig.now_ms;
+    rig.deliver = Box::new(move |bus, frame, _| {
+        if bus == b && frame.id() == Function::Heartbeat.cob_id(node) {
+            Delivery::Never
+        } else {
+            Delivery::Now
+        }
+    });
+    let c = robot_config();
+    let timeout_ms =
+        u64::from(c.drives.heartbeat_ms) * u64::from(c.drives.heartbeat_timeout_periods);
+    let mut before = rig.measured();
+    let mut faulted_at = None;
+    for _ in 0..(2 * timeout_ms + 1000) {
+        before = rig.measured();
+        rig.tick();
+        if !rig.faults().is_empty() {
+            faulted_at = Some(rig.now_ms);
             break;
         }
     }
-    assert!(matches!(
-        servo.cycle(&[[0.0; 3]; 6], &rig.measured().0),
-        Err(ServoFault::Drive(_))
-    ));
-    assert_eq!(servo.phase(), StepPhase::Fault);
-    let before: Vec<f64> = rig
-        .buses
-        .iter()
-        .flatten()
-        .map(SimDrive::position_m)
-        .collect();
-    for _ in 0..500 {
-        rig.exchange(&vec![Vec::new(); 6]);
+    let faulted_at = faulted_at.expect("no fault for a silent heartbeat");
+    // Not before the time-out (the last heartbeat came up to one period before the silence),
+    // and within a heartbeat period and a cycle after it.
+    let silent_ms = faulted_at - silent_from;
+    assert!(
+        silent_ms + u64::from(c.drives.heartbeat_ms) > timeout_ms
+            && silent_ms <= timeout_ms + u64::from(c.drives.heartbeat_ms) + 2,
+        "faulted {silent_ms} ms into the silence (time-out {timeout_ms} ms)"
+    );
+    match rig.faults()[..] {
+        [ServoFault::Heartbeat { interface, source }] => {
+            assert_eq!(*interface, rig.layout[b].interface);
+            assert_eq!(source.node, node.get());
+        }
+        ref other => panic!("{other:?}"),
     }
-    for (k, d) in rig.buses.iter().flatten().enumerate() {
+    rig.assert_all_stopped(&before);
+}
+
+#[test]
+fn a_plan_that_would_leave_the_screw_bounds_stops_the_robot_before_any_target_leaves_them() {
+    let (mut rig, plan) = on_flat_ground();
+    // The swing feet lifted 0.35 m at the top of the step, slowly enough for the drives to
+    // follow: the screws would have to shorten past their minimum.
+    let mut high = plan.clone();
+    high.segment_durations_s = [20.0, 5.0, 20.0];
+    for c in &mut high.configurations[1..3] {
+        for leg in high.swing_legs {
+            c.feet_m[usize::from(leg) - 1][2] += 0.35;
+        }
+    }
+    rig.servo.plan(high.clone());
+    let mut before = rig.measured();
+    for _ in 0..step_limit_ms(&high) {
+        before = rig.measured();
+        rig.tick();
+        if !rig.faults().is_empty() {
+            break;
+        }
+    }
+    match rig.faults()[..] {
+        [ServoFault::OutOfBounds {
+            leg,
+            length_m,
+            min_m,
+            ..
+        }] => {
+            assert!(plan.swing_legs.contains(leg));
+            assert!(*length_m < *min_m);
+        }
+        ref other => panic!("no out-of-bounds fault: {other:?}"),
+    }
+    let (min, max) = (model().leg.screw_min_m, model().leg.screw_max_m);
+    for (leg, screw, m) in &rig.targets {
         assert!(
-            matches!(d.state(), State::SwitchOnDisabled | State::Fault),
-            "drive {k} is {:?}",
-            d.state()
+            *m >= min[*screw] - 1e-6 && *m <= max[*screw] + 1e-6,
+            "leg {} L{} target {m} m outside [{}, {}]",
+            leg + 1,
+            screw + 1,
+            min[*screw],
+            max[*screw]
         );
-        // Braked within the deceleration distance of 0.1 m/s at 1 m/s^2 (5 mm).
-        assert!((d.position_m() - before[k]).abs() < 0.006);
     }
+    rig.assert_all_stopped(&before);
+}
+
+#[test]
+fn the_plan_waits_for_every_drive_to_answer_the_sync_of_its_last_commands() {
+    let (mut rig, plan) = on_flat_ground();
+    rig.servo.plan(plan);
+    for _ in 0..1000 {
+        rig.tick();
+    }
+    // For 50 ms one bus delivers its drives' answers 5 ms late.
+    let b = 2;
+    let (from, until) = (rig.now_ms, rig.now_ms + 50);
+    rig.deliver = Box::new(move |bus, frame, now| {
+        let tpdo1 = matches!(Function::of(frame.id()), Some((Function::Tpdo(1), _)));
+        if bus == b && tpdo1 && (from..until).contains(&now) {
+            Delivery::After(5)
+        } else {
+            Delivery::Now
+        }
+    });
+    // Each cycle: whether new commands went out, against whether every answer to the last
+    // new commands' SYNC had come.
+    let mut moved = Vec::new();
+    let mut last = *rig.core().commands_m();
+    for _ in 0..100 {
+        rig.tick();
+        let commands = *rig.core().commands_m();
+        moved.push(commands != last);
+        last = commands;
+    }
+    let held = moved.iter().filter(|m| !**m).count();
+    // Answers 5 ms late: the commands move once in every 6 cycles or so while the delay
+    // lasts, then every cycle again.
+    assert!(
+        held >= 35,
+        "only {held} of 100 cycles held for late answers"
+    );
+    assert!(
+        moved[60..].iter().all(|m| *m),
+        "the plan did not move on once the answers were on time: {moved:?}"
+    );
+    assert_eq!(rig.core().phase(), StepPhase::Moving);
+    assert!(rig.faults().is_empty(), "{:?}", rig.faults());
+}
+
+#[test]
+fn the_odometry_is_levelled_toward_the_imu_with_its_time_constant() {
+    let (mut rig, _) = on_flat_ground();
+    // The IMU says the body is rolled 0.05 rad; the legs say level. Over one time constant
+    // (2 s) the estimate goes 1 - 1/e of the way.
+    let roll_rad = 0.05;
+    rig.servo.imu(YawPitchRoll::new(0.0, 0.0, roll_rad));
+    let start = rig.servo.body().unwrap().orientation.roll_rad;
+    assert!(start.abs() < 1e-3);
+    for _ in 0..2000 {
+        rig.tick();
+    }
+    let roll = rig.servo.body().unwrap().orientation.roll_rad;
+    let expected = roll_rad * (1.0 - (-1.0f64).exp());
+    assert!(
+        (roll - expected).abs() < 0.1 * expected,
+        "roll {roll} rad after 2 s, expected {expected}"
+    );
+}
+
+#[test]
+fn stopping_quick_stops_every_drive() {
+    let (mut rig, plan) = on_flat_ground();
+    rig.servo.plan(plan);
+    for _ in 0..1500 {
+        rig.tick();
+    }
+    let before = rig.measured();
+    let mut out = Outbox::default();
+    rig.servo.stop(&mut out);
+    assert!(matches!(out.events[..], [ServoEvent::Stopped { .. }]));
+    let now = rig.now_ms;
+    for (b, burst) in out.bursts.iter().enumerate() {
+        assert_eq!(burst.len(), rig.layout[b].drives.len() + 1);
+        for d in &mut rig.buses[b] {
+            for f in burst {
+                d.on_frame(f, now);
+            }
+        }
+    }
+    // The loop sends nothing more; the drives brake on their own.
+    rig.assert_all_stopped(&before);
 }
 
 #[test]
@@ -538,7 +844,7 @@ fn a_foot_meeting_the_ground_early_within_the_band_meets_it_at_the_approach_spee
     assert!(raised_m < td.approach_band_m);
     // Without the slow-down the foot would meet it at the plan's own speed there: several
     // times the approach speed, so the press would be several times deeper.
-    let trajectory = hexapod_planner::trajectory::StepTrajectory::from_plan(&plan);
+    let trajectory = StepTrajectory::from_plan(&plan);
     let plan_speed_at = |height_m: f64| {
         let mut t = trajectory.duration_s();
         while trajectory.sample(t).feet_m[0].z < early.z + height_m {
@@ -562,11 +868,10 @@ fn a_foot_meeting_the_ground_early_within_the_band_meets_it_at_the_approach_spee
         }),
     );
     rig.bring_up();
-    let mut servo = servo_for(&robot, &rig);
-    servo.accept_plan(&plan).unwrap();
-    let measured_foot = |rig: &Rig, servo: &ServoCore| {
-        let (screws, _) = rig.measured();
-        servo.planned_body().body_to_ground(
+    rig.servo.plan(plan);
+    let measured_foot = |rig: &Rig| {
+        let screws = rig.measured();
+        rig.core().planned_body().body_to_ground(
             &model()
                 .foot_body_from_screws(LegId::new(1).unwrap(), &screws[0])
                 .unwrap(),
@@ -576,16 +881,16 @@ fn a_foot_meeting_the_ground_early_within_the_band_meets_it_at_the_approach_spee
     let mut heights = Vec::new();
     let mut touched_at = None;
     for k in 0..40_000 {
-        rig.cycle(&mut servo).unwrap();
-        heights.push(measured_foot(&rig, &servo).z);
-        if touched_at.is_none() && servo.contacts()[0] {
+        rig.tick();
+        heights.push(measured_foot(&rig).z);
+        if touched_at.is_none() && rig.core().contacts()[0] {
             touched_at = Some(k);
         }
-        if servo.phase() == StepPhase::Holding {
+        if rig.core().step_index() == 1 {
             break;
         }
     }
-    assert_eq!(servo.phase(), StepPhase::Holding, "the step did not end");
+    assert_eq!(rig.core().step_index(), 1, "the step did not end");
     let touched_at = touched_at.expect("leg 1 touched the raised ground");
     let dt = 1.0 / robot_config().drives.cycle_hz;
     // Over the last 20 ms before the touchdown was declared the foot came down at no more

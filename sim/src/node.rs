@@ -14,17 +14,16 @@ use clap::Parser;
 use hexapod_bridge::canopen::NodeId;
 use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_bridge::transport::CanTransport;
-use hexapod_model::config::{ConfigArgs, ConfigSet};
-use hexapod_model::keys::{Keys, Process, Topic};
+use hexapod_model::config::ConfigSet;
+use hexapod_model::keys::{Process, Topic};
 use hexapod_model::messages::{Imu, PointCloud, SimTruth, Time};
 use hexapod_model::{LegId, RobotModel, YawPitchRoll};
 use hexapod_node::clock::Clock;
 use hexapod_node::process::TransportChoice;
-use hexapod_node::{declare_alive, JsonPublisher, SessionArgs};
+use hexapod_node::{Event, LocalSender, Node, ProcessArgs};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use tokio::sync::mpsc;
 use tracing::{debug, error, info, warn};
 
 use crate::camera::DepthCamera;
@@ -38,9 +37,7 @@ use crate::world::World;
 )]
 pub struct Args {
     #[command(flatten)]
-    pub config: ConfigArgs,
-    #[command(flatten)]
-    pub session: SessionArgs,
+    pub process: ProcessArgs,
     /// Terrain: flat | stairs | obstacles | rough | slope | FILE.asc [default: sim.toml's].
     #[arg(long)]
     pub terrain: Option<String>,
@@ -50,9 +47,6 @@ pub struct Args {
     pub start: Option<String>,
     #[arg(long, value_enum, default_value = "virtual")]
     pub transport: TransportChoice,
-    /// Robot id of the keys [default: robot.toml's id].
-    #[arg(long)]
-    pub robot_id: Option<String>,
 }
 
 /// The camera thread's nice value: below the drive loop's.
@@ -63,6 +57,8 @@ enum Outgoing {
     Imu(Imu),
     Cloud(PointCloud),
     Truth(Box<SimTruth>),
+    /// The simulation thread has ended.
+    Ended,
 }
 
 /// The standing start: `X,Y,YAW` (metres, metres, degrees) when given, else 1 m in from the
@@ -75,15 +71,9 @@ pub fn start_pose(
         let (x0, _, y0, y1) = terrain.extent_m();
         return Ok((x0 + 1.0, (y0 + y1) / 2.0, 0.0));
     };
-    let parts: Vec<f64> = text
-        .split(',')
-        .map(|p| p.trim().parse::<f64>())
-        .collect::<std::result::Result<_, _>>()
-        .with_context(|| format!("--start {text}: expected X,Y,YAW (numbers)"))?;
-    match parts[..] {
-        [x, y, yaw] if parts.iter().all(|v| v.is_finite()) => Ok((x, y, yaw.to_radians())),
-        _ => bail!("--start {text}: expected X,Y,YAW (three finite numbers)"),
-    }
+    let [x, y, yaw_deg] = hexapod_node::process::parse_numbers::<3>(text, "X,Y,YAW")
+        .map_err(|e| anyhow::anyhow!("--start: {e}"))?;
+    Ok((x, y, yaw_deg.to_radians()))
 }
 
 /// One CAN bus of the robot: its name and transport.
@@ -93,17 +83,16 @@ struct Bus {
 }
 
 pub fn main(args: Args) -> Result<()> {
-    let set = ConfigSet::load(&args.config.config_dir).map_err(anyhow::Error::new)?;
-    let model = RobotModel::from_config(&set.robot).context("robot model")?;
-    let terrain_spec = args.terrain.clone().unwrap_or(set.sim.terrain.kind.clone());
-    let terrain = hexapod_terrain::named_or_file(&terrain_spec, set.sim.terrain.seed)?;
-    let (x, y, yaw) = start_pose(args.start.as_deref(), &terrain)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()?;
-    let session = runtime.block_on(args.session.open(&set.dir))?;
-    let keys = Keys::new(args.robot_id.as_deref().unwrap_or(&set.robot.id))?;
+    let mut node = runtime.block_on(Node::<(), Outgoing>::init(&args.process, Process::Sim))?;
+    let (set, session, keys) = (node.set.clone(), node.session.clone(), node.keys.clone());
+    let model = RobotModel::from_config(&set.robot).context("robot model")?;
+    let terrain_spec = args.terrain.clone().unwrap_or(set.sim.terrain.kind.clone());
+    let terrain = hexapod_terrain::named_or_file(&terrain_spec, set.sim.terrain.seed)?;
+    let (x, y, yaw) = start_pose(args.start.as_deref(), &terrain)?;
 
     // The drives, at the RCMKM standstill, on their buses.
     let standstill = model.screws_from_leg(&model.rcmkm_leg_m)?;
@@ -150,42 +139,40 @@ pub fn main(args: Args) -> Result<()> {
     );
 
     let stop = Arc::new(AtomicBool::new(false));
-    let (out_tx, mut out_rx) = mpsc::unbounded_channel::<Outgoing>();
+    let out_tx = node.local();
     let camera = DepthCamera::from_config(&set.sim.camera, set.sim.terrain.seed);
     let loop_set = set.clone();
     let loop_stop = stop.clone();
     let sim = std::thread::Builder::new()
         .name("sim".into())
-        .spawn(move || simulate(&loop_set, plant, buses, camera, out_tx, &loop_stop))?;
+        .spawn(move || {
+            let result = simulate(&loop_set, plant, buses, camera, &out_tx, &loop_stop);
+            out_tx.send_last(Outgoing::Ended);
+            result
+        })?;
 
     runtime.block_on(async {
-        let _alive = declare_alive(&session, &keys, Process::Sim).await?;
-        let imu_out = JsonPublisher::<Imu>::declare(&session, keys.topic(Topic::Imu)).await?;
-        let cloud_out =
-            JsonPublisher::<PointCloud>::declare(&session, keys.topic(Topic::DepthPoints)).await?;
-        let truth_out =
-            JsonPublisher::<SimTruth>::declare(&session, keys.topic(Topic::SimTruth)).await?;
-        let mut terminate =
-            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        let imu_out = node.publisher::<Imu>(Topic::Imu).await?;
+        let cloud_out = node.publisher::<PointCloud>(Topic::DepthPoints).await?;
+        let truth_out = node.publisher::<SimTruth>(Topic::SimTruth).await?;
         loop {
-            tokio::select! {
-                message = out_rx.recv() => match message {
-                    Some(Outgoing::Imu(m)) => imu_out.put(&m).await?,
-                    Some(Outgoing::Cloud(m)) => cloud_out.put(&m).await?,
-                    Some(Outgoing::Truth(m)) => truth_out.put(&m).await?,
-                    None => break,
-                },
-                _ = tokio::signal::ctrl_c() => break,
-                _ = terminate.recv() => break,
+            match node.next().await {
+                Event::Local(Outgoing::Imu(m)) => imu_out.put(&m).await?,
+                Event::Local(Outgoing::Cloud(m)) => cloud_out.put(&m).await?,
+                Event::Local(Outgoing::Truth(m)) => truth_out.put(&m).await?,
+                Event::Local(Outgoing::Ended) | Event::Stop => break,
+                Event::Sample(..) | Event::Query(..) | Event::Tick(()) => {}
             }
         }
         anyhow::Ok(())
     })?;
     stop.store(true, Ordering::Relaxed);
-    match sim.join() {
+    let result = match sim.join() {
         Ok(result) => result,
         Err(_) => bail!("the simulation thread panicked"),
-    }
+    };
+    runtime.block_on(node.close())?;
+    result
 }
 
 /// The simulation loop at the drives' cycle rate on absolute deadlines.
@@ -194,7 +181,7 @@ fn simulate(
     mut plant: Plant,
     mut buses: Vec<Bus>,
     camera: DepthCamera,
-    out: mpsc::UnboundedSender<Outgoing>,
+    out: &LocalSender<(), Outgoing>,
     stop: &AtomicBool,
 ) -> Result<()> {
     // The cycle and every time the drives see run on the simulated clock (sim.toml's time
@@ -220,9 +207,8 @@ fn simulate(
             hexapod_node::process::lower_priority("camera thread", CAMERA_NICE);
             while let Ok((pose, stamp, seq)) = frame_rx.recv() {
                 let cloud = camera.render(&terrain, &pose, stamp, seq);
-                if cloud_out.send(Outgoing::Cloud(cloud)).is_err() {
-                    break;
-                }
+                // A cloud the publishers have no room for is dropped, as a busy camera's is.
+                cloud_out.send(Outgoing::Cloud(cloud));
             }
         })?;
 
@@ -308,7 +294,7 @@ fn simulate(
                         ypr.roll_rad + noise.sample(&mut rng),
                     ),
                 };
-                let _ = out.send(Outgoing::Imu(imu));
+                out.send(Outgoing::Imu(imu));
             }
             if cycle % camera_every == 0 {
                 // Dropped when the camera is still busy with the last frame; the clouds are
@@ -340,7 +326,7 @@ fn simulate(
                     edge_touchdowns,
                     failure: plant.failure().map(|e| e.to_string()),
                 };
-                let _ = out.send(Outgoing::Truth(Box::new(truth)));
+                out.send(Outgoing::Truth(Box::new(truth)));
             }
         }
         cycle += 1;

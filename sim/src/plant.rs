@@ -11,7 +11,8 @@ use hexapod_bridge::canopen::Function;
 use hexapod_bridge::simdrive::SimDrive;
 use hexapod_bridge::CanFrame;
 
-use crate::world::{Observation, Screws, World, WorldError};
+use crate::world::{Observation, World, WorldError};
+use hexapod_model::Screws;
 
 /// The drives of one bus: each with the leg index and screw index it moves.
 pub type BusDrives = Vec<(SimDrive, usize, usize)>;

@@ -14,13 +14,10 @@
 
 use hexapod_model::geometry::margin_in_hull;
 use hexapod_model::pose::fit_rigid;
-use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, YawPitchRoll};
+use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, Screws, YawPitchRoll};
 use hexapod_terrain::HeightField;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use thiserror::Error;
-
-/// Screw lengths of six legs, metres.
-pub type Screws = [[f64; 3]; 6];
 
 /// Standard gravity, m/s^2.
 pub const GRAVITY_M_S2: f64 = 9.81;

@@ -1,7 +1,8 @@
 //! The constraint families of Table III, each its own type.
 
+use hexapod_model::geometry::triangle_edges;
 use hexapod_model::{LegId, RobotModel};
-use nalgebra::{Vector2, Vector3};
+use nalgebra::Vector3;
 
 use super::affine::{Affine, AffinePoint, Rows};
 use super::{ProgramInput, ProgramSettings};
@@ -10,32 +11,6 @@ use super::{ProgramInput, ProgramSettings};
 pub trait ConstraintSet {
     fn name(&self) -> &'static str;
     fn add_rows(&self, input: &ProgramInput, rows: &mut Rows);
-}
-
-/// Inward unit normals and corners of a triangle's edges in the horizontal plane (any winding).
-pub fn triangle_edges(corners: &[Vector3<f64>; 3]) -> [(Vector2<f64>, Vector2<f64>); 3] {
-    let p = corners.map(|c| Vector2::new(c.x, c.y));
-    let ccw = (p[1] - p[0]).perp(&(p[2] - p[0])) >= 0.0;
-    std::array::from_fn(|k| {
-        let (a, b) = if ccw {
-            (p[k], p[(k + 1) % 3])
-        } else {
-            (p[(k + 1) % 3], p[k])
-        };
-        let d = b - a;
-        let n = Vector2::new(-d.y, d.x) / d.norm().max(1e-12);
-        (n, a)
-    })
-}
-
-/// The stability margin of a horizontal point in a triangle: the least signed distance to its
-/// edges (negative outside).
-pub fn triangle_margin_m(corners: &[Vector3<f64>; 3], point: &Vector3<f64>) -> f64 {
-    let q = Vector2::new(point.x, point.y);
-    triangle_edges(corners)
-        .iter()
-        .map(|(n, a)| n.dot(&(q - a)))
-        .fold(f64::INFINITY, f64::min)
 }
 
 /// Eq. (16): the COG projection inside the stance triangle shrunk by D_stab at Cf1..Cf3 (Cf0 is

@@ -1,10 +1,11 @@
 //! The step's trajectories (section 4.2, eqs. 23-24): three straight segments (ascent,
 //! horizontal, descent) between the four featured configurations, each traversed with the
 //! sinusoidal time law of eq. (23) (zero velocity at every waypoint), and the body orientation
-//! interpolated over the whole step by eq. (24). Segment durations come from the step period,
-//! split by segment length and stretched where the screw speed and acceleration limits need it.
+//! interpolated over the whole step by eq. (24). Shared by the planner (which times and checks
+//! it), the servo (which runs it) and the displays (which draw it); the segment durations are
+//! the planner's (`hexapod_planner::timing`).
 
-use hexapod_model::{LegId, RobotModel, YawPitchRoll};
+use crate::YawPitchRoll;
 use nalgebra::Vector3;
 
 /// One featured configuration Cf_j: body position and the six foot positions, ground frame.
@@ -33,22 +34,26 @@ pub struct StepTrajectory {
 }
 
 /// `b - a` on angles, the short way round (for yaw across +-pi).
+#[inline]
 pub fn angle_change(a: f64, b: f64) -> f64 {
     (b - a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 /// `a + (b - a) w` on angles, the short way round.
-fn lerp_angle(a: f64, b: f64, w: f64) -> f64 {
+#[inline]
+pub fn lerp_angle(a: f64, b: f64, w: f64) -> f64 {
     a + angle_change(a, b) * w
 }
 
 /// The weight of the end point at phase `t / T` under eq. (23)/(24): `(1 - cos(pi t / T)) / 2`.
+#[inline]
 pub fn sinusoid_weight(t_s: f64, period_s: f64) -> f64 {
     let phase = (t_s / period_s).clamp(0.0, 1.0);
     (1.0 - (phase * std::f64::consts::PI).cos()) / 2.0
 }
 
 /// Orientation at weight `w` between two (eq. 24, in yaw-pitch-roll space).
+#[inline]
 pub fn interpolate_orientation(a: &YawPitchRoll, b: &YawPitchRoll, w: f64) -> YawPitchRoll {
     YawPitchRoll::new(
         lerp_angle(a.yaw_rad, b.yaw_rad, w),
@@ -58,12 +63,13 @@ pub fn interpolate_orientation(a: &YawPitchRoll, b: &YawPitchRoll, w: f64) -> Ya
 }
 
 impl StepTrajectory {
+    #[inline]
     pub fn duration_s(&self) -> f64 {
         self.durations_s.iter().sum()
     }
 
     /// The trajectory of a step-plan message (the servo runs it; displays draw it).
-    pub fn from_plan(plan: &hexapod_model::messages::StepPlan) -> Self {
+    pub fn from_plan(plan: &crate::messages::StepPlan) -> Self {
         Self {
             configurations: plan.configurations.clone().map(|c| Configuration {
                 body_m: Vector3::from(c.body_m),
@@ -76,6 +82,7 @@ impl StepTrajectory {
     }
 
     /// The configuration at time `t` (clamped to the step).
+    #[inline]
     pub fn sample(&self, t_s: f64) -> Sample {
         let total = self.duration_s();
         let t = t_s.clamp(0.0, total);
@@ -106,69 +113,6 @@ impl StepTrajectory {
         let n = (total / dt_s).ceil() as usize;
         (0..=n).map(move |k| self.sample((k as f64 * dt_s).min(total)))
     }
-}
-
-/// Segment durations: the period split in proportion to each segment's length (the largest
-/// displacement of any foot or the body in it), then each stretched until the screws' peak speed
-/// and acceleration under the sinusoidal law stay within `safety` of their limits. A segment is
-/// never shorter than `min_segment_s`.
-///
-/// Under eq. (23) a coordinate moving by `d` in time `T` peaks at speed `pi d / 2T` and
-/// acceleration `pi^2 d / 2T^2`; the screw changes are taken from the inverse kinematics at the
-/// segment's end configurations (the screw path is nearly straight over one segment; the 1 ms
-/// validation checks the true speeds).
-#[allow(clippy::too_many_arguments)]
-pub fn segment_durations(
-    model: &RobotModel,
-    configurations: &[Configuration; 4],
-    start_orientation: &YawPitchRoll,
-    end_orientation: &YawPitchRoll,
-    period_s: f64,
-    min_segment_s: f64,
-    safety: f64,
-) -> [f64; 3] {
-    let mut lengths = [0.0f64; 3];
-    let mut screw_change = [0.0f64; 3];
-    for k in 0..3 {
-        let (a, b) = (&configurations[k], &configurations[k + 1]);
-        lengths[k] = (b.body_m - a.body_m).norm();
-        for i in 0..6 {
-            lengths[k] = lengths[k].max((b.feet_m[i] - a.feet_m[i]).norm());
-        }
-        // Orientation at the segment ends, as eq. (24) will have it (by length fractions).
-        for leg in LegId::all() {
-            let i = leg.index();
-            let foot_leg = |c: &Configuration, o: &YawPitchRoll| {
-                model.leg_frame_map(leg, o).apply(&c.feet_m[i], &c.body_m)
-            };
-            for o in [start_orientation, end_orientation] {
-                let (Ok(sa), Ok(sb)) = (
-                    model.screws_from_leg(&foot_leg(a, o)),
-                    model.screws_from_leg(&foot_leg(b, o)),
-                ) else {
-                    continue;
-                };
-                for axis in 0..3 {
-                    screw_change[k] = screw_change[k].max((sb[axis] - sa[axis]).abs());
-                }
-            }
-        }
-    }
-    let total: f64 = lengths.iter().sum();
-    let pi = std::f64::consts::PI;
-    std::array::from_fn(|k| {
-        let share = if total > 0.0 {
-            period_s * lengths[k] / total
-        } else {
-            period_s / 3.0
-        };
-        let v = model.screw_max_speed_m_s * safety;
-        let a = model.screw_max_accel_m_s2 * safety;
-        let d = screw_change[k];
-        let for_speed = pi * d / (2.0 * v);
-        let for_accel = (pi * pi * d / (2.0 * a)).sqrt();
-        share.max(for_speed).max(for_accel).max(min_segment_s)
-    })
 }
 
 #[cfg(test)]

@@ -1,0 +1,238 @@
+//! The `planner` process's policy without its I/O: when to plan (the robot holds at a new step
+//! with six feet down, or a failed step meets new terrain), from which state along which
+//! reference path, what to republish (the plan for the step the robot holds at, until it moves
+//! on: Zenoh puts are best effort), and the status answered to queries. The node only decodes,
+//! publishes and keeps time.
+
+use std::time::Instant;
+
+use hexapod_model::config::PlannerConfig;
+use hexapod_model::messages::{
+    CostMap, ElevationMap, Footholds, Message, PlannerState, PlannerStatus, RobotState, StepPhase,
+    StepPlan, TerrainProfiles, Time,
+};
+use hexapod_model::RobotModel;
+use thiserror::Error;
+use tracing::{debug, info, warn};
+
+use crate::map::{MapError, TerrainMap};
+use crate::planner::{PlanError, Planner, RobotSnapshot};
+use crate::search::ReferencePath;
+
+/// Why an input was not used.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum Refused {
+    #[error("elevation map refused: {0}")]
+    Map(#[from] MapError),
+    #[error("cannot plan from this state: {0}")]
+    State(#[source] PlanError),
+}
+
+/// A plan and its debug layers, to publish.
+#[derive(Debug, Clone)]
+pub struct PlanLayers {
+    pub plan: StepPlan,
+    pub footholds: Footholds,
+    pub profiles: TerrainProfiles,
+    pub cost_map: CostMap,
+}
+
+/// The planning process's state.
+pub struct PlanningLoop {
+    planner: Planner,
+    goal_m: Option<[f64; 2]>,
+    map: Option<TerrainMap>,
+    robot: Option<RobotSnapshot>,
+    holding: bool,
+    path: Option<ReferencePath>,
+    status: PlannerStatus,
+    /// Whether the last input calls for a planning run.
+    replan: bool,
+    /// Maps and states refused so far.
+    pub refused: u64,
+}
+
+impl PlanningLoop {
+    /// Toward `goal_m`, or straight ahead from the first state.
+    pub fn new(model: RobotModel, config: PlannerConfig, goal_m: Option<[f64; 2]>) -> Self {
+        Self {
+            planner: Planner::new(model, config.clone()),
+            goal_m,
+            map: None,
+            robot: None,
+            holding: false,
+            path: None,
+            status: PlannerStatus {
+                timestamp: Time::from_nanos(0),
+                seq: 0,
+                frame_id: "ground".into(),
+                state: PlannerState::Waiting,
+                step_index: 0,
+                message: "waiting for a robot state and a map".into(),
+                plan_ms: 0.0,
+                qp_ms: 0.0,
+                attempts: 0,
+                goal_m,
+                plan: None,
+                config,
+            },
+            replan: false,
+            refused: 0,
+        }
+    }
+
+    /// The status, as answered to queries.
+    pub fn status(&self) -> &PlannerStatus {
+        &self.status
+    }
+
+    /// The reference path, once a first state has fixed it.
+    pub fn path(&self) -> Option<&ReferencePath> {
+        self.path.as_ref()
+    }
+
+    /// A new map. A failed step is retried on new terrain.
+    pub fn on_map(&mut self, map: &ElevationMap) -> Result<(), Refused> {
+        match TerrainMap::from_message(map) {
+            Ok(m) => {
+                self.map = Some(m);
+                self.replan |= self.status.state != PlannerState::Planned;
+                Ok(())
+            }
+            Err(e) => {
+                self.refused += 1;
+                Err(e.into())
+            }
+        }
+    }
+
+    /// A robot state. Holding at a step not planned yet (or with nothing planned) calls for a
+    /// plan; the first state fixes the reference path.
+    pub fn on_state(&mut self, state: &RobotState) -> Result<(), Refused> {
+        self.holding = state.phase == StepPhase::Holding;
+        if !self.holding {
+            return Ok(());
+        }
+        let new_step = self
+            .robot
+            .as_ref()
+            .is_none_or(|r| r.step_index != state.step_index);
+        let snapshot = RobotSnapshot::from_state(state).map_err(|e| {
+            self.refused += 1;
+            Refused::State(e)
+        })?;
+        let goal = self.goal_m;
+        self.path.get_or_insert_with(|| {
+            let p = snapshot.body.position();
+            ReferencePath::toward([p.x, p.y], snapshot.body.orientation.yaw_rad, goal)
+        });
+        self.robot = Some(snapshot);
+        self.replan |= new_step
+            || self.status.step_index != state.step_index
+            || self.status.state == PlannerState::Waiting;
+        Ok(())
+    }
+
+    /// The plan to publish again: the one for the step the robot holds at.
+    pub fn republish(&self) -> Option<&StepPlan> {
+        let (plan, robot) = (self.status.plan.as_ref()?, self.robot.as_ref()?);
+        (self.holding
+            && self.status.state == PlannerState::Planned
+            && plan.step_index == robot.step_index)
+            .then_some(plan)
+    }
+
+    /// Plan if the inputs so far call for it: `None` when they do not, else the layers to
+    /// publish (when a plan was made) and then the status.
+    pub fn plan(&mut self) -> Option<(Option<Box<PlanLayers>>, &PlannerStatus)> {
+        if !std::mem::take(&mut self.replan) || !self.holding {
+            return None;
+        }
+        let (Some(m), Some(r), Some(p)) = (&self.map, &self.robot, &self.path) else {
+            return None;
+        };
+        let started = Instant::now();
+        let result = self.planner.plan_step(r, m, p);
+        let plan_ms = started.elapsed().as_secs_f64() * 1e3;
+        let status = &mut self.status;
+        status.seq += 1;
+        status.timestamp = Time::from_nanos(r.stamp_ns);
+        status.step_index = r.step_index;
+        status.plan_ms = plan_ms;
+        let mut layers = None;
+        match result {
+            Ok(outcome) => {
+                let cost = self.planner.footstep_cost(m);
+                let (plan, footholds, profiles, cost_map) =
+                    outcome.messages(m, &cost, r.stamp_ns, status.seq, r.step_index);
+                if let Err(e) = plan.validate() {
+                    // Never publish what fails its own invariants.
+                    status.state = PlannerState::Failed;
+                    status.message = format!("plan failed its message checks: {e}");
+                    status.plan = None;
+                    warn!("{}", status.message);
+                } else {
+                    status.state = PlannerState::Planned;
+                    status.qp_ms = outcome.solution.solve_time_s * 1e3;
+                    status.attempts = outcome.failed_attempts.len() as u32 + 1;
+                    let c = &outcome.trajectory.configurations;
+                    debug!(
+                        step = r.step_index,
+                        swing = ?outcome.swing.map(|l| l.number()),
+                        body_start_m = ?c[0].body_m.as_slice(),
+                        body_end_m = ?c[3].body_m.as_slice(),
+                        footholds_m = ?outcome.footholds_m.map(|f| [f.x, f.y, f.z]),
+                        "plan"
+                    );
+                    for failure in &outcome.failed_attempts {
+                        debug!(step = r.step_index, "attempt failed: {failure}");
+                    }
+                    status.message = format!(
+                        "step {} of {:.2} m, margin {:.3} m, {:.1} s",
+                        r.step_index,
+                        outcome.length_m,
+                        outcome.validation.min_stability_margin_m,
+                        outcome.trajectory.duration_s()
+                    );
+                    info!(
+                        step = r.step_index,
+                        plan_ms,
+                        qp_ms = status.qp_ms,
+                        "{}",
+                        status.message
+                    );
+                    status.plan = Some(plan.clone());
+                    layers = Some(Box::new(PlanLayers {
+                        plan,
+                        footholds,
+                        profiles,
+                        cost_map,
+                    }));
+                }
+            }
+            Err(PlanError::GoalReached) => {
+                status.state = PlannerState::GoalReached;
+                status.message = "the goal is reached".into();
+                status.plan = None;
+                info!(step = r.step_index, "goal reached");
+            }
+            Err(e) => {
+                status.state = PlannerState::Failed;
+                status.message = e.to_string();
+                status.plan = None;
+                status.attempts = match &e {
+                    PlanError::Exhausted(a) => a.len() as u32,
+                    _ => 1,
+                };
+                warn!(step = r.step_index, plan_ms, "no plan: {e}");
+                if let PlanError::Exhausted(attempts) = &e {
+                    for failure in attempts {
+                        debug!(step = r.step_index, "attempt failed: {failure}");
+                    }
+                }
+                debug!(step = r.step_index, feet_m = ?r.feet_m, body = ?r.body, "robot state");
+            }
+        }
+        Some((layers, &self.status))
+    }
+}
