@@ -7,6 +7,7 @@
 pub mod clock;
 pub mod event_loop;
 pub mod process;
+pub mod testing;
 pub mod virtual_can;
 
 use std::path::{Path, PathBuf};
@@ -156,6 +157,24 @@ pub fn decode_sample<T: Message>(sample: &Sample) -> Result<T, MessageError> {
         });
     }
     messages::decode(&sample.payload().to_bytes(), Some(T::SCHEMA))
+}
+
+/// Why a received sample was not used: it did not decode as its type, or the process's core
+/// refused what it said.
+#[derive(Debug, Error)]
+pub enum SampleRefused<E: std::error::Error + 'static> {
+    #[error(transparent)]
+    Decode(MessageError),
+    #[error(transparent)]
+    Refused(E),
+}
+
+/// Decode and validate `sample` as `T`, and hand it to the core's `take`.
+pub fn with_sample<T: Message, R, E: std::error::Error + 'static>(
+    sample: &Sample,
+    take: impl FnOnce(T) -> Result<R, E>,
+) -> Result<R, SampleRefused<E>> {
+    take(decode_sample(sample).map_err(SampleRefused::Decode)?).map_err(SampleRefused::Refused)
 }
 
 /// Declare this process's liveliness token `hexapod/<robot_id>/alive/<process>`; it lives as long

@@ -5,31 +5,18 @@
 //! `cargo bench -p hexapod-perception --bench cloud_to_map [-- --clouds N --width W --height H]`
 //! prints the medians and percentiles.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hexapod_model::config::{load_file, SimConfig};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{ElevationMap, PointCloud, RobotState, StepPhase, Time};
 use hexapod_model::{BodyPose, YawPitchRoll};
+use hexapod_node::testing::{shipped_config, KillOnDrop};
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
 use hexapod_sim::DepthCamera;
 use hexapod_terrain::{Generator, GeneratorParams};
 use nalgebra::Vector3;
-
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn config_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
-}
 
 fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
     RobotState {
@@ -91,7 +78,7 @@ async fn main() {
         listen: vec![endpoint.clone()],
         ..Default::default()
     }
-    .open(&config_dir())
+    .open(&shipped_config())
     .await
     .expect("zenoh session");
     let peer = SessionArgs {
@@ -99,12 +86,12 @@ async fn main() {
         listen: vec!["tcp/127.0.0.1:0".into()],
         ..Default::default()
     }
-    .open(&config_dir())
+    .open(&shipped_config())
     .await
     .expect("second zenoh session");
     let _perception = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_hexapod-perception"))
-            .args(["--config-dir", config_dir().to_str().unwrap()])
+            .args(["--config-dir", shipped_config().to_str().unwrap()])
             .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
             .args(["--robot-id", &robot_id])
             .stdout(Stdio::null())
@@ -129,7 +116,7 @@ async fn main() {
         .unwrap();
     let baseline_in = peer.declare_subscriber(&baseline_key).await.unwrap();
 
-    let sim: SimConfig = load_file(&config_dir().join("sim.toml")).unwrap();
+    let sim: SimConfig = load_file(&shipped_config().join("sim.toml")).unwrap();
     let mut camera = DepthCamera::from_config(&sim.camera, 1);
     camera.width_px = arg("--width", camera.width_px);
     camera.height_px = arg("--height", camera.height_px);

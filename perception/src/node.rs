@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use hexapod_model::keys::{Process, Topic};
 use hexapod_model::messages::{ElevationMap, PointCloud, RobotState};
-use hexapod_node::{decode_sample, Event, Node, ProcessArgs};
+use hexapod_node::{with_sample, Event, Node, ProcessArgs};
 use tracing::{info, warn};
 
 use crate::process::MappingLoop;
@@ -53,17 +53,14 @@ pub async fn run(args: Args) -> Result<()> {
         let now_s = started.elapsed().as_secs_f64();
         match event {
             Event::Sample(Input::State, sample) => {
-                let result = decode_sample::<RobotState>(&sample)
-                    .map_err(|e| e.to_string())
-                    .and_then(|state| mapping.on_state(&state).map_err(|e| e.to_string()));
+                let result = with_sample(&sample, |state: RobotState| mapping.on_state(&state));
                 if let Err(e) = result {
                     warn!(count = mapping.refused, "robot state refused: {e}");
                 }
             }
             Event::Sample(Input::Cloud, sample) => {
-                let result = decode_sample::<PointCloud>(&sample)
-                    .map_err(|e| e.to_string())
-                    .and_then(|cloud| mapping.on_cloud(&cloud, now_s).map_err(|e| e.to_string()));
+                let result =
+                    with_sample(&sample, |cloud: PointCloud| mapping.on_cloud(&cloud, now_s));
                 match result {
                     Ok(map) => publisher.put(&map).await?,
                     Err(e) => warn!(

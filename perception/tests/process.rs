@@ -1,31 +1,18 @@
 //! Cross-process: the `hexapod-perception` binary turns a cloud published over Zenoh into a map
 //! on the map key.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hexapod_model::config::{load_file, SimConfig};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{ElevationMap, PointCloud, RobotState, StepPhase, Time};
 use hexapod_model::{BodyPose, YawPitchRoll};
+use hexapod_node::testing::{shipped_config, KillOnDrop};
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
 use hexapod_sim::DepthCamera;
 use hexapod_terrain::{Generator, GeneratorParams};
 use nalgebra::Vector3;
-
-fn config_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
-}
-
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
     RobotState {
@@ -45,9 +32,9 @@ fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
 async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
     let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let robot_id = format!("xp{}", std::process::id());
-    let session = listener.open(&config_dir()).await.unwrap();
+    let session = listener.open(&shipped_config()).await.unwrap();
     let child = Command::new(env!("CARGO_BIN_EXE_hexapod-perception"))
-        .args(["--config-dir", config_dir().to_str().unwrap()])
+        .args(["--config-dir", shipped_config().to_str().unwrap()])
         .args([
             "--connect",
             &endpoint,
@@ -74,7 +61,7 @@ async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
         .await
         .unwrap();
 
-    let sim: SimConfig = load_file(&config_dir().join("sim.toml")).unwrap();
+    let sim: SimConfig = load_file(&shipped_config().join("sim.toml")).unwrap();
     let camera = DepthCamera::from_config(&sim.camera, 1);
     let terrain = GeneratorParams {
         length_m: 5.0,

@@ -13,6 +13,7 @@ pub mod process;
 pub mod profile;
 pub mod program;
 pub mod search;
+pub mod testing;
 pub mod timing;
 pub mod validate;
 

@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use hexapod_model::keys::{Process, Topic};
 use hexapod_model::messages::{self, ElevationMap, PlannerStatus, RobotState};
 use hexapod_model::RobotModel;
-use hexapod_node::{decode_sample, encoding_of, Event, Node, ProcessArgs};
+use hexapod_node::{encoding_of, with_sample, Event, Node, ProcessArgs};
 use tracing::{info, warn};
 
 use crate::process::PlanningLoop;
@@ -61,19 +61,13 @@ pub async fn run(args: Args) -> Result<()> {
     loop {
         match node.next().await {
             Event::Sample(Input::Map, sample) => {
-                let result = decode_sample::<ElevationMap>(&sample)
-                    .map_err(|e| e.to_string())
-                    .and_then(|m| planning.on_map(&m).map_err(|e| e.to_string()));
-                if let Err(e) = result {
+                if let Err(e) = with_sample(&sample, |m: ElevationMap| planning.on_map(&m)) {
                     warn!(count = planning.refused, "elevation map refused: {e}");
                 }
             }
             Event::Sample(Input::State, sample) => {
-                let result = decode_sample::<RobotState>(&sample)
-                    .map_err(|e| format!("robot state refused: {e}"))
-                    .and_then(|s| planning.on_state(&s).map_err(|e| e.to_string()));
-                if let Err(e) = result {
-                    warn!(count = planning.refused, "{e}");
+                if let Err(e) = with_sample(&sample, |s: RobotState| planning.on_state(&s)) {
+                    warn!(count = planning.refused, "robot state refused: {e}");
                 }
             }
             Event::Query(_, query) => {

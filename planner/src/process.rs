@@ -22,7 +22,7 @@ use crate::search::ReferencePath;
 /// Why an input was not used.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum Refused {
-    #[error("elevation map refused: {0}")]
+    #[error(transparent)]
     Map(#[from] MapError),
     #[error("cannot plan from this state: {0}")]
     State(#[source] PlanError),

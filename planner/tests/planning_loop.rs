@@ -1,32 +1,19 @@
 //! The planner process's policy ([`PlanningLoop`]) without Zenoh: when it plans, what it
 //! republishes, and what its status says.
 
-use std::path::Path;
-
-use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
 use hexapod_model::messages::{PlannerState, RobotState, StepPhase};
-use hexapod_model::RobotModel;
 use hexapod_planner::process::PlanningLoop;
-use hexapod_planner::{RobotSnapshot, TerrainMap};
-use hexapod_terrain::{Generator, GeneratorParams};
+use hexapod_planner::testing::FlatStart;
 
 fn setup() -> (
     PlanningLoop,
     RobotState,
     hexapod_model::messages::ElevationMap,
 ) {
-    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../config"));
-    let robot: RobotConfig = load_file(&dir.join("robot.toml")).unwrap();
-    let planner: PlannerConfig = load_file(&dir.join("planner.toml")).unwrap();
-    let model = RobotModel::from_config(&robot).unwrap();
-    let terrain = GeneratorParams::default()
-        .generate(Generator::Flat)
-        .unwrap();
-    let map = TerrainMap::from_height_field(&terrain, (1.0, 0.0), 4.0, 0.025).unwrap();
-    let snapshot = RobotSnapshot::standstill(&model, &map, 1.0, 0.0, 0.0, 0).unwrap();
-    let state = snapshot.to_state(&model).unwrap();
-    let planning = PlanningLoop::new(model, planner, Some([4.0, 0.0]));
-    (planning, state, map.to_message(1, 1))
+    let start = FlatStart::shipped();
+    let state = start.state.to_state(&start.model).unwrap();
+    let planning = PlanningLoop::new(start.model, start.planner, Some([4.0, 0.0]));
+    (planning, state, start.map.to_message(1, 1))
 }
 
 #[test]

@@ -1,8 +1,7 @@
 //! Cross-process: the `hexapod-planner` binary turns a robot state and an elevation map
 //! published over Zenoh into a step plan, and answers a status query.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hexapod_model::config::{load_file, RobotConfig};
@@ -11,31 +10,19 @@ use hexapod_model::messages::{
     self, ElevationMap, Message, PlannerState, PlannerStatus, RobotState, StepPlan,
 };
 use hexapod_model::RobotModel;
+use hexapod_node::testing::{shipped_config, KillOnDrop};
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
 use hexapod_planner::{RobotSnapshot, TerrainMap};
 use hexapod_terrain::{Generator, GeneratorParams};
-
-fn config_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
-}
-
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_state_and_a_map_over_zenoh_come_back_as_a_step_plan() {
     let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let robot_id = format!("pp{}", std::process::id());
-    let session = listener.open(&config_dir()).await.unwrap();
+    let session = listener.open(&shipped_config()).await.unwrap();
     let _child = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_hexapod-planner"))
-            .args(["--config-dir", config_dir().to_str().unwrap()])
+            .args(["--config-dir", shipped_config().to_str().unwrap()])
             .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
             .args(["--robot-id", &robot_id, "--goal", "5,0"])
             .stdout(Stdio::null())
@@ -55,7 +42,7 @@ async fn a_state_and_a_map_over_zenoh_come_back_as_a_step_plan() {
         .await
         .unwrap();
 
-    let robot: RobotConfig = load_file(&config_dir().join("robot.toml")).unwrap();
+    let robot: RobotConfig = load_file(&shipped_config().join("robot.toml")).unwrap();
     let model = RobotModel::from_config(&robot).unwrap();
     let terrain = GeneratorParams {
         length_m: 6.0,

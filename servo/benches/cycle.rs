@@ -5,7 +5,6 @@
 //! heartbeats, the core's cycle, the frames, the leg odometry and the state).
 
 use std::hint::black_box;
-use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use hexapod_bridge::canopen::{sync_frame, Function, NmtState, NodeId};
@@ -14,11 +13,9 @@ use hexapod_bridge::master::{command_frame, pdo_layout};
 use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_bridge::units::Scaling;
 use hexapod_bridge::CanFrame;
-use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
-use hexapod_model::{LegId, RobotModel};
-use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
+use hexapod_model::LegId;
+use hexapod_planner::testing::FlatStart;
 use hexapod_servo::{BusLayout, Outbox, ServoCore, ServoLoop, StartPose, Tick};
-use hexapod_terrain::{Generator, GeneratorParams};
 
 /// The loop's time at `ms` milliseconds.
 fn tick(ms: u64) -> Tick {
@@ -29,20 +26,13 @@ fn tick(ms: u64) -> Tick {
 }
 
 fn cycle(c: &mut Criterion) {
-    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../config"));
-    let robot: RobotConfig = load_file(&dir.join("robot.toml")).unwrap();
-    let planner_config: PlannerConfig = load_file(&dir.join("planner.toml")).unwrap();
-    let model = RobotModel::from_config(&robot).unwrap();
-    let terrain = GeneratorParams::default()
-        .generate(Generator::Flat)
-        .unwrap();
-    let map = TerrainMap::from_height_field(&terrain, (1.0, 0.0), 4.0, 0.025).unwrap();
-    let state = RobotSnapshot::standstill(&model, &map, 1.0, 0.0, 0.0, 0).unwrap();
-    let mut planner = Planner::new(model.clone(), planner_config);
-    let plan = planner
-        .plan_step(&state, &map, &ReferencePath::Heading { yaw_rad: 0.0 })
-        .unwrap()
-        .step_plan(0, 0, 0);
+    let FlatStart {
+        robot,
+        model,
+        state,
+        plan,
+        ..
+    } = FlatStart::shipped();
     let screws = LegId::all()
         .map(|l| {
             model

@@ -4,7 +4,6 @@
 //! the wake-up lateness (jitter), deadline misses, and the frames per cycle per bus against the
 //! bus time they need at 1 Mbit/s.
 
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 use hexapod_bridge::busload::{bus_loads, DriveTraffic};
@@ -13,12 +12,10 @@ use hexapod_bridge::cia402::controlword;
 use hexapod_bridge::master::command_frame;
 use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_bridge::units::Scaling;
-use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
 use hexapod_model::messages::StepPhase;
-use hexapod_model::{LegId, RobotModel};
-use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
+use hexapod_model::LegId;
+use hexapod_planner::testing::FlatStart;
 use hexapod_servo::ServoCore;
-use hexapod_terrain::{Generator, GeneratorParams};
 
 fn percentiles(name: &str, unit: &str, mut v: Vec<f64>) {
     v.sort_by(f64::total_cmp);
@@ -57,20 +54,13 @@ fn main() {
         hexapod_node::process::init_tracing();
         hexapod_node::process::apply_realtime("bench loop", rt_priority, cpu);
     }
-    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../config"));
-    let robot: RobotConfig = load_file(&dir.join("robot.toml")).unwrap();
-    let planner_config: PlannerConfig = load_file(&dir.join("planner.toml")).unwrap();
-    let model = RobotModel::from_config(&robot).unwrap();
-    let terrain = GeneratorParams::default()
-        .generate(Generator::Flat)
-        .unwrap();
-    let map = TerrainMap::from_height_field(&terrain, (1.0, 0.0), 4.0, 0.025).unwrap();
-    let state = RobotSnapshot::standstill(&model, &map, 1.0, 0.0, 0.0, 0).unwrap();
-    let mut planner = Planner::new(model.clone(), planner_config);
-    let plan = planner
-        .plan_step(&state, &map, &ReferencePath::Heading { yaw_rad: 0.0 })
-        .unwrap()
-        .step_plan(0, 0, 0);
+    let FlatStart {
+        robot,
+        model,
+        state,
+        plan,
+        ..
+    } = FlatStart::shipped();
     let screws: [[f64; 3]; 6] = std::array::from_fn(|i| {
         let leg = LegId::from_index(i);
         model

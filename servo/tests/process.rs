@@ -6,20 +6,17 @@
 //! and touchdown on real ground are tested in `step_on_drives.rs` and by the simulated robot.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{RobotState, ServoStatus, StepComplete, StepPhase, StepPlan};
 use hexapod_model::RobotModel;
+use hexapod_node::testing::{shipped_config, KillOnDrop};
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
 use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
 use hexapod_terrain::{Generator, GeneratorParams};
-
-fn shipped_config() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
-}
 
 /// The shipped configuration with a longer heartbeat time-out and a 250 Hz cycle: seven
 /// processes share two cores on the test machine, and a scheduling hiccup must not read as a
@@ -51,15 +48,6 @@ fn config_dir() -> PathBuf {
         dir
     })
     .clone()
-}
-
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 /// `simdrive` is built beside this package's binary by `cargo test --workspace`.

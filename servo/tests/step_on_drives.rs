@@ -253,24 +253,23 @@ impl Rig {
         }
     }
 
+    /// What `pick` takes of the loop's events so far.
+    fn events_of<'a, T>(&'a self, pick: impl Fn(&'a ServoEvent) -> Option<&'a T>) -> Vec<&'a T> {
+        self.events.iter().filter_map(pick).collect()
+    }
+
     fn faults(&self) -> Vec<&ServoFault> {
-        self.events
-            .iter()
-            .filter_map(|e| match e {
-                ServoEvent::QuickStop(f) => Some(f),
-                _ => None,
-            })
-            .collect()
+        self.events_of(|e| match e {
+            ServoEvent::QuickStop(f) => Some(f),
+            _ => None,
+        })
     }
 
     fn refusals(&self) -> Vec<&PlanRejected> {
-        self.events
-            .iter()
-            .filter_map(|e| match e {
-                ServoEvent::PlanRefused(r) => Some(r),
-                _ => None,
-            })
-            .collect()
+        self.events_of(|e| match e {
+            ServoEvent::PlanRefused(r) => Some(r),
+            _ => None,
+        })
     }
 
     /// Every drive quick-stopped (or faulted) and braked within the deceleration distance of
@@ -361,14 +360,11 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
         .iter()
         .any(|e| matches!(e, ServoEvent::PlanAccepted { step_index: 0 })));
     // The step's end is published with the screws it ended on.
-    let complete = rig
-        .events
-        .iter()
-        .find_map(|e| match e {
-            ServoEvent::StepComplete(c) => Some(c.clone()),
-            _ => None,
-        })
-        .expect("a step-complete event");
+    let complete = rig.events_of(|e| match e {
+        ServoEvent::StepComplete(c) => Some(c),
+        _ => None,
+    })[0]
+        .clone();
     assert_eq!(complete.step_index, 0);
     // The step ends with the drives at their commands: the next plan starts from the
     // configuration the robot holds.
@@ -408,14 +404,10 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
     for _ in 0..10 {
         rig.tick();
     }
-    let states: Vec<_> = rig
-        .events
-        .iter()
-        .filter_map(|e| match e {
-            ServoEvent::State(s) => Some(s),
-            _ => None,
-        })
-        .collect();
+    let states = rig.events_of(|e| match e {
+        ServoEvent::State(s) => Some(s),
+        _ => None,
+    });
     assert!(states.len() > 100, "{} states", states.len());
     for w in states.windows(2) {
         assert_eq!(w[1].seq, w[0].seq + 1);
@@ -627,15 +619,11 @@ fn an_emcy_from_one_drive_quick_stops_every_drive() {
     for _ in 0..1000 {
         rig.tick();
     }
-    let status = rig
-        .events
-        .iter()
-        .rev()
-        .find_map(|e| match e {
-            ServoEvent::Status(s) => Some(s),
-            _ => None,
-        })
-        .expect("a status each second");
+    let statuses = rig.events_of(|e| match e {
+        ServoEvent::Status(s) => Some(s),
+        _ => None,
+    });
+    let status = statuses.last().expect("a status each second");
     assert!(
         status
             .fault

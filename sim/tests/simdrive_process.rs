@@ -1,37 +1,24 @@
 //! The `simdrive` binary on the Zenoh virtual bus, brought up by the bridge's master from another
 //! process; and asked for SocketCAN where there is none, it says so instead of falling back.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hexapod_bridge::canopen::NodeId;
 use hexapod_bridge::master::{BringUp, DriveSetup};
 use hexapod_bridge::transport::CanTransport;
 use hexapod_model::keys::Keys;
+use hexapod_node::testing::{shipped_config, KillOnDrop};
 use hexapod_node::virtual_can::VirtualCanTransport;
 use hexapod_node::SessionArgs;
-
-fn config_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
-}
-
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_simdrive_process_is_brought_up_over_the_virtual_bus() {
     let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let robot_id = format!("sd{}", std::process::id());
-    let session = listener.open(&config_dir()).await.unwrap();
+    let session = listener.open(&shipped_config()).await.unwrap();
     let child = Command::new(env!("CARGO_BIN_EXE_simdrive"))
-        .args(["--config-dir", config_dir().to_str().unwrap()])
+        .args(["--config-dir", shipped_config().to_str().unwrap()])
         .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
         .args([
             "--robot-id",
@@ -106,7 +93,7 @@ async fn a_simdrive_process_is_brought_up_over_the_virtual_bus() {
 #[test]
 fn socketcan_asked_for_where_there_is_none_is_refused_by_name() {
     let out = Command::new(env!("CARGO_BIN_EXE_simdrive"))
-        .args(["--config-dir", config_dir().to_str().unwrap()])
+        .args(["--config-dir", shipped_config().to_str().unwrap()])
         .args(["--interface", "nocan7", "--nodes", "1,2,3"])
         .output()
         .unwrap();
