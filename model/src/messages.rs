@@ -30,8 +30,69 @@ pub enum MessageError {
     #[error("invalid {schema}: {reason}")]
     Invalid {
         schema: &'static str,
-        reason: String,
+        #[source]
+        reason: Invalid,
     },
+}
+
+/// Which invariant a message breaks that its type does not express, naming the field.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum Invalid {
+    #[error("{field}[{index}] is not finite ({value})")]
+    NotFinite {
+        field: String,
+        index: usize,
+        value: f64,
+    },
+    #[error("{0} is not finite")]
+    NotFiniteValue(&'static str),
+    #[error("frame_id `{0}` must be non-empty printable ASCII")]
+    FrameId(String),
+    #[error("field `{field}` has unsupported numeric type {numeric_type}")]
+    NumericType { field: String, numeric_type: u8 },
+    #[error("field `{field}` at offset {offset} overruns the stride {stride}")]
+    Overrun {
+        field: String,
+        offset: u32,
+        stride: u32,
+    },
+    #[error("no float32 field `{0}`")]
+    MissingField(String),
+    #[error(
+        "data has {bytes} bytes, header says {elements} elements x {stride} bytes = {expected}"
+    )]
+    DataLength {
+        bytes: usize,
+        elements: usize,
+        stride: u32,
+        expected: usize,
+    },
+    #[error("pose orientation is not a unit quaternion (norm {0})")]
+    NotUnitQuaternion(f64),
+    #[error("cell_size must be positive, got {0} x {1}")]
+    CellSize(f64, f64),
+    #[error("row_stride {row_stride} != column_count {column_count} x cell_stride {cell_stride}")]
+    RowStride {
+        row_stride: u32,
+        column_count: u32,
+        cell_stride: u32,
+    },
+    #[error("data has {bytes} bytes, not whole rows of {row_stride}")]
+    PartialRows { bytes: usize, row_stride: u32 },
+    #[error("swing legs {0:?} are not a tripod")]
+    NotATripod([u8; 3]),
+    #[error("segment duration {0} must be positive")]
+    SegmentDuration(f64),
+    #[error("{field}: leg {leg} does not exist: legs are 1-6")]
+    NoSuchLeg { field: &'static str, leg: u8 },
+    #[error("leg {leg}: {candidates} candidates but {costs} costs")]
+    Candidates {
+        leg: u8,
+        candidates: usize,
+        costs: usize,
+    },
+    #[error("leg {0}: profile distance not finite")]
+    ProfileDistance(u8),
 }
 
 /// A timestamp as foxglove writes it.
@@ -63,7 +124,7 @@ pub trait Message: Serialize + DeserializeOwned + JsonSchema {
     const SCHEMA: &'static str;
 
     /// Checks every invariant the type does not express (lengths, finiteness, ranges).
-    fn validate(&self) -> Result<(), String>;
+    fn validate(&self) -> Result<(), Invalid>;
 }
 
 /// The Zenoh encoding string of a message type.
@@ -102,18 +163,20 @@ pub fn json_schema<T: Message>() -> serde_json::Value {
     serde_json::to_value(schemars::schema_for!(T)).expect("schemas serialize")
 }
 
-fn finite(name: &str, values: &[f64]) -> Result<(), String> {
+fn finite(name: &str, values: &[f64]) -> Result<(), Invalid> {
     match values.iter().position(|v| !v.is_finite()) {
-        Some(i) => Err(format!("{name}[{i}] is not finite ({})", values[i])),
+        Some(index) => Err(Invalid::NotFinite {
+            field: name.to_owned(),
+            index,
+            value: values[index],
+        }),
         None => Ok(()),
     }
 }
 
-fn frame(frame_id: &str) -> Result<(), String> {
+fn frame(frame_id: &str) -> Result<(), Invalid> {
     if frame_id.is_empty() || !frame_id.bytes().all(|b| b.is_ascii_graphic()) {
-        return Err(format!(
-            "frame_id `{frame_id}` must be non-empty printable ASCII"
-        ));
+        return Err(Invalid::FrameId(frame_id.to_owned()));
     }
     Ok(())
 }
@@ -152,14 +215,14 @@ impl PackedElementField {
             .collect()
     }
 
-    fn size(&self) -> Result<u32, String> {
+    fn size(&self) -> Result<u32, Invalid> {
         match self.numeric_type {
             FLOAT32 => Ok(4),
             FLOAT64 => Ok(8),
-            t => Err(format!(
-                "field `{}` has unsupported numeric type {t}",
-                self.name
-            )),
+            numeric_type => Err(Invalid::NumericType {
+                field: self.name.clone(),
+                numeric_type,
+            }),
         }
     }
 }
@@ -206,13 +269,14 @@ fn check_packed(
     required: &[&str],
     data_len: usize,
     elements: usize,
-) -> Result<(), String> {
+) -> Result<(), Invalid> {
     for f in fields {
         if f.offset + f.size()? > stride {
-            return Err(format!(
-                "field `{}` at offset {} overruns the stride {stride}",
-                f.name, f.offset
-            ));
+            return Err(Invalid::Overrun {
+                field: f.name.clone(),
+                offset: f.offset,
+                stride,
+            });
         }
     }
     for name in required {
@@ -220,14 +284,17 @@ fn check_packed(
             .iter()
             .any(|f| f.name == *name && f.numeric_type == FLOAT32)
         {
-            return Err(format!("no float32 field `{name}`"));
+            return Err(Invalid::MissingField((*name).to_owned()));
         }
     }
     let expected = elements * stride as usize;
     if data_len != expected {
-        return Err(format!(
-            "data has {data_len} bytes, header says {elements} elements x {stride} bytes = {expected}"
-        ));
+        return Err(Invalid::DataLength {
+            bytes: data_len,
+            elements,
+            stride,
+            expected,
+        });
     }
     Ok(())
 }
@@ -270,14 +337,12 @@ impl Pose {
         }
     }
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         let (p, q) = (&self.position, &self.orientation);
         finite("pose", &[p.x, p.y, p.z, q.x, q.y, q.z, q.w])?;
         let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
         if (norm - 1.0).abs() > 1e-3 {
-            return Err(format!(
-                "pose orientation is not a unit quaternion (norm {norm})"
-            ));
+            return Err(Invalid::NotUnitQuaternion(norm));
         }
         Ok(())
     }
@@ -303,7 +368,7 @@ pub struct PointCloud {
 impl Message for PointCloud {
     const SCHEMA: &'static str = "hexapod.PointCloud";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         self.pose.validate()?;
         let points = self.width as usize * self.height as usize;
@@ -343,25 +408,25 @@ pub struct Vector2Msg {
 }
 
 impl Grid {
-    fn validate_layers(&self, layers: &[&str]) -> Result<(), String> {
+    fn validate_layers(&self, layers: &[&str]) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         self.pose.validate()?;
         let (cx, cy) = (self.cell_size.x, self.cell_size.y);
         if !(cx.is_finite() && cx > 0.0 && cy.is_finite() && cy > 0.0) {
-            return Err(format!("cell_size must be positive, got {cx} x {cy}"));
+            return Err(Invalid::CellSize(cx, cy));
         }
         if self.row_stride != self.column_count * self.cell_stride {
-            return Err(format!(
-                "row_stride {} != column_count {} x cell_stride {}",
-                self.row_stride, self.column_count, self.cell_stride
-            ));
+            return Err(Invalid::RowStride {
+                row_stride: self.row_stride,
+                column_count: self.column_count,
+                cell_stride: self.cell_stride,
+            });
         }
         if self.row_stride == 0 || self.data.0.len() % self.row_stride as usize != 0 {
-            return Err(format!(
-                "data has {} bytes, not whole rows of {}",
-                self.data.0.len(),
-                self.row_stride
-            ));
+            return Err(Invalid::PartialRows {
+                bytes: self.data.0.len(),
+                row_stride: self.row_stride,
+            });
         }
         let cells = self.data.0.len() / self.cell_stride as usize;
         check_packed(
@@ -404,7 +469,7 @@ grid_schema!(ElevationMap);
 impl Message for ElevationMap {
     const SCHEMA: &'static str = "hexapod.ElevationMap";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         self.0.validate_layers(&["height", "variance"])
     }
 }
@@ -419,7 +484,7 @@ grid_schema!(CostMap);
 impl Message for CostMap {
     const SCHEMA: &'static str = "hexapod.CostMap";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         self.0.validate_layers(&["cost"])
     }
 }
@@ -437,7 +502,7 @@ pub struct Imu {
 impl Message for Imu {
     const SCHEMA: &'static str = "hexapod.Imu";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         let o = &self.orientation;
         finite("orientation", &[o.yaw_rad, o.pitch_rad, o.roll_rad])
@@ -479,12 +544,12 @@ pub struct RobotState {
 impl Message for RobotState {
     const SCHEMA: &'static str = "hexapod.RobotState";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         finite("screws_m", self.screws_m.as_flattened())?;
         finite("feet_body_m", self.feet_body_m.as_flattened())?;
         if !self.body_pose.is_finite() {
-            return Err("body_pose is not finite".into());
+            return Err(Invalid::NotFiniteValue("body_pose"));
         }
         Ok(())
     }
@@ -524,16 +589,16 @@ pub struct StepPlan {
 impl Message for StepPlan {
     const SCHEMA: &'static str = "hexapod.StepPlan";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         let mut legs = self.swing_legs;
         legs.sort_unstable();
         if legs != [1, 3, 5] && legs != [2, 4, 6] {
-            return Err(format!("swing legs {:?} are not a tripod", self.swing_legs));
+            return Err(Invalid::NotATripod(self.swing_legs));
         }
         for o in [&self.start_orientation, &self.end_orientation] {
             if !o.is_finite() {
-                return Err("orientation is not finite".into());
+                return Err(Invalid::NotFiniteValue("orientation"));
             }
         }
         for (j, c) in self.configurations.iter().enumerate() {
@@ -548,7 +613,7 @@ impl Message for StepPlan {
             .iter()
             .find(|t| !(t.is_finite() && **t > 0.0))
         {
-            return Err(format!("segment duration {t} must be positive"));
+            return Err(Invalid::SegmentDuration(*t));
         }
         finite("min_stability_margin_m", &[self.min_stability_margin_m])
     }
@@ -573,11 +638,11 @@ pub struct StepComplete {
 impl Message for StepComplete {
     const SCHEMA: &'static str = "hexapod.StepComplete";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         finite("screws_m", self.screws_m.as_flattened())?;
         if !self.orientation.is_finite() {
-            return Err("orientation is not finite".into());
+            return Err(Invalid::NotFiniteValue("orientation"));
         }
         Ok(())
     }
@@ -617,10 +682,10 @@ pub struct SimTruth {
 impl Message for SimTruth {
     const SCHEMA: &'static str = "hexapod.SimTruth";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         if !self.body_pose.is_finite() {
-            return Err("body_pose is not finite".into());
+            return Err(Invalid::NotFiniteValue("body_pose"));
         }
         finite("feet_m", self.feet_m.as_flattened())?;
         finite("screws_m", self.screws_m.as_flattened())?;
@@ -629,8 +694,11 @@ impl Message for SimTruth {
             "stability_margin_m and penetration_m",
             &[self.stability_margin_m, self.penetration_m],
         )?;
-        if self.edge_touchdowns.iter().any(|l| !(1..=6).contains(l)) {
-            return Err("edge_touchdowns: legs are 1-6".into());
+        if let Some(leg) = self.edge_touchdowns.iter().find(|l| !(1..=6).contains(*l)) {
+            return Err(Invalid::NoSuchLeg {
+                field: "edge_touchdowns",
+                leg: *leg,
+            });
         }
         Ok(())
     }
@@ -656,7 +724,7 @@ pub struct ServoStatus {
 impl Message for ServoStatus {
     const SCHEMA: &'static str = "hexapod.ServoStatus";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         finite(
             "cycle times",
@@ -710,7 +778,7 @@ pub struct PlannerStatus {
 impl Message for PlannerStatus {
     const SCHEMA: &'static str = "hexapod.PlannerStatus";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         finite("plan_ms, qp_ms", &[self.plan_ms, self.qp_ms])?;
         if let Some(plan) = &self.plan {
@@ -747,19 +815,21 @@ pub struct LegFootholds {
 impl Message for Footholds {
     const SCHEMA: &'static str = "hexapod.Footholds";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         for l in &self.legs {
             if !(1..=6).contains(&l.leg) {
-                return Err(format!("leg {} does not exist", l.leg));
+                return Err(Invalid::NoSuchLeg {
+                    field: "footholds",
+                    leg: l.leg,
+                });
             }
             if l.candidates_m.len() != l.candidate_costs.len() {
-                return Err(format!(
-                    "leg {}: {} candidates but {} costs",
-                    l.leg,
-                    l.candidates_m.len(),
-                    l.candidate_costs.len()
-                ));
+                return Err(Invalid::Candidates {
+                    leg: l.leg,
+                    candidates: l.candidates_m.len(),
+                    costs: l.candidate_costs.len(),
+                });
             }
             finite("candidates_m", l.candidates_m.as_flattened())?;
             finite("candidate_costs", &l.candidate_costs)?;
@@ -800,13 +870,13 @@ pub struct Trapezoid {
 impl Message for TerrainProfiles {
     const SCHEMA: &'static str = "hexapod.TerrainProfiles";
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         frame(&self.frame_id)?;
         for t in &self.legs {
             finite("trapezoid", &[t.k1, t.k2, t.h1_m, t.h2_m, t.clearance_m])?;
             // Profile samples may be NaN (unknown cells) but distances may not.
             if t.profile_m.iter().any(|s| !s[0].is_finite()) {
-                return Err(format!("leg {}: profile distance not finite", t.leg));
+                return Err(Invalid::ProfileDistance(t.leg));
             }
         }
         Ok(())

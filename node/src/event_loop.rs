@@ -200,6 +200,9 @@ impl<I: Copy + Send + Sync + 'static, L: Send + 'static> Node<I, L> {
 
     /// Undeclare everything and close the session.
     pub async fn close(mut self) -> Result<(), NodeError> {
+        // No one reads the events any more: a callback waiting for room in a full queue gets
+        // its send refused at once instead of holding up the undeclaration.
+        drop(std::mem::replace(&mut self.rx, flume::bounded(1).1));
         for timer in self.timers.drain(..) {
             timer.abort();
         }

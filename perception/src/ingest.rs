@@ -1,7 +1,7 @@
 //! Fusing depth clouds into the map: validation, the pose at the cloud's timestamp, the noise
 //! model, and counters of everything refused.
 
-use hexapod_model::messages::{Message, PointCloud, FLOAT32};
+use hexapod_model::messages::{Invalid, Message, PointCloud, FLOAT32};
 use nalgebra::Vector3;
 use thiserror::Error;
 
@@ -31,7 +31,11 @@ impl NoiseModel {
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum CloudRejection {
     #[error("cloud {seq}: invalid message: {reason}")]
-    Invalid { seq: u64, reason: String },
+    Invalid {
+        seq: u64,
+        #[source]
+        reason: Invalid,
+    },
     #[error("cloud {seq}: unknown frame `{frame}` (expected `{CLOUD_FRAME}`)")]
     UnknownFrame { seq: u64, frame: String },
     #[error("cloud {seq}: no valid point")]

@@ -3,7 +3,7 @@
 //! tools and tests, sampled from a true terrain.
 
 use hexapod_model::geometry::ConvexPolygon;
-use hexapod_model::messages::{ElevationMap, Message};
+use hexapod_model::messages::{ElevationMap, Invalid, Message};
 use hexapod_terrain::HeightField;
 use nalgebra::Vector2;
 use thiserror::Error;
@@ -11,7 +11,13 @@ use thiserror::Error;
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum MapError {
     #[error("elevation map rejected: {0}")]
-    Invalid(String),
+    Invalid(#[from] Invalid),
+    #[error("elevation map rejected: cell {cell_m} m at origin {origin_m:?}")]
+    Geometry { cell_m: f64, origin_m: (f64, f64) },
+    #[error("elevation map rejected: frame `{0}`, expected `ground`")]
+    Frame(String),
+    #[error("elevation map rejected: cells {0} x {1} m are not square")]
+    NotSquare(f64, f64),
     #[error("elevation map is not axis-aligned in the ground frame (orientation {0:?})")]
     Rotated([f64; 4]),
     #[error("elevation map has {0} cells, expected whole rows of {1}")]
@@ -43,9 +49,7 @@ impl TerrainMap {
         }
         if !(cell_m.is_finite() && cell_m > 0.0 && origin_m.0.is_finite() && origin_m.1.is_finite())
         {
-            return Err(MapError::Invalid(format!(
-                "cell {cell_m} m at origin {origin_m:?}"
-            )));
+            return Err(MapError::Geometry { cell_m, origin_m });
         }
         // Infinite heights are not measurements: treat them as unknown.
         let clean = |v: Vec<f64>| -> Vec<f64> {
@@ -65,23 +69,17 @@ impl TerrainMap {
 
     /// The perception's map message, validated; it must be axis-aligned in the ground frame.
     pub fn from_message(map: &ElevationMap) -> Result<Self, MapError> {
-        map.validate().map_err(MapError::Invalid)?;
+        map.validate()?;
         let grid = &map.0;
         if grid.frame_id != "ground" {
-            return Err(MapError::Invalid(format!(
-                "frame `{}`, expected `ground`",
-                grid.frame_id
-            )));
+            return Err(MapError::Frame(grid.frame_id.clone()));
         }
         let q = &grid.pose.orientation;
         if (q.w.abs() - 1.0).abs() > 1e-9 {
             return Err(MapError::Rotated([q.x, q.y, q.z, q.w]));
         }
         if (grid.cell_size.x - grid.cell_size.y).abs() > 1e-12 {
-            return Err(MapError::Invalid(format!(
-                "cells {} x {} m are not square",
-                grid.cell_size.x, grid.cell_size.y
-            )));
+            return Err(MapError::NotSquare(grid.cell_size.x, grid.cell_size.y));
         }
         let offset = |name: &str| {
             grid.fields

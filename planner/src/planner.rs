@@ -4,11 +4,11 @@
 //! returned unless every check passed.
 
 use hexapod_model::config::PlannerConfig;
-use hexapod_model::messages::Message;
 use hexapod_model::messages::{
     FeaturedConfiguration, LegFootholds, RobotState, StepPlan, Time, Trapezoid as TrapezoidMsg,
 };
-use hexapod_model::{BodyPose, LegId, RobotModel, YawPitchRoll};
+use hexapod_model::messages::{Invalid, Message};
+use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, YawPitchRoll};
 use nalgebra::{Vector2, Vector3};
 use thiserror::Error;
 
@@ -36,14 +36,9 @@ pub struct RobotSnapshot {
 impl RobotSnapshot {
     /// From a robot state message: validated, every foot in contact.
     pub fn from_state(state: &RobotState) -> Result<Self, PlanError> {
-        state
-            .validate()
-            .map_err(|e| PlanError::BadState(format!("robot state rejected: {e}")))?;
+        state.validate().map_err(PlanError::InvalidState)?;
         if let Some(k) = state.contacts.iter().position(|c| !c) {
-            return Err(PlanError::BadState(format!(
-                "leg {} is not in contact: a step starts with all six feet down",
-                k + 1
-            )));
+            return Err(PlanError::NotInContact { leg: k as u8 + 1 });
         }
         Ok(Self {
             stamp_ns: state.timestamp.as_nanos(),
@@ -74,14 +69,13 @@ impl RobotSnapshot {
         let mut feet_m = [Vector3::zeros(); 6];
         for leg in LegId::all() {
             let mut foot = level.body_to_ground(&model.rcmkm_body_m(leg));
-            foot.z = map.height_at(foot.x, foot.y).ok_or_else(|| {
-                PlanError::BadState(format!(
-                    "leg {} would stand on unknown terrain at ({:.3}, {:.3})",
-                    leg.number(),
-                    foot.x,
-                    foot.y
-                ))
-            })?;
+            foot.z = map
+                .height_at(foot.x, foot.y)
+                .ok_or_else(|| PlanError::UnknownStance {
+                    leg: leg.number(),
+                    x_m: foot.x,
+                    y_m: foot.y,
+                })?;
             feet_m[leg.index()] = foot;
         }
         let mean_z = feet_m.iter().map(|f| f.z).sum::<f64>() / 6.0;
@@ -105,9 +99,12 @@ impl RobotSnapshot {
             let i = leg.index();
             let body = self.body.ground_to_body(&self.feet_m[i]);
             feet_body_m[i] = [body.x, body.y, body.z];
-            screws_m[i] = model
-                .screws_from_body(leg, &body)
-                .map_err(|e| PlanError::BadState(format!("leg {}: {e}", leg.number())))?;
+            screws_m[i] = model.screws_from_body(leg, &body).map_err(|source| {
+                PlanError::StanceKinematics {
+                    leg: leg.number(),
+                    source,
+                }
+            })?;
         }
         Ok(RobotState {
             timestamp: Time::from_nanos(self.stamp_ns),
@@ -134,8 +131,20 @@ impl RobotSnapshot {
 
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum PlanError {
-    #[error("{0}")]
-    BadState(String),
+    #[error("robot state rejected: {0}")]
+    InvalidState(#[source] Invalid),
+    #[error("leg {leg} is not in contact: a step starts with all six feet down")]
+    NotInContact { leg: u8 },
+    #[error("leg {leg} would stand on unknown terrain at ({x_m:.3}, {y_m:.3})")]
+    UnknownStance { leg: u8, x_m: f64, y_m: f64 },
+    #[error("leg {leg}: {source}")]
+    StanceKinematics {
+        leg: u8,
+        #[source]
+        source: KinematicsError,
+    },
+    #[error("robot state is not finite")]
+    NotFinite,
     #[error("the reference path is already at its end")]
     GoalReached,
     #[error("no feasible foothold for leg {leg} around ({x_m:.3}, {y_m:.3}) even at the shortest step {length_m:.2} m")]
@@ -291,7 +300,7 @@ impl Planner {
                 .iter()
                 .any(|f| !f.iter().all(|v| v.is_finite()))
         {
-            return Err(PlanError::BadState("robot state is not finite".into()));
+            return Err(PlanError::NotFinite);
         }
         let cost = self.footstep_cost(map);
         let swing = robot.swing_legs();

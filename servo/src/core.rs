@@ -15,9 +15,9 @@
 use hexapod_bridge::master::HeartbeatLost;
 use hexapod_bridge::units::UnitError;
 use hexapod_model::config::TouchdownConfig;
-use hexapod_model::messages::{Message, StepPhase, StepPlan};
+use hexapod_model::messages::{Invalid, Message, StepPhase, StepPlan};
 use hexapod_model::trajectory::StepTrajectory;
-use hexapod_model::{BodyPose, LegId, RobotModel, Screws};
+use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, Screws};
 use nalgebra::Vector3;
 use thiserror::Error;
 
@@ -73,7 +73,13 @@ pub enum PlanRejected {
     #[error("a plan arrived while {0:?}")]
     Busy(StepPhase),
     #[error("plan rejected: {0}")]
-    Invalid(String),
+    Invalid(#[source] Invalid),
+    #[error("plan rejected: leg {leg}: {source}")]
+    Kinematics {
+        leg: u8,
+        #[source]
+        source: KinematicsError,
+    },
     #[error("plan swings legs {got:?}, step {step} swings {expected:?}")]
     WrongTripod {
         step: u64,
@@ -299,7 +305,10 @@ impl ServoCore {
             let screws = self
                 .model
                 .screws_from_ground(leg, &body, &start.feet_m[i])
-                .map_err(|e| PlanRejected::Invalid(format!("leg {}: {e}", leg.number())))?;
+                .map_err(|source| PlanRejected::Kinematics {
+                    leg: leg.number(),
+                    source,
+                })?;
             for k in 0..3 {
                 start_offset_m[i][k] = self.command_m[i][k] - screws[k];
                 let error_m = start_offset_m[i][k].abs();

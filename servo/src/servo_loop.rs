@@ -39,8 +39,17 @@ const INBOX_FRAMES: usize = 4096;
 const PLAN_QUEUE: usize = 8;
 /// The frame of the servo's messages.
 const GROUND: &str = "ground";
-/// The robot state's period, seconds (100 Hz).
-const STATE_PERIOD_S: f64 = 0.01;
+/// The robot state's period (100 Hz) and the status's (1 Hz), nanoseconds.
+const STATE_PERIOD_NS: u64 = 10_000_000;
+const STATUS_PERIOD_NS: u64 = 1_000_000_000;
+
+/// Whether cycle `cycles` (counted from 1) of `cycle_ns` each is the first to reach a new
+/// multiple of `period_ns`: a message of that period, on average at its rate whatever the cycle
+/// rate (at 250 Hz the state comes after 12 and 8 ms in turn).
+fn due(cycles: u64, cycle_ns: u64, period_ns: u64) -> bool {
+    let elapsed_ns = cycles * cycle_ns;
+    elapsed_ns / period_ns > elapsed_ns.saturating_sub(cycle_ns) / period_ns
+}
 
 /// One drive of a bus: its node id and the leg and screw it moves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -277,8 +286,8 @@ pub struct ServoLoop {
     /// Plans dropped because the queue was full.
     plans_dropped: u64,
     stats: CycleStats,
-    state_every_cycles: u64,
-    status_every_cycles: u64,
+    /// The control period, nanoseconds of the drives' clock.
+    cycle_ns: u64,
     state_seq: u64,
     status_seq: u64,
 }
@@ -333,8 +342,7 @@ impl ServoLoop {
             plans: Vec::new(),
             plans_dropped: 0,
             stats: CycleStats::default(),
-            state_every_cycles: ((cycle_hz * STATE_PERIOD_S).round() as u64).max(1),
-            status_every_cycles: (cycle_hz.round() as u64).max(1),
+            cycle_ns: ((1e9 / cycle_hz).round() as u64).max(1),
             state_seq: 0,
             status_seq: 0,
         };
@@ -553,7 +561,8 @@ impl ServoLoop {
             if now_ms < at {
                 return Ok(Stage::BringingUp(b));
             }
-            let _ = std::mem::take(&mut self.buses[b.bus].inbox);
+            // The failed attempt's answers are no answers to the new one.
+            self.buses[b.bus].inbox.clear();
             return Ok(self.bring_up_bus(b.bus, now_ms, b.first_try_ms));
         }
         if !b.pending.is_empty() {
@@ -572,7 +581,7 @@ impl ServoLoop {
             Err(source) => return Err(ServoError::BringUp { interface, source }),
         }
         if !b.bring_up.done() {
-            // Sent with the next call, so that each poll sees the answers of a whole period.
+            // Sent now: the next call polls with what a whole period brought back.
             out.bursts[b.bus].append(&mut b.pending);
             return Ok(Stage::BringingUp(b));
         }
@@ -772,7 +781,7 @@ impl ServoLoop {
             }));
         }
         r.cycles += 1;
-        if r.cycles % self.state_every_cycles == 0 {
+        if due(r.cycles, self.cycle_ns, STATE_PERIOD_NS) {
             // Numbered as published, so a subscriber can count what it missed.
             self.state_seq += 1;
             let mut feet_body_m = [[0.0; 3]; 6];
@@ -793,7 +802,7 @@ impl ServoLoop {
                 phase: r.core.phase(),
             }));
         }
-        if r.cycles % self.status_every_cycles == 0 {
+        if due(r.cycles, self.cycle_ns, STATUS_PERIOD_NS) {
             self.status_seq += 1;
             let mut times = std::mem::take(&mut self.stats.work_us);
             times.sort_by(f64::total_cmp);
@@ -829,5 +838,32 @@ impl ServoLoop {
             }
         }
         Ok(targets)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn periodic_messages_keep_their_rate_at_any_cycle_rate() {
+        for cycle_hz in [1000u64, 500, 250, 200, 125] {
+            let cycle_ns = 1_000_000_000 / cycle_hz;
+            let states = (1..=cycle_hz)
+                .filter(|k| due(*k, cycle_ns, STATE_PERIOD_NS))
+                .count();
+            let statuses = (1..=cycle_hz * 3)
+                .filter(|k| due(*k, cycle_ns, STATUS_PERIOD_NS))
+                .count();
+            assert!(
+                (99..=100).contains(&states),
+                "{states} states a second at {cycle_hz} Hz"
+            );
+            assert_eq!(statuses, 3, "at {cycle_hz} Hz");
+        }
+        // At 1 kHz, exactly every tenth cycle.
+        assert!((1..=30)
+            .filter(|k| due(*k, 1_000_000, STATE_PERIOD_NS))
+            .eq([10, 20, 30]));
     }
 }
