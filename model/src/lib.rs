@@ -11,9 +11,13 @@ pub mod messages;
 pub mod pose;
 pub mod robot;
 pub mod trajectory;
+#[cfg(feature = "workspace")]
 pub mod workspace;
 
 pub use leg::{KinematicsError, LegGeometry};
 pub use pose::{BodyPose, HipPose, LegFrameMap, YawPitchRoll};
-pub use robot::{LegId, ModelError, RobotModel, Screws};
+pub use robot::{LegId, RobotKinematics, Screws};
+#[cfg(feature = "workspace")]
+pub use robot::{ModelError, RobotModel};
+#[cfg(feature = "workspace")]
 pub use workspace::ConvexWorkspace;

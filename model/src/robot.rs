@@ -1,11 +1,14 @@
-//! The whole robot: body, six hips, the shared leg geometry, WS_convex and the RCMKM standstill.
+//! The whole robot: body, six hips and the shared leg geometry (its kinematics), and with the
+//! `workspace` feature WS_convex and the RCMKM standstill.
 
 use nalgebra::Vector3;
+#[cfg(feature = "workspace")]
 use thiserror::Error;
 
 use crate::config::{RobotConfig, LEG_COUNT};
 use crate::leg::{KinematicsError, LegGeometry};
 use crate::pose::{BodyPose, HipPose, LegFrameMap};
+#[cfg(feature = "workspace")]
 use crate::workspace::{ConvexWorkspace, WorkspaceError, WorkspaceSettings};
 
 /// A leg number 1-6 (1 left front, 2 left middle, 3 left rear, 4 right rear, 5 right middle,
@@ -72,6 +75,7 @@ impl std::fmt::Display for LegId {
 }
 
 /// Why a robot model could not be built.
+#[cfg(feature = "workspace")]
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ModelError {
     #[error(transparent)]
@@ -94,27 +98,24 @@ pub struct Body {
     pub cog_offset_m: Vector3<f64>,
 }
 
-/// The robot model.
+/// The robot's kinematics: body, six hips and the shared leg geometry. This is all the servo
+/// needs; the workspace analysis (WS_convex and the RCMKM, a cone program) is [`RobotModel`]'s,
+/// behind the `workspace` feature, so that the real-time process links no optimiser.
 #[derive(Debug, Clone)]
-pub struct RobotModel {
+pub struct RobotKinematics {
     pub id: String,
     pub body: Body,
     pub leg: LegGeometry,
     pub hips: [HipPose; LEG_COUNT],
-    pub workspace: ConvexWorkspace,
-    /// RCMKM foot position in the leg frame (the same for every leg).
-    pub rcmkm_leg_m: Vector3<f64>,
-    /// Its kinematic margin.
-    pub rcmkm_margin_m: f64,
     pub foot_tip_diameter_m: f64,
     pub shin_radius_m: f64,
     pub screw_max_speed_m_s: f64,
     pub screw_max_accel_m_s2: f64,
 }
 
-impl RobotModel {
-    /// Build the model from a validated configuration (computes WS_convex and RCMKM).
-    pub fn from_config(config: &RobotConfig) -> Result<Self, ModelError> {
+impl RobotKinematics {
+    /// The kinematics of a validated configuration.
+    pub fn from_config(config: &RobotConfig) -> Self {
         let l = &config.leg;
         let leg = LegGeometry {
             up_screw_offset_m: l.up_screw_offset_m,
@@ -123,19 +124,12 @@ impl RobotModel {
             screw_min_m: l.screw_min_m,
             screw_max_m: l.screw_max_m,
         };
-        let settings = WorkspaceSettings {
-            grid_step_m: l.workspace_grid_step_m,
-            ..WorkspaceSettings::default()
-        };
-        let workspace = ConvexWorkspace::build(&leg, &settings)?;
-        let (rcmkm_leg_m, rcmkm_margin_m) = workspace.chebyshev_centre()?;
-        leg.inverse(&rcmkm_leg_m)?;
         let hips = std::array::from_fn(|i| HipPose {
             position_m: Vector3::from(config.legs[i].hip_position_m),
             yaw_rad: config.legs[i].hip_yaw_deg.to_radians(),
         });
         let b = &config.body;
-        Ok(Self {
+        Self {
             id: config.id.clone(),
             body: Body {
                 length_m: b.length_m,
@@ -147,28 +141,15 @@ impl RobotModel {
             },
             leg,
             hips,
-            workspace,
-            rcmkm_leg_m,
-            rcmkm_margin_m,
             foot_tip_diameter_m: l.foot_tip_diameter_m,
             shin_radius_m: l.shin_radius_m,
             screw_max_speed_m_s: l.screw_max_speed_m_s,
             screw_max_accel_m_s2: l.screw_max_accel_m_s2,
-        })
+        }
     }
 
     pub fn hip(&self, leg: LegId) -> &HipPose {
         &self.hips[leg.index()]
-    }
-
-    /// RCMKM foot position of a leg in the body frame: the default standstill configuration.
-    pub fn rcmkm_body_m(&self, leg: LegId) -> Vector3<f64> {
-        self.hip(leg).leg_to_body(&self.rcmkm_leg_m)
-    }
-
-    /// Height of the body centre above flat ground at the RCMKM standstill.
-    pub fn standstill_height_m(&self) -> f64 {
-        -self.rcmkm_body_m(LegId::from_index(0)).z
     }
 
     /// Leg inverse kinematics from a leg-frame foot position (eq. 1).
@@ -195,12 +176,13 @@ impl RobotModel {
         self.screws_from_body(leg, &body.ground_to_body(foot_ground_m))
     }
 
-    /// Forward kinematics into the leg frame, started from the RCMKM position.
+    /// Forward kinematics into the leg frame, started below the hip at the UP screw's reach
+    /// (whose distance from the hip it fixes exactly).
     pub fn foot_leg_from_screws(
         &self,
         screws_m: &[f64; 3],
     ) -> Result<Vector3<f64>, KinematicsError> {
-        self.leg.forward_from(screws_m, &self.rcmkm_leg_m)
+        self.leg.forward(screws_m)
     }
 
     /// Forward kinematics into the body frame.
@@ -234,11 +216,6 @@ impl RobotModel {
         LegFrameMap::new(self.hip(leg), body)
     }
 
-    /// Kinematic margin of a leg-frame foot position in WS_convex.
-    pub fn kinematic_margin_m(&self, foot_leg_m: &Vector3<f64>) -> f64 {
-        self.workspace.margin_m(foot_leg_m)
-    }
-
     /// Every joint centre of a leg at a leg-frame foot position, in the body frame: the hip, the
     /// two UPS universal joints, the two spherical joints, the foot tip.
     pub fn joint_points_body(
@@ -260,19 +237,77 @@ impl RobotModel {
     }
 }
 
+/// The robot model: its kinematics and the workspace analysis of section 2.1 (WS_convex and the
+/// RCMKM standstill). It reads as its kinematics (`model.leg`, `model.screws_from_ground`).
+#[cfg(feature = "workspace")]
+#[derive(Debug, Clone)]
+pub struct RobotModel {
+    pub kinematics: RobotKinematics,
+    pub workspace: ConvexWorkspace,
+    /// RCMKM foot position in the leg frame (the same for every leg).
+    pub rcmkm_leg_m: Vector3<f64>,
+    /// Its kinematic margin.
+    pub rcmkm_margin_m: f64,
+}
+
+#[cfg(feature = "workspace")]
+impl std::ops::Deref for RobotModel {
+    type Target = RobotKinematics;
+
+    fn deref(&self) -> &RobotKinematics {
+        &self.kinematics
+    }
+}
+
+#[cfg(feature = "workspace")]
+impl RobotModel {
+    /// Build the model from a validated configuration (computes WS_convex and RCMKM).
+    pub fn from_config(config: &RobotConfig) -> Result<Self, ModelError> {
+        let kinematics = RobotKinematics::from_config(config);
+        let settings = WorkspaceSettings {
+            grid_step_m: config.leg.workspace_grid_step_m,
+            ..WorkspaceSettings::default()
+        };
+        let workspace = ConvexWorkspace::build(&kinematics.leg, &settings)?;
+        let (rcmkm_leg_m, rcmkm_margin_m) = workspace.chebyshev_centre()?;
+        kinematics.leg.inverse(&rcmkm_leg_m)?;
+        Ok(Self {
+            kinematics,
+            workspace,
+            rcmkm_leg_m,
+            rcmkm_margin_m,
+        })
+    }
+
+    /// RCMKM foot position of a leg in the body frame: the default standstill configuration.
+    pub fn rcmkm_body_m(&self, leg: LegId) -> Vector3<f64> {
+        self.hip(leg).leg_to_body(&self.rcmkm_leg_m)
+    }
+
+    /// Height of the body centre above flat ground at the RCMKM standstill.
+    pub fn standstill_height_m(&self) -> f64 {
+        -self.rcmkm_body_m(LegId::from_index(0)).z
+    }
+
+    /// Kinematic margin of a leg-frame foot position in WS_convex.
+    pub fn kinematic_margin_m(&self, foot_leg_m: &Vector3<f64>) -> f64 {
+        self.workspace.margin_m(foot_leg_m)
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
     use std::sync::OnceLock;
 
-    /// The model of the shipped `config/robot.toml`, built once per test binary.
-    pub(crate) fn test_robot() -> &'static RobotModel {
-        static MODEL: OnceLock<RobotModel> = OnceLock::new();
+    /// The kinematics of the shipped `config/robot.toml`, built once per test binary.
+    pub(crate) fn test_robot() -> &'static RobotKinematics {
+        static MODEL: OnceLock<RobotKinematics> = OnceLock::new();
         MODEL.get_or_init(|| {
             let path =
                 std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot.toml");
             let config: RobotConfig = crate::config::load_file(&path).expect("shipped robot.toml");
-            RobotModel::from_config(&config).expect("model of the shipped robot.toml")
+            RobotKinematics::from_config(&config)
         })
     }
 

@@ -14,7 +14,7 @@ use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_bridge::units::Scaling;
 use hexapod_bridge::CanFrame;
 use hexapod_model::LegId;
-use hexapod_planner::testing::FlatStart;
+use hexapod_servo::testing::FirstStep;
 use hexapod_servo::{BusLayout, Outbox, ServoCore, ServoLoop, StartPose, Tick};
 
 /// The loop's time at `ms` milliseconds.
@@ -26,17 +26,17 @@ fn tick(ms: u64) -> Tick {
 }
 
 fn cycle(c: &mut Criterion) {
-    let FlatStart {
+    let FirstStep {
         robot,
-        model,
-        state,
+        kinematics: model,
+        body,
+        feet_m,
         plan,
-        ..
-    } = FlatStart::shipped();
+    } = FirstStep::shipped();
     let screws = LegId::all()
         .map(|l| {
             model
-                .screws_from_ground(l, &state.body, &state.feet_m[l.index()])
+                .screws_from_ground(l, &body, &feet_m[l.index()])
                 .unwrap()
         })
         .collect::<Vec<_>>();
@@ -46,7 +46,7 @@ fn cycle(c: &mut Criterion) {
         robot.touchdown.clone(),
         robot.drives.cycle_hz,
         screws,
-        state.body,
+        body,
         0,
     );
     let mut servo = fresh.clone();
@@ -89,7 +89,7 @@ fn cycle(c: &mut Criterion) {
             LegId::all()
                 .map(|l| {
                     model
-                        .screws_from_ground(l, black_box(&state.body), &state.feet_m[l.index()])
+                        .screws_from_ground(l, black_box(&body), &feet_m[l.index()])
                         .unwrap()
                 })
                 .fold(0.0, |a, s| a + s[0])
@@ -99,8 +99,8 @@ fn cycle(c: &mut Criterion) {
     // answers to the last cycle's SYNC (the commanded positions) and runs one cycle.
     let layout = BusLayout::of_robot(&robot).unwrap();
     let start = StartPose {
-        x_m: state.body.position().x,
-        y_m: state.body.position().y,
+        x_m: body.position().x,
+        y_m: body.position().y,
         yaw_rad: 0.0,
     };
     let mut servo =

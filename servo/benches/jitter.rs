@@ -14,7 +14,7 @@ use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_bridge::units::Scaling;
 use hexapod_model::messages::StepPhase;
 use hexapod_model::LegId;
-use hexapod_planner::testing::FlatStart;
+use hexapod_servo::testing::FirstStep;
 use hexapod_servo::ServoCore;
 
 fn percentiles(name: &str, unit: &str, mut v: Vec<f64>) {
@@ -54,18 +54,16 @@ fn main() {
         hexapod_node::process::init_tracing();
         hexapod_node::process::apply_realtime("bench loop", rt_priority, cpu);
     }
-    let FlatStart {
+    let FirstStep {
         robot,
-        model,
-        state,
+        kinematics: model,
+        body,
+        feet_m,
         plan,
-        ..
-    } = FlatStart::shipped();
+    } = FirstStep::shipped();
     let screws: [[f64; 3]; 6] = std::array::from_fn(|i| {
         let leg = LegId::from_index(i);
-        model
-            .screws_from_ground(leg, &state.body, &state.feet_m[i])
-            .unwrap()
+        model.screws_from_ground(leg, &body, &feet_m[i]).unwrap()
     });
     let scaling = Scaling {
         metres_per_count: robot.drives.metres_per_count,
@@ -75,7 +73,7 @@ fn main() {
         robot.touchdown.clone(),
         robot.drives.cycle_hz,
         screws,
-        state.body,
+        body,
         0,
     );
     let mut drives: Vec<Vec<SimDrive>> = (0..6)

@@ -17,7 +17,7 @@ use hexapod_bridge::units::UnitError;
 use hexapod_model::config::TouchdownConfig;
 use hexapod_model::messages::{Invalid, Message, StepPhase, StepPlan};
 use hexapod_model::trajectory::StepTrajectory;
-use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, Screws};
+use hexapod_model::{BodyPose, KinematicsError, LegId, RobotKinematics, Screws};
 use nalgebra::Vector3;
 use thiserror::Error;
 
@@ -172,7 +172,7 @@ const CLOCK_RATE_RISE_PER_S: f64 = 4.0;
 /// The servo core of one robot.
 #[derive(Debug, Clone)]
 pub struct ServoCore {
-    model: RobotModel,
+    model: RobotKinematics,
     touchdown: TouchdownConfig,
     dt_s: f64,
     /// The touchdown debounce in cycles at this rate.
@@ -209,7 +209,7 @@ const START_TOLERANCE_M: f64 = 0.005;
 
 impl ServoCore {
     pub fn new(
-        model: RobotModel,
+        model: RobotKinematics,
         touchdown: TouchdownConfig,
         cycle_hz: f64,
         screws_m: Screws,

@@ -9,6 +9,7 @@ pub mod core;
 pub mod node;
 pub mod odometry;
 pub mod servo_loop;
+pub mod testing;
 pub mod touchdown;
 
 pub use crate::core::{PlanRejected, ServoCore, ServoFault};

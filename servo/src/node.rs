@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 use hexapod_bridge::transport::CanTransport;
 use hexapod_model::keys::{Process, Topic};
 use hexapod_model::messages::{Imu, RobotState, ServoStatus, StepComplete, StepPlan};
-use hexapod_model::{RobotModel, YawPitchRoll};
+use hexapod_model::{RobotKinematics, YawPitchRoll};
 use hexapod_node::clock::Clock;
 use hexapod_node::process::TransportChoice;
 use hexapod_node::{decode_sample, Event, LocalSender, Node, ProcessArgs};
@@ -73,7 +73,7 @@ enum Topics {
 pub async fn run(args: Args) -> Result<()> {
     let mut node = Node::<Topics, Control>::init(&args.process, Process::Servo).await?;
     let set = &node.set;
-    let model = RobotModel::from_config(&set.robot).context("robot model")?;
+    let model = RobotKinematics::from_config(&set.robot);
     let clock = Clock::of_sim(&set.sim);
     if !clock.is_wall() && args.transport != TransportChoice::Virtual {
         anyhow::bail!(

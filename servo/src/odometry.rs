@@ -11,7 +11,7 @@
 //! the press after the touchdown is not counted into the ground.
 
 use hexapod_model::pose::fit_rigid;
-use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, Screws, YawPitchRoll};
+use hexapod_model::{BodyPose, KinematicsError, LegId, RobotKinematics, Screws, YawPitchRoll};
 use nalgebra::{Rotation3, Vector3};
 use thiserror::Error;
 
@@ -50,7 +50,7 @@ impl From<(LegId, KinematicsError)> for OdometryError {
 /// The body pose estimate of the servo.
 #[derive(Debug, Clone)]
 pub struct LegOdometry {
-    model: RobotModel,
+    model: RobotKinematics,
     body: BodyPose,
     contacts_m: [Option<Vector3<f64>>; 6],
     /// Every leg's ground-frame foot over the last [`HISTORY_CYCLES`] cycles.
@@ -60,7 +60,7 @@ pub struct LegOdometry {
 impl LegOdometry {
     /// The robot at `body` on the measured screws, every foot in contact where it stands.
     pub fn standing(
-        model: RobotModel,
+        model: RobotKinematics,
         body: BodyPose,
         screws_m: &Screws,
     ) -> Result<Self, OdometryError> {
@@ -166,13 +166,13 @@ mod tests {
     use hexapod_model::config::ConfigSet;
 
     /// The shipped robot.
-    fn model() -> RobotModel {
+    fn model() -> RobotKinematics {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
-        RobotModel::from_config(&ConfigSet::load(&dir).unwrap().robot).unwrap()
+        RobotKinematics::from_config(&ConfigSet::load(&dir).unwrap().robot)
     }
 
     /// The screws that put each foot at its ground point with the body at `body`.
-    fn screws_for(model: &RobotModel, body: &BodyPose, feet_m: &[Vector3<f64>; 6]) -> Screws {
+    fn screws_for(model: &RobotKinematics, body: &BodyPose, feet_m: &[Vector3<f64>; 6]) -> Screws {
         std::array::from_fn(|i| {
             model
                 .screws_from_ground(LegId::from_index(i), body, &feet_m[i])
@@ -180,14 +180,30 @@ mod tests {
         })
     }
 
-    fn standing() -> (RobotModel, BodyPose, [Vector3<f64>; 6], LegOdometry) {
+    /// Each foot in the body frame with its screws at mid-stroke.
+    fn mid_stroke_feet(model: &RobotKinematics) -> [Vector3<f64>; 6] {
+        let leg = &model.leg;
+        let mid: [f64; 3] =
+            std::array::from_fn(|s| (leg.screw_min_m[s] + leg.screw_max_m[s]) / 2.0);
+        std::array::from_fn(|i| {
+            model
+                .foot_body_from_screws(LegId::from_index(i), &mid)
+                .unwrap()
+        })
+    }
+
+    /// The body's height above flat ground with every screw at mid-stroke.
+    fn standing_height_m(model: &RobotKinematics) -> f64 {
+        -mid_stroke_feet(model)[0].z
+    }
+
+    fn standing() -> (RobotKinematics, BodyPose, [Vector3<f64>; 6], LegOdometry) {
         let model = model();
         let body = BodyPose::new(
-            Vector3::new(1.0, 0.5, model.standstill_height_m()),
+            Vector3::new(1.0, 0.5, standing_height_m(&model)),
             YawPitchRoll::new(0.3, 0.0, 0.0),
         );
-        let feet: [Vector3<f64>; 6] =
-            std::array::from_fn(|i| body.body_to_ground(&model.rcmkm_body_m(LegId::from_index(i))));
+        let feet = mid_stroke_feet(&model).map(|f| body.body_to_ground(&f));
         let screws = screws_for(&model, &body, &feet);
         let odometry = LegOdometry::standing(model.clone(), body, &screws).unwrap();
         (model, body, feet, odometry)
@@ -203,7 +219,7 @@ mod tests {
     fn a_body_moving_over_planted_feet_is_recovered_from_the_screws() {
         let (model, _, feet, mut odometry) = standing();
         let moved = BodyPose::new(
-            Vector3::new(1.06, 0.47, model.standstill_height_m() + 0.03),
+            Vector3::new(1.06, 0.47, standing_height_m(&model) + 0.03),
             YawPitchRoll::new(0.32, 0.04, -0.05),
         );
         let screws = screws_for(&model, &moved, &feet);

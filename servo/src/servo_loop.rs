@@ -18,7 +18,7 @@ use hexapod_bridge::units::{Scaling, UnitError};
 use hexapod_bridge::CanFrame;
 use hexapod_model::config::RobotConfig;
 use hexapod_model::messages::{RobotState, ServoStatus, StepComplete, StepPlan, Time};
-use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, Screws, YawPitchRoll};
+use hexapod_model::{BodyPose, KinematicsError, LegId, RobotKinematics, Screws, YawPitchRoll};
 use nalgebra::Vector3;
 use thiserror::Error;
 
@@ -273,7 +273,7 @@ struct CycleStats {
 /// The servo process's logic.
 #[derive(Debug, Clone)]
 pub struct ServoLoop {
-    model: RobotModel,
+    model: RobotKinematics,
     config: RobotConfig,
     transport: String,
     scaling: Scaling,
@@ -296,7 +296,7 @@ impl ServoLoop {
     /// The loop for `buses`, bringing up the first at `now_ms`; `transport` names the CAN
     /// transport for the status.
     pub fn new(
-        model: RobotModel,
+        model: RobotKinematics,
         config: &RobotConfig,
         buses: Vec<BusLayout>,
         start: StartPose,

@@ -9,14 +9,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{RobotState, ServoStatus, StepComplete, StepPhase, StepPlan};
-use hexapod_model::RobotModel;
 use hexapod_node::testing::{shipped_config, KillOnDrop};
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
-use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
-use hexapod_terrain::{Generator, GeneratorParams};
+use hexapod_servo::testing::FirstStep;
 
 /// The shipped configuration with a longer heartbeat time-out and a 250 Hz cycle: seven
 /// processes share two cores on the test machine, and a scheduling hiccup must not read as a
@@ -103,26 +100,8 @@ async fn a_plan_over_zenoh_is_executed_on_drives_in_other_processes() {
         .unwrap();
 
     // The plan of step 0 from the standing start the servo assumes (0, 0, facing +x).
-    let robot: RobotConfig = load_file(&config_dir().join("robot.toml")).unwrap();
-    let planner_config: PlannerConfig = load_file(&config_dir().join("planner.toml")).unwrap();
-    let model = RobotModel::from_config(&robot).unwrap();
-    let terrain = GeneratorParams {
-        length_m: 6.0,
-        ..GeneratorParams::default()
-    }
-    .generate(Generator::Flat)
-    .unwrap();
-    let terrain = hexapod_terrain::HeightField::from_fn(-3.0, -1.5, 0.025, 240, 120, |x, y| {
-        terrain.height_at(x + 3.0, y).unwrap_or(0.0)
-    })
-    .unwrap();
-    let map = TerrainMap::from_height_field(&terrain, (0.0, 0.0), 4.0, 0.025).unwrap();
-    let standing = RobotSnapshot::standstill(&model, &map, 0.0, 0.0, 0.0, 0).unwrap();
-    let mut planner = Planner::new(model, planner_config);
-    let plan = planner
-        .plan_step(&standing, &map, &ReferencePath::Heading { yaw_rad: 0.0 })
-        .unwrap()
-        .step_plan(0, 1, 0);
+    let mut plan = FirstStep::shipped().shifted(-1.0, 0.0).plan;
+    plan.seq = 1;
     let duration: f64 = plan.segment_durations_s.iter().sum();
 
     let started = Instant::now();

@@ -12,11 +12,11 @@ use hexapod_bridge::master::pdo_layout;
 use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_bridge::units::Scaling;
 use hexapod_bridge::CanFrame;
-use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
+use hexapod_model::config::{load_file, RobotConfig};
 use hexapod_model::messages::{StepPhase, StepPlan};
 use hexapod_model::trajectory::StepTrajectory;
-use hexapod_model::{LegId, RobotModel, YawPitchRoll};
-use hexapod_planner::{Planner, ReferencePath, RobotSnapshot, TerrainMap};
+use hexapod_model::{LegId, RobotKinematics, YawPitchRoll};
+use hexapod_servo::testing::FirstStep;
 use hexapod_servo::{
     BusLayout, Outbox, PlanRejected, ServoCore, ServoEvent, ServoFault, ServoLoop, StartPose, Tick,
 };
@@ -31,21 +31,17 @@ fn robot_config() -> &'static RobotConfig {
     C.get_or_init(|| load_file(&config_dir().join("robot.toml")).unwrap())
 }
 
-fn model() -> &'static RobotModel {
-    static M: OnceLock<RobotModel> = OnceLock::new();
-    M.get_or_init(|| RobotModel::from_config(robot_config()).unwrap())
+fn model() -> &'static RobotKinematics {
+    static M: OnceLock<RobotKinematics> = OnceLock::new();
+    M.get_or_init(|| RobotKinematics::from_config(robot_config()))
 }
 
-/// A robot standing on `ground` with its plan for step 0.
-fn planned_step(ground: &HeightField) -> (RobotSnapshot, StepPlan) {
-    let planner_config: PlannerConfig = load_file(&config_dir().join("planner.toml")).unwrap();
-    let mut planner = Planner::new(model().clone(), planner_config);
-    let map = TerrainMap::from_height_field(ground, (1.0, 0.0), 4.0, 0.025).unwrap();
-    let robot = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
-    let outcome = planner
-        .plan_step(&robot, &map, &ReferencePath::Heading { yaw_rad: 0.0 })
-        .unwrap();
-    (robot.clone(), outcome.step_plan(0, 1, 0))
+/// The robot standing on flat ground and its plan for step 0.
+fn planned_step() -> (FirstStep, StepPlan) {
+    let start = FirstStep::shipped();
+    let mut plan = start.plan.clone();
+    plan.seq = 1;
+    (start, plan)
 }
 
 /// Which frames from the drives reach the servo, by bus, node, function and time.
@@ -81,7 +77,7 @@ struct Rig {
 }
 
 impl Rig {
-    fn new(robot: &RobotSnapshot, ground: HeightField) -> Self {
+    fn new(robot: &FirstStep, ground: HeightField) -> Self {
         let c = robot_config();
         let layout = BusLayout::of_robot(c).unwrap();
         let buses = layout
@@ -308,7 +304,7 @@ fn flat(height: impl Fn(f64, f64) -> f64) -> HeightField {
 /// The servo's loop running on drives brought up on flat ground, and the plan for step 0.
 fn on_flat_ground() -> (Rig, StepPlan) {
     let ground = flat(|_, _| 0.0);
-    let (robot, plan) = planned_step(&ground);
+    let (robot, plan) = planned_step();
     let mut rig = Rig::new(&robot, ground);
     rig.bring_up();
     (rig, plan)
@@ -495,8 +491,7 @@ fn a_plan_a_little_off_the_commands_is_joined_without_a_jump_and_one_far_off_is_
 
 #[test]
 fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
-    let ground = flat(|_, _| 0.0);
-    let (robot, plan) = planned_step(&ground);
+    let (robot, plan) = planned_step();
     let foothold = |leg: usize| nalgebra::Vector3::from(plan.configurations[3].feet_m[leg - 1]);
     let (early, late) = (foothold(1), foothold(5));
     // Around leg 1's foothold the ground is 3 cm higher; around leg 5's, 3 cm lower.
@@ -822,8 +817,7 @@ fn stopping_quick_stops_every_drive() {
 
 #[test]
 fn a_foot_meeting_the_ground_early_within_the_band_meets_it_at_the_approach_speed() {
-    let ground = flat(|_, _| 0.0);
-    let (robot, plan) = planned_step(&ground);
+    let (robot, plan) = planned_step();
     let td = &robot_config().touchdown;
     let early = nalgebra::Vector3::from(plan.configurations[3].feet_m[0]);
     // The ground 2 cm higher around leg 1's foothold: inside the approach band, where the
