@@ -16,7 +16,11 @@ use hexapod_model::messages::{
 use hexapod_node::clock::{wall_now_ns, Clock};
 use hexapod_node::{decode_sample, SessionArgs};
 use serde_json::{json, Value};
-use zenoh::handlers::RingChannel;
+use zenoh::handlers::{RingChannel, RingChannelHandler};
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
+
+use hexapod_node::supervise::{Action, Exit, MemberSpec, Restart, Supervisor};
 
 #[derive(Debug, Args)]
 pub struct SimArgs {
@@ -94,84 +98,32 @@ fn choose_transport(
     }
 }
 
-/// `text` with the first line setting each `(key, value)` replaced by `key = value`; an error
-/// names the key that is not there.
-fn set_keys(text: &str, settings: &[(&str, String)]) -> Result<String, String> {
-    let mut replaced = vec![false; settings.len()];
-    let lines: Vec<String> = text
-        .lines()
-        .map(|line| {
-            let trimmed = line.trim_start();
-            for (k, (key, value)) in settings.iter().enumerate() {
-                let sets_key = trimmed
-                    .strip_prefix(key)
-                    .is_some_and(|rest| rest.trim_start().starts_with('='));
-                if sets_key && !replaced[k] {
-                    replaced[k] = true;
-                    return format!("{key} = {value}");
-                }
-            }
-            line.to_string()
-        })
-        .collect();
-    match replaced.iter().position(|r| !r) {
-        Some(k) => Err(format!("no `{}` to set", settings[k].0)),
-        None => Ok(lines.join("\n") + "\n"),
-    }
-}
-
-/// A copy of the configuration directory for this run, with the cycle rate, heartbeat period
-/// and clock (time scale and its origin, shared by every process) replaced.
+/// This run's copy of the configuration: the cycle rate, heartbeat period and clock (time scale
+/// and its origin, shared by every process) changed on the typed configuration and written by
+/// serde into a directory of its own, loaded back to prove it valid.
 fn run_config(
     set: &ConfigSet,
     cycle_hz: f64,
     heartbeat_ms: u16,
     time_scale: f64,
     time_origin_ns: u64,
-) -> Result<PathBuf> {
+) -> Result<ConfigSet> {
     if !(cycle_hz.is_finite() && (10.0..=1000.0).contains(&cycle_hz)) {
         bail!("--cycle-hz {cycle_hz}: give 10-1000 Hz");
     }
     if !(time_scale.is_finite() && (0.1..=10.0).contains(&time_scale)) {
         bail!("--time-scale {time_scale}: give 0.1-10");
     }
+    let mut run = set.clone();
+    run.robot.drives.cycle_hz = cycle_hz;
+    run.robot.drives.heartbeat_ms = heartbeat_ms;
+    run.sim.time_scale = time_scale;
+    run.sim.time_origin_unix_ns = time_origin_ns;
     let dir = std::env::temp_dir().join(format!("hexapod-sim-config-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    for entry in std::fs::read_dir(&set.dir)? {
-        let path = entry?.path();
-        if path.is_file() {
-            std::fs::copy(&path, dir.join(path.file_name().context("file name")?))?;
-        }
-    }
-    let files = [
-        (
-            "robot.toml",
-            vec![
-                ("cycle_hz", format!("{cycle_hz:.1}")),
-                ("heartbeat_ms", heartbeat_ms.to_string()),
-            ],
-        ),
-        (
-            "sim.toml",
-            vec![
-                ("time_scale", format!("{time_scale}")),
-                ("time_origin_unix_ns", time_origin_ns.to_string()),
-            ],
-        ),
-    ];
-    for (file, settings) in files {
-        let path = dir.join(file);
-        let text = std::fs::read_to_string(&path)?;
-        let patched =
-            set_keys(&text, &settings).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        std::fs::write(&path, patched)?;
-    }
-    // The copy must still be a valid configuration.
-    ConfigSet::load(&dir).map_err(anyhow::Error::new)?;
-    Ok(dir)
+    Ok(run.write_to(&dir)?)
 }
 
-/// A child process of the stack.
+/// A running child process of the stack.
 struct Member {
     name: &'static str,
     child: Child,
@@ -259,12 +211,33 @@ struct Tally {
     started_ns: u64,
     /// Touchdowns on an edge or a steep cell, by the sim's own check.
     edge_touchdowns: u64,
+    /// The standing start (x, y, yaw): distance is measured along its heading.
+    start: (f64, f64, f64),
+    seen_state: bool,
+    /// The least margin of the step under way.
+    step_margin_m: Option<f64>,
+    /// Where the walk last made headway: (step count, distance).
+    headway: (u64, f64),
+    /// When a step last completed, on the run's clock; `None` until the next look at the time.
+    last_progress_ns: Option<u64>,
+}
+
+/// When the walk is over, besides a failure.
+struct WalkLimits {
+    goal_distance_m: f64,
+    max_steps: u64,
+    /// No step completed for this long (a minute more before the first robot state).
+    stall_s: f64,
 }
 
 impl Tally {
-    fn truth(&mut self, t: &SimTruth, start: (f64, f64, f64)) {
+    fn truth(&mut self, t: &SimTruth) {
         let p = t.body_pose.position_m;
-        let (x0, y0, yaw) = start;
+        let (x0, y0, yaw) = self.start;
+        self.step_margin_m = Some(
+            self.step_margin_m
+                .map_or(t.stability_margin_m, |m| m.min(t.stability_margin_m)),
+        );
         self.distance_m = (p[0] - x0) * yaw.cos() + (p[1] - y0) * yaw.sin();
         let stamp_ns = t.timestamp.as_nanos();
         if self.started_ns == 0 {
@@ -356,6 +329,66 @@ impl Tally {
             _ => {}
         }
     }
+
+    fn servo(&mut self, st: &ServoStatus) {
+        self.deadline_misses = st.deadline_misses;
+        self.can_transport = st.can_transport.clone();
+        if let Some(f) = &st.fault {
+            self.failure.get_or_insert(format!("servo: {f}"));
+        }
+    }
+
+    /// A map stamped `stamp_ns` (with its newest cloud) arrived at `now_ns`. One republished
+    /// without a new cloud says nothing of latency.
+    fn map(&mut self, stamp_ns: u64, now_ns: u64) {
+        if stamp_ns > self.last_map_stamp_ns {
+            self.last_map_stamp_ns = stamp_ns;
+            self.perception_latency_ms
+                .push(now_ns.saturating_sub(stamp_ns) as f64 / 1e6);
+        }
+    }
+
+    fn step_complete(&mut self, c: &StepComplete) {
+        self.steps = self.steps.max(c.step_index + 1);
+        self.last_progress_ns = None;
+        eprintln!(
+            "step {:>3}: {:5.2} m, margin {:.3} m (min this step), plan {:.1} ms",
+            c.step_index,
+            self.distance_m,
+            self.step_margin_m.unwrap_or(f64::NAN),
+            self.plan_ms.last().copied().unwrap_or(f64::NAN)
+        );
+        self.step_margin_m = None;
+    }
+
+    /// Whether the walk is over at `now_ns`: the goal reached, a failure (no headway, no step
+    /// for too long), or the step limit.
+    fn over(&mut self, limits: &WalkLimits, now_ns: u64) -> bool {
+        if self.distance_m >= limits.goal_distance_m - 0.05 {
+            self.reached_goal = true;
+        }
+        if self.distance_m > self.headway.1 + STALL_DISTANCE_M {
+            self.headway = (self.steps, self.distance_m);
+        } else if self.steps >= self.headway.0 + STALL_STEPS {
+            self.failure.get_or_insert(format!(
+                "no headway: {STALL_STEPS} steps moved the body less than {STALL_DISTANCE_M} m"
+            ));
+        }
+        if self.reached_goal || self.failure.is_some() || self.steps >= limits.max_steps {
+            return true;
+        }
+        let limit_s = if self.seen_state {
+            limits.stall_s
+        } else {
+            limits.stall_s + 60.0
+        };
+        let since_ns = *self.last_progress_ns.get_or_insert(now_ns);
+        if now_ns.saturating_sub(since_ns) as f64 / 1e9 > limit_s {
+            self.failure = Some(format!("no step completed for {limit_s:.0} s"));
+            return true;
+        }
+        false
+    }
 }
 
 /// A walk that takes this many steps without moving the body this far has stalled (stepping in
@@ -376,12 +409,244 @@ pub fn run(set: &ConfigSet, args: &SimArgs) -> Result<Value> {
     crate::runtime()?.block_on(walk(set, args, start, goal))
 }
 
+/// The launcher's subscriptions: what the walk's tally reads.
+struct Subscriptions {
+    truths: Subscriber<RingChannelHandler<Sample>>,
+    planner_statuses: Subscriber<RingChannelHandler<Sample>>,
+    servo_statuses: Subscriber<RingChannelHandler<Sample>>,
+    completions: Subscriber<RingChannelHandler<Sample>>,
+    maps: Subscriber<RingChannelHandler<Sample>>,
+    states: Subscriber<RingChannelHandler<Sample>>,
+}
+
+impl Subscriptions {
+    async fn declare(session: &zenoh::Session, keys: &Keys) -> Result<Self> {
+        let subscribe = |topic: Topic, capacity: usize| async move {
+            session
+                .declare_subscriber(keys.topic(topic))
+                .with(RingChannel::new(capacity))
+                .await
+                .map_err(anyhow::Error::msg)
+        };
+        Ok(Self {
+            truths: subscribe(Topic::SimTruth, 256).await?,
+            planner_statuses: subscribe(Topic::PlannerStatus, 256).await?,
+            servo_statuses: subscribe(Topic::ServoStatus, 256).await?,
+            completions: subscribe(Topic::StepComplete, 256).await?,
+            maps: subscribe(Topic::ElevationMap, 16).await?,
+            states: subscribe(Topic::RobotState, 4).await?,
+        })
+    }
+
+    /// Everything that arrived since the last call, into the tally.
+    fn drain(&self, tally: &mut Tally, clock: &Clock) {
+        while let Ok(Some(s)) = self.truths.try_recv() {
+            if let Ok(t) = decode_sample::<SimTruth>(&s) {
+                tally.truth(&t);
+            }
+        }
+        while let Ok(Some(s)) = self.planner_statuses.try_recv() {
+            if let Ok(p) = decode_sample::<PlannerStatus>(&s) {
+                tally.planner(&p);
+            }
+        }
+        while let Ok(Some(s)) = self.servo_statuses.try_recv() {
+            if let Ok(st) = decode_sample::<ServoStatus>(&s) {
+                tally.servo(&st);
+            }
+        }
+        while let Ok(Some(s)) = self.maps.try_recv() {
+            if let Ok(m) = serde_json::from_slice::<Stamped>(&s.payload().to_bytes()) {
+                tally.map(m.timestamp.as_nanos(), clock.now_ns());
+            }
+        }
+        while let Ok(Some(s)) = self.states.try_recv() {
+            tally.seen_state |= decode_sample::<RobotState>(&s).is_ok();
+        }
+        while let Ok(Some(s)) = self.completions.try_recv() {
+            if let Ok(c) = decode_sample::<StepComplete>(&s) {
+                tally.step_complete(&c);
+            }
+        }
+    }
+}
+
+/// Record the stack's topics into `path` until `stop` says so. Subscribed before anything
+/// starts, so the recording holds the whole run.
+fn start_recorder(
+    set: &ConfigSet,
+    session: &zenoh::Session,
+    keys: &Keys,
+    path: &Path,
+    stop: tokio::sync::watch::Receiver<bool>,
+) -> Result<tokio::task::JoinHandle<Result<crate::record::RecordStats>>> {
+    let model = hexapod_model::RobotModel::from_config(&set.robot)?;
+    let session = session.clone();
+    // The stack's topics; not the virtual CAN buses' frames (thousands a second).
+    let keys: Vec<String> = Topic::ALL.iter().map(|t| keys.topic(*t)).collect();
+    let path = path.to_owned();
+    Ok(tokio::spawn(async move {
+        crate::recording::record_until(&session, &keys, &path, Some(model), stop, false)
+            .await
+            .with_context(|| format!("recording {}", path.display()))
+    }))
+}
+
+/// The stack's processes, as the supervisor starts them: the hardware first (the servo's
+/// bring-up needs the drives), the planner last. In `hexapod sim` every one is needed.
+fn stack_members() -> Vec<MemberSpec> {
+    [
+        "hexapod-sim",
+        "hexapod-servo",
+        "hexapod-perception",
+        "hexapod-planner",
+    ]
+    .into_iter()
+    .map(|name| MemberSpec {
+        name,
+        restart: Restart::Never,
+    })
+    .collect()
+}
+
+/// The shell around the supervisor: spawns what it says, tells it of exits, stops in its order.
+struct Stack {
+    supervisor: Supervisor,
+    members: Vec<Member>,
+    /// Each process's command line, by name.
+    commands: Vec<(&'static str, Vec<String>)>,
+    config_dir: String,
+    endpoint: String,
+    robot_id: String,
+    began: Instant,
+}
+
+impl Stack {
+    fn spawn(&mut self, name: &'static str) -> Result<()> {
+        let extra = self
+            .commands
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, a)| a.clone())
+            .unwrap_or_default();
+        let child = Command::new(binary(name)?)
+            .args(["--config-dir", &self.config_dir])
+            .args(["--connect", &self.endpoint, "--listen", "tcp/127.0.0.1:0"])
+            .args(["--robot-id", &self.robot_id])
+            .args(&extra)
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or("warn".into()),
+            )
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("starting {name}"))?;
+        self.members.retain(|m| m.name != name);
+        self.members.push(Member {
+            name,
+            child,
+            started: Instant::now(),
+        });
+        self.supervisor
+            .started(name, self.began.elapsed().as_secs_f64());
+        Ok(())
+    }
+
+    /// Carry out the supervisor's actions; the reason the run ended, if it did.
+    fn act(&mut self, actions: Vec<Action>) -> Option<String> {
+        let mut ended = None;
+        let mut queue = std::collections::VecDeque::from(actions);
+        while let Some(action) = queue.pop_front() {
+            match action {
+                Action::Start(name) => {
+                    if let Err(e) = self.spawn(name) {
+                        queue.extend(self.supervisor.failed_to_start(name, &format!("{e:#}")));
+                    }
+                }
+                Action::EndRun { reason } => ended = Some(reason),
+            }
+        }
+        ended
+    }
+
+    /// Exits since the last call and restarts now due; the reason the run ended, if it did.
+    fn poll(&mut self) -> Option<String> {
+        let now_s = self.began.elapsed().as_secs_f64();
+        let mut actions = Vec::new();
+        for m in &mut self.members {
+            if let Ok(Some(status)) = m.child.try_wait() {
+                actions.extend(self.supervisor.exited(m.name, Exit::of(status), now_s));
+            }
+        }
+        self.members
+            .retain_mut(|m| !matches!(m.child.try_wait(), Ok(Some(_))));
+        actions.extend(self.supervisor.poll(now_s));
+        self.act(actions)
+    }
+
+    /// Each process's CPU use over its life, as a share of one core, and this launcher's.
+    fn cpu_share(&self) -> serde_json::Map<String, Value> {
+        self.members
+            .iter()
+            .filter_map(|m| {
+                let cpu_s = process_cpu_s(&m.child.id().to_string())?;
+                Some((
+                    m.name.to_string(),
+                    json!(cpu_s / m.started.elapsed().as_secs_f64()),
+                ))
+            })
+            .chain(process_cpu_s("self").map(|cpu_s| {
+                (
+                    "hexapod".to_string(),
+                    json!(cpu_s / self.began.elapsed().as_secs_f64()),
+                )
+            }))
+            .collect()
+    }
+
+    /// Stop every process in the supervisor's order.
+    async fn stop(&mut self, reason: &str) {
+        self.supervisor.end(reason.to_string());
+        let order: Vec<&'static str> = self.supervisor.stop_order().collect();
+        for name in order {
+            if let Some(m) = self.members.iter_mut().find(|m| m.name == name) {
+                stop(m).await;
+            }
+        }
+    }
+}
+
+/// SIGINT or SIGTERM to the launcher, as an event of its loop.
+struct Signals {
+    interrupt: tokio::signal::unix::Signal,
+    terminate: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    fn new() -> Result<Self> {
+        use tokio::signal::unix::{signal, SignalKind};
+        Ok(Self {
+            interrupt: signal(SignalKind::interrupt()).context("SIGINT handler")?,
+            terminate: signal(SignalKind::terminate()).context("SIGTERM handler")?,
+        })
+    }
+
+    async fn recv(&mut self) -> &'static str {
+        tokio::select! {
+            _ = self.interrupt.recv() => "SIGINT",
+            _ = self.terminate.recv() => "SIGTERM",
+        }
+    }
+}
+
 async fn walk(
     set: &ConfigSet,
     args: &SimArgs,
     start: (f64, f64, f64),
     goal: (f64, f64),
 ) -> Result<Value> {
+    let mut signals = Signals::new()?;
     let interfaces: Vec<String> = set
         .robot
         .legs
@@ -405,39 +670,8 @@ async fn walk(
     let robot_id = format!("sim{}", std::process::id());
     let session = listener.open(&set.dir).await?;
     let keys = Keys::new(&robot_id)?;
-    let ring = || RingChannel::new(256);
-    let truths = session
-        .declare_subscriber(keys.topic(Topic::SimTruth))
-        .with(ring())
-        .await
-        .map_err(anyhow::Error::msg)?;
-    let planner_statuses = session
-        .declare_subscriber(keys.topic(Topic::PlannerStatus))
-        .with(ring())
-        .await
-        .map_err(anyhow::Error::msg)?;
-    let servo_statuses = session
-        .declare_subscriber(keys.topic(Topic::ServoStatus))
-        .with(ring())
-        .await
-        .map_err(anyhow::Error::msg)?;
-    let completions = session
-        .declare_subscriber(keys.topic(Topic::StepComplete))
-        .with(ring())
-        .await
-        .map_err(anyhow::Error::msg)?;
-    let maps = session
-        .declare_subscriber(keys.topic(Topic::ElevationMap))
-        .with(RingChannel::new(16))
-        .await
-        .map_err(anyhow::Error::msg)?;
-    let states = session
-        .declare_subscriber(keys.topic(Topic::RobotState))
-        .with(RingChannel::new(4))
-        .await
-        .map_err(anyhow::Error::msg)?;
+    let subscriptions = Subscriptions::declare(&session, &keys).await?;
 
-    // The recorder subscribes before anything starts, so the recording holds the whole run.
     let (stop_recording, recording_stopped) = tokio::sync::watch::channel(false);
     let record_path = args
         .record
@@ -448,25 +682,13 @@ async fn walk(
             .with_context(|| format!("{}: cannot create", dir.display()))?;
     }
     let recorder = match &record_path {
-        Some(path) => {
-            let model = hexapod_model::RobotModel::from_config(&set.robot)?;
-            let session = session.clone();
-            // The stack's topics; not the virtual CAN buses' frames (thousands a second).
-            let keys: Vec<String> = Topic::ALL.iter().map(|t| keys.topic(*t)).collect();
-            let path = path.clone();
-            Some(tokio::spawn(async move {
-                crate::recording::record_until(
-                    &session,
-                    &keys,
-                    &path,
-                    Some(model),
-                    recording_stopped,
-                    false,
-                )
-                .await
-                .with_context(|| format!("recording {}", path.display()))
-            }))
-        }
+        Some(path) => Some(start_recorder(
+            set,
+            &session,
+            &keys,
+            path,
+            recording_stopped,
+        )?),
         None => None,
     };
 
@@ -476,51 +698,45 @@ async fn walk(
     let heartbeat_ms = args
         .heartbeat_ms
         .unwrap_or((150.0 * args.time_scale.clamp(0.1, 10.0)).round() as u16);
-    let run_dir = run_config(set, args.cycle_hz, heartbeat_ms, args.time_scale, origin_ns)?;
-    let dir = run_dir.to_str().context("config dir path")?.to_string();
+    let run = run_config(set, args.cycle_hz, heartbeat_ms, args.time_scale, origin_ns)?;
     let start_arg = format!("{},{},{}", start.0, start.1, start.2.to_degrees());
-    let common = |cmd: &mut Command| {
-        cmd.args(["--config-dir", &dir])
-            .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
-            .args(["--robot-id", &robot_id])
-            .env(
-                "RUST_LOG",
-                std::env::var("RUST_LOG").unwrap_or("warn".into()),
-            )
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit());
-    };
-    let spawn = |name: &'static str, extra: &[&str]| -> Result<Member> {
-        let mut cmd = Command::new(binary(name)?);
-        common(&mut cmd);
-        cmd.args(extra);
-        let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
-        Ok(Member {
-            name,
-            child,
-            started: Instant::now(),
-        })
-    };
-    let mut members = Vec::new();
-    // The hardware first: the servo's bring-up needs the drives.
-    members.push(spawn(
-        "hexapod-sim",
-        &[
-            "--terrain",
-            &args.terrain,
-            "--start",
-            &start_arg,
-            "--transport",
-            transport,
-        ],
-    )?);
-    members.push(spawn(
-        "hexapod-servo",
-        &["--transport", transport, "--start", &start_arg],
-    )?);
-    members.push(spawn("hexapod-perception", &[])?);
     let goal_arg = format!("{},{}", goal.0, goal.1);
-    members.push(spawn("hexapod-planner", &["--goal", &goal_arg])?);
+    let owned = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let mut stack = Stack {
+        supervisor: Supervisor::new(stack_members()),
+        members: Vec::new(),
+        commands: vec![
+            (
+                "hexapod-sim",
+                owned(&[
+                    "--terrain",
+                    &args.terrain,
+                    "--start",
+                    &start_arg,
+                    "--transport",
+                    transport,
+                ]),
+            ),
+            (
+                "hexapod-servo",
+                owned(&["--transport", transport, "--start", &start_arg]),
+            ),
+            ("hexapod-planner", owned(&["--goal", &goal_arg])),
+        ],
+        config_dir: run.dir.to_str().context("config dir path")?.to_string(),
+        endpoint: endpoint.clone(),
+        robot_id: robot_id.clone(),
+        began: Instant::now(),
+    };
+    let mut tally = Tally {
+        margin_floor_m: set.planner.program.stability_margin_m,
+        start,
+        ..Tally::default()
+    };
+    let started = stack.supervisor.start();
+    if let Some(reason) = stack.act(started) {
+        tally.failure.get_or_insert(reason);
+    }
     eprintln!(
         "sim: {} from ({:.2}, {:.2}) heading {:.0} deg, goal {:.1} m ahead; robot {robot_id} on {endpoint}, {transport} CAN",
         args.terrain,
@@ -530,133 +746,35 @@ async fn walk(
         args.goal_distance
     );
 
-    let began = Instant::now();
-    let mut tally = Tally {
-        margin_floor_m: set.planner.program.stability_margin_m,
-        ..Tally::default()
+    let limits = WalkLimits {
+        goal_distance_m: args.goal_distance,
+        max_steps: args.max_steps,
+        stall_s: args.stall_s,
     };
-    let mut last_progress = Instant::now();
-    let mut step_margin: Option<f64> = None;
-    // Where the walk last made headway: (step count, distance).
-    let mut headway = (0u64, 0.0f64);
-    let mut seen_state = false;
-    loop {
-        tokio::time::sleep(Duration::from_millis(100)).await;
-        for m in members.iter_mut() {
-            if let Ok(Some(status)) = m.child.try_wait() {
-                tally
-                    .failure
-                    .get_or_insert(format!("{} exited ({status})", m.name));
+    while tally.failure.is_none() {
+        tokio::select! {
+            _ = tokio::time::sleep(Duration::from_millis(100)) => {}
+            signal = signals.recv() => {
+                tally.failure = Some(format!("stopped by {signal}"));
+                break;
             }
         }
-        while let Ok(Some(s)) = truths.try_recv() {
-            if let Ok(t) = decode_sample::<SimTruth>(&s) {
-                tally.truth(&t, start);
-                step_margin =
-                    Some(step_margin.map_or(t.stability_margin_m, |m| m.min(t.stability_margin_m)));
-            }
+        if let Some(reason) = stack.poll() {
+            tally.failure.get_or_insert(reason);
         }
-        while let Ok(Some(s)) = planner_statuses.try_recv() {
-            if let Ok(p) = decode_sample::<PlannerStatus>(&s) {
-                tally.planner(&p);
-            }
-        }
-        while let Ok(Some(s)) = servo_statuses.try_recv() {
-            if let Ok(st) = decode_sample::<ServoStatus>(&s) {
-                tally.deadline_misses = st.deadline_misses;
-                tally.can_transport = st.can_transport.clone();
-                if let Some(f) = st.fault {
-                    tally.failure.get_or_insert(format!("servo: {f}"));
-                }
-            }
-        }
-        while let Ok(Some(s)) = maps.try_recv() {
-            // A map is stamped with its newest cloud; one republished without a new cloud
-            // says nothing of latency.
-            let stamp = serde_json::from_slice::<Stamped>(&s.payload().to_bytes())
-                .map(|m| m.timestamp.as_nanos());
-            if let Ok(stamp) = stamp {
-                if stamp > tally.last_map_stamp_ns {
-                    tally.last_map_stamp_ns = stamp;
-                    tally
-                        .perception_latency_ms
-                        .push(clock.now_ns().saturating_sub(stamp) as f64 / 1e6);
-                }
-            }
-        }
-        while let Ok(Some(s)) = states.try_recv() {
-            seen_state |= decode_sample::<RobotState>(&s).is_ok();
-        }
-        while let Ok(Some(s)) = completions.try_recv() {
-            if let Ok(c) = decode_sample::<StepComplete>(&s) {
-                tally.steps = tally.steps.max(c.step_index + 1);
-                last_progress = Instant::now();
-                eprintln!(
-                    "step {:>3}: {:5.2} m, margin {:.3} m (min this step), plan {:.1} ms",
-                    c.step_index,
-                    tally.distance_m,
-                    step_margin.unwrap_or(f64::NAN),
-                    tally.plan_ms.last().copied().unwrap_or(f64::NAN)
-                );
-                step_margin = None;
-            }
-        }
-        if tally.distance_m >= args.goal_distance - 0.05 {
-            tally.reached_goal = true;
-        }
-        if tally.distance_m > headway.1 + STALL_DISTANCE_M {
-            headway = (tally.steps, tally.distance_m);
-        } else if tally.steps >= headway.0 + STALL_STEPS {
-            tally.failure.get_or_insert(format!(
-                "no headway: {STALL_STEPS} steps moved the body less than {STALL_DISTANCE_M} m"
-            ));
-        }
-        if tally.reached_goal || tally.failure.is_some() || tally.steps >= args.max_steps {
-            break;
-        }
-        let limit = if seen_state {
-            args.stall_s
-        } else {
-            args.stall_s + 60.0
-        };
-        if clock.simulated(last_progress.elapsed()).as_secs_f64() > limit {
-            tally.failure = Some(format!("no step completed for {limit:.0} s"));
+        subscriptions.drain(&mut tally, &clock);
+        if tally.over(&limits, clock.now_ns()) {
             break;
         }
     }
-    // Each process's CPU use over its life, as a share of one core.
-    let cpu_share: serde_json::Map<String, Value> = members
-        .iter()
-        .filter_map(|m| {
-            let cpu_s = process_cpu_s(&m.child.id().to_string())?;
-            Some((
-                m.name.to_string(),
-                json!(cpu_s / m.started.elapsed().as_secs_f64()),
-            ))
-        })
-        .chain(process_cpu_s("self").map(|cpu_s| {
-            (
-                "hexapod".to_string(),
-                json!(cpu_s / began.elapsed().as_secs_f64()),
-            )
-        }))
-        .collect();
-    // Stop: the planner and perception, then the servo (it quick-stops and holds its drives),
-    // then the hardware.
-    for name in [
-        "hexapod-planner",
-        "hexapod-perception",
-        "hexapod-servo",
-        "hexapod-sim",
-    ] {
-        if let Some(m) = members.iter_mut().find(|m| m.name == name) {
-            stop(m).await;
-        }
-    }
+    let cpu_share = stack.cpu_share();
+    stack
+        .stop(tally.failure.as_deref().unwrap_or("the walk ended"))
+        .await;
     // Simulated seconds (the wall clock's times the time scale).
-    let wall_s = began.elapsed().as_secs_f64();
+    let wall_s = stack.began.elapsed().as_secs_f64();
     let duration_s = wall_s * clock.scale();
-    let _ = std::fs::remove_dir_all(&run_dir);
+    let _ = std::fs::remove_dir_all(&run.dir);
     if let Some(task) = recorder {
         let _ = stop_recording.send(true);
         let stats = task.await??;
@@ -675,36 +793,8 @@ async fn walk(
             }
         }
     }
-    let t = tally;
-    let report = json!({
-        "terrain": args.terrain,
-        "reached_goal": t.reached_goal,
-        "steps": t.steps,
-        "distance_m": t.distance_m,
-        "duration_s": duration_s,
-        "min_stability_margin_m": t.min_margin_m,
-        "min_planned_margin_m": t.min_planned_margin_m,
-        "least_margin": t.least_margin,
-        "margin_dips": t.margin_dips,
-        "edge_touchdowns": t.edge_touchdowns,
-        "collisions": t.collisions,
-        "penetrations": t.penetrations,
-        "screw_violations": t.screw_violations,
-        "screw_range_m": t.screw_range_m,
-        "infeasible_steps": t.infeasible.len(),
-        "failure": t.failure,
-        "plan_ms": percentiles(t.plan_ms),
-        "qp_ms": percentiles(t.qp_ms),
-        "perception_latency_ms": percentiles(t.perception_latency_ms),
-        "cpu_share": cpu_share,
-        "speed_m_s": t.distance_m / duration_s,
-        "servo_deadline_misses": t.deadline_misses,
-        "can_transport": t.can_transport,
-        "cycle_hz": args.cycle_hz,
-        "time_scale": args.time_scale,
-        "wall_s": wall_s,
-        "heartbeat_ms": heartbeat_ms,
-    });
+    let report = report(&tally, args, duration_s, wall_s, heartbeat_ms, cpu_share);
+    let t = &tally;
     eprintln!(
         "sim: {} after {} steps, {:.2} m in {:.0} s; min margin {:.3} m; {} collisions, {} penetrations, {} screw violations{}",
         if t.reached_goal { "goal reached" } else { "stopped" },
@@ -722,6 +812,46 @@ async fn walk(
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(report)
+}
+
+/// The walk's JSON report.
+fn report(
+    t: &Tally,
+    args: &SimArgs,
+    duration_s: f64,
+    wall_s: f64,
+    heartbeat_ms: u16,
+    cpu_share: serde_json::Map<String, Value>,
+) -> Value {
+    json!({
+        "terrain": args.terrain,
+        "reached_goal": t.reached_goal,
+        "steps": t.steps,
+        "distance_m": t.distance_m,
+        "duration_s": duration_s,
+        "min_stability_margin_m": t.min_margin_m,
+        "min_planned_margin_m": t.min_planned_margin_m,
+        "least_margin": t.least_margin,
+        "margin_dips": t.margin_dips,
+        "edge_touchdowns": t.edge_touchdowns,
+        "collisions": t.collisions,
+        "penetrations": t.penetrations,
+        "screw_violations": t.screw_violations,
+        "screw_range_m": t.screw_range_m,
+        "infeasible_steps": t.infeasible.len(),
+        "failure": t.failure,
+        "plan_ms": percentiles(t.plan_ms.clone()),
+        "qp_ms": percentiles(t.qp_ms.clone()),
+        "perception_latency_ms": percentiles(t.perception_latency_ms.clone()),
+        "cpu_share": cpu_share,
+        "speed_m_s": t.distance_m / duration_s,
+        "servo_deadline_misses": t.deadline_misses,
+        "can_transport": t.can_transport,
+        "cycle_hz": args.cycle_hz,
+        "time_scale": args.time_scale,
+        "wall_s": wall_s,
+        "heartbeat_ms": heartbeat_ms,
+    })
 }
 
 /// SIGTERM, then SIGKILL after 5 s.
@@ -808,7 +938,7 @@ mod tests {
         .into_iter()
         .enumerate()
         {
-            tally.truth(&truth_with(m, c, 10 + k as u64), (0.0, 0.0, 0.0));
+            tally.truth(&truth_with(m, c, 10 + k as u64));
         }
         assert_eq!(tally.margin_dips, 2);
         assert_eq!(tally.min_margin_m, Some(0.03));
@@ -819,29 +949,15 @@ mod tests {
     }
 
     #[test]
-    fn run_settings_replace_the_first_line_of_exactly_their_key() {
-        let text = "[drives]\ncycle_hz_note = 3\n  cycle_hz = 1000.0   # rate\ncycle_hz = 5\n";
-        let out = set_keys(text, &[("cycle_hz", "250.0".into())]).unwrap();
-        assert_eq!(
-            out,
-            "[drives]\ncycle_hz_note = 3\ncycle_hz = 250.0\ncycle_hz = 5\n"
-        );
-        assert_eq!(
-            set_keys(text, &[("time_scale", "2".into())]),
-            Err("no `time_scale` to set".to_string())
-        );
-    }
-
-    #[test]
     fn the_run_configuration_carries_the_clock_and_still_loads() {
         let set = ConfigSet::load(std::path::Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../config"
         )))
         .unwrap();
-        let dir = run_config(&set, 125.0, 80, 2.5, 1_234_567).unwrap();
-        let run = ConfigSet::load(&dir).unwrap();
-        let _ = std::fs::remove_dir_all(&dir);
+        let written = run_config(&set, 125.0, 80, 2.5, 1_234_567).unwrap();
+        let run = ConfigSet::load(&written.dir).unwrap();
+        let _ = std::fs::remove_dir_all(&written.dir);
         assert_eq!(run.robot.drives.cycle_hz, 125.0);
         assert_eq!(run.robot.drives.heartbeat_ms, 80);
         assert_eq!(run.sim.time_scale, 2.5);

@@ -7,6 +7,7 @@
 pub mod clock;
 pub mod event_loop;
 pub mod process;
+pub mod supervise;
 pub mod testing;
 pub mod virtual_can;
 

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use hexapod_model::config::ConfigSet;
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{RobotState, ServoStatus, StepComplete, StepPhase, StepPlan};
 use hexapod_node::testing::{shipped_config, KillOnDrop};
@@ -21,27 +22,14 @@ use hexapod_servo::testing::FirstStep;
 fn config_dir() -> PathBuf {
     static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     DIR.get_or_init(|| {
-        let dir =
-            std::env::temp_dir().join(format!("hexapod-servo-process-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        for entry in std::fs::read_dir(shipped_config()).unwrap() {
-            let path = entry.unwrap().path();
-            std::fs::copy(&path, dir.join(path.file_name().unwrap())).unwrap();
-        }
-        let robot = std::fs::read_to_string(dir.join("robot.toml")).unwrap();
+        let mut set = ConfigSet::load(&shipped_config()).unwrap();
+        set.robot.drives.heartbeat_timeout_periods = 40;
         // And 250 Hz: six buses of 1 kHz traffic over the Zenoh virtual bus besides seven
         // processes do not fit two cores (a drive process stalled for 2 s once in CI).
-        let patched = robot
-            .replace(
-                "heartbeat_timeout_periods = 3",
-                "heartbeat_timeout_periods = 40",
-            )
-            .replace("cycle_hz = 1000.0", "cycle_hz = 250.0");
-        assert_ne!(
-            robot, patched,
-            "robot.toml's heartbeat_timeout_periods moved"
-        );
-        std::fs::write(dir.join("robot.toml"), patched).unwrap();
+        set.robot.drives.cycle_hz = 250.0;
+        let dir =
+            std::env::temp_dir().join(format!("hexapod-servo-process-{}", std::process::id()));
+        set.write_to(&dir).unwrap();
         dir
     })
     .clone()

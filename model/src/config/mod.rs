@@ -244,6 +244,55 @@ impl ConfigSet {
             _ => Err(ConfigErrors(errors)),
         }
     }
+
+    /// Write this set into `dir` (the TOML files from the typed configurations, the Zenoh file
+    /// copied) and load it back from there: a run's own copy with some values changed, still a
+    /// valid configuration, without editing any file as text. The TOML files lose their comments.
+    pub fn write_to(&self, dir: &Path) -> Result<ConfigSet, WriteError> {
+        fn write<T: serde::Serialize>(
+            dir: &Path,
+            file: &str,
+            config: &T,
+        ) -> Result<(), WriteError> {
+            let path = dir.join(file);
+            let text = toml::to_string(config).map_err(|source| WriteError::Serialize {
+                file: path.clone(),
+                source,
+            })?;
+            std::fs::write(&path, text).map_err(|source| WriteError::Io { path, source })
+        }
+        std::fs::create_dir_all(dir).map_err(|source| WriteError::Io {
+            path: dir.to_owned(),
+            source,
+        })?;
+        write(dir, ROBOT_FILE, &self.robot)?;
+        write(dir, PLANNER_FILE, &self.planner)?;
+        write(dir, PERCEPTION_FILE, &self.perception)?;
+        write(dir, SIM_FILE, &self.sim)?;
+        let zenoh = dir.join(ZENOH_FILE);
+        std::fs::copy(&self.zenoh_path, &zenoh).map_err(|source| WriteError::Io {
+            path: zenoh,
+            source,
+        })?;
+        Ok(ConfigSet::load(dir)?)
+    }
+}
+
+/// Why a configuration set could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: cannot write the configuration as TOML: {source}", file.display())]
+    Serialize {
+        file: PathBuf,
+        source: toml::ser::Error,
+    },
+    #[error("the written configuration does not load: {0}")]
+    Invalid(#[from] ConfigErrors),
 }
 
 /// Command-line arguments that every process shares for finding its configuration.

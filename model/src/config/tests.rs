@@ -155,3 +155,25 @@ fn a_toml_syntax_error_gives_its_line() {
     let errors = parse_str::<PlannerConfig>(&path, &edited).unwrap_err();
     assert_eq!(errors.0[0].line, Some(line_of(PLANNER_FILE, "clearance_m")));
 }
+
+#[test]
+fn a_written_set_loads_back_equal_with_its_changes() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+    let mut set = ConfigSet::load(&dir).unwrap();
+    set.robot.drives.cycle_hz = 125.0;
+    set.sim.time_scale = 2.5;
+    let out = std::env::temp_dir().join(format!("hexapod-config-write-{}", std::process::id()));
+    let written = set.write_to(&out).unwrap();
+    let _ = std::fs::remove_dir_all(&out);
+    assert_eq!(written.robot, set.robot);
+    assert_eq!(written.planner, set.planner);
+    assert_eq!(written.perception, set.perception);
+    assert_eq!(written.sim, set.sim);
+    assert_eq!(written.robot.drives.cycle_hz, 125.0);
+    // A change that breaks a rule is refused when the copy loads back, naming the key.
+    set.robot.drives.cycle_hz = -1.0;
+    let out = std::env::temp_dir().join(format!("hexapod-config-bad-{}", std::process::id()));
+    let refused = set.write_to(&out).unwrap_err().to_string();
+    let _ = std::fs::remove_dir_all(&out);
+    assert!(refused.contains("cycle_hz"), "{refused}");
+}
