@@ -13,10 +13,10 @@ use nalgebra::{UnitQuaternion, Vector3};
 use schemars::JsonSchema;
 use serde::Serialize;
 
-/// The ground frame every ground-frame message uses.
-pub const GROUND_FRAME: &str = "ground";
 /// The body frame of the robot's own estimate (the servo's state).
-pub const BODY_FRAME: &str = "body";
+pub use hexapod_model::messages::BODY_FRAME;
+/// The ground frame every ground-frame message uses.
+pub use hexapod_model::messages::GROUND_FRAME;
 /// The body frame of the simulator's ground truth.
 pub const TRUTH_BODY_FRAME: &str = "body_truth";
 
@@ -226,12 +226,12 @@ pub fn body_transform(body: &BodyPose, timestamp: Time, child_frame: &str) -> Fr
 
 /// The transforms of a robot state (its own estimate of the body).
 pub fn state_transform(state: &RobotState) -> FrameTransform {
-    body_transform(&state.body_pose, state.timestamp, BODY_FRAME)
+    body_transform(&state.body_pose, state.header.timestamp, BODY_FRAME)
 }
 
 /// The transforms of the ground truth.
 pub fn truth_transform(truth: &SimTruth) -> FrameTransform {
-    body_transform(&truth.body_pose, truth.timestamp, TRUTH_BODY_FRAME)
+    body_transform(&truth.body_pose, truth.header.timestamp, TRUTH_BODY_FRAME)
 }
 
 fn entity(timestamp: Time, frame_id: &str, id: &str) -> SceneEntity {
@@ -276,7 +276,7 @@ fn sphere(at: &Vector3<f64>, diameter_m: f64, color: Color) -> SpherePrimitive {
 /// The robot as the servo sees it, in its body frame: the body box, each leg as a line from
 /// its hip to its foot, and the feet (green in contact, orange in the air).
 pub fn robot_scene(state: &RobotState, model: &RobotModel) -> SceneUpdate {
-    let mut robot = entity(state.timestamp, BODY_FRAME, "robot");
+    let mut robot = entity(state.header.timestamp, BODY_FRAME, "robot");
     robot.cubes.push(CubePrimitive {
         pose: identity(),
         size: Vector3Msg {
@@ -318,7 +318,7 @@ pub fn plan_scene(plan: &StepPlan) -> SceneUpdate {
     let samples: Vec<_> = (0..=n)
         .map(|i| trajectory.sample(total_s * i as f64 / n as f64))
         .collect();
-    let mut scene = entity(plan.timestamp, GROUND_FRAME, "plan");
+    let mut scene = entity(plan.header.timestamp, GROUND_FRAME, "plan");
     scene.lines.push(lines(
         LINE_STRIP,
         samples.iter().map(|s| point(&s.body_m)).collect(),

@@ -149,7 +149,8 @@ fn process_cpu_s(pid: &str) -> Option<f64> {
     cpu_seconds_from_stat(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
 }
 
-/// The header of a message, for its timestamp without decoding the rest.
+/// The envelope of a map (a Foxglove layout: at the root), for its timestamp without decoding
+/// the layers.
 #[derive(serde::Deserialize)]
 struct Stamped {
     timestamp: hexapod_model::messages::Time,
@@ -239,7 +240,7 @@ impl Tally {
                 .map_or(t.stability_margin_m, |m| m.min(t.stability_margin_m)),
         );
         self.distance_m = (p[0] - x0) * yaw.cos() + (p[1] - y0) * yaw.sin();
-        let stamp_ns = t.timestamp.as_nanos();
+        let stamp_ns = t.header.timestamp.as_nanos();
         if self.started_ns == 0 {
             self.started_ns = stamp_ns;
         }
@@ -875,6 +876,7 @@ async fn stop(m: &mut Member) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hexapod_model::messages::{Header, GROUND_FRAME};
 
     #[test]
     fn the_transport_is_socketcan_only_where_every_interface_exists() {
@@ -899,9 +901,11 @@ mod tests {
 
     fn truth_with(margin_m: f64, contacts: [bool; 6], second: u64) -> SimTruth {
         SimTruth {
-            timestamp: hexapod_model::messages::Time::from_nanos(second * 1_000_000_000),
-            seq: second,
-            frame_id: "ground".into(),
+            header: Header::new(
+                hexapod_model::messages::Time::from_nanos(second * 1_000_000_000),
+                second,
+                GROUND_FRAME,
+            ),
             body_pose: Default::default(),
             feet_m: [[0.0; 3]; 6],
             contacts,

@@ -229,15 +229,13 @@ pub fn monitor(config_dir: &Path, args: &MonitorArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hexapod_model::messages::{Imu, Message, Time};
+    use hexapod_model::messages::{Header, Imu, Message, Time, BODY_FRAME};
     use hexapod_model::YawPitchRoll;
 
     #[test]
     fn echo_decodes_by_the_schema_in_the_encoding() {
         let imu = Imu {
-            timestamp: Time::from_nanos(5_000_000_123),
-            seq: 7,
-            frame_id: "body".into(),
+            header: Header::new(Time::from_nanos(5_000_000_123), 7, BODY_FRAME),
             orientation: YawPitchRoll::new(0.1, -0.2, 0.3),
         };
         let payload = serde_json::to_vec(&imu).unwrap();

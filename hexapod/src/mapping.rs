@@ -67,7 +67,7 @@ pub fn map_along(
 ) -> Result<(Mapper, Vec<f64>)> {
     let ((x0, y0), (x1, y1)) = (from, to);
     let yaw = (y1 - y0).atan2(x1 - x0);
-    let mut mapper = Mapper::from_config(&set.perception, x1, y1);
+    let mut mapper = Mapper::from_config(&set.perception, x1, y1)?;
     let mut update_ms = Vec::with_capacity(frames);
     let period_ns = (1e9 / set.sim.camera.rate_hz) as u64;
     for k in 0..frames {

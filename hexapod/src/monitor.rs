@@ -7,15 +7,23 @@ use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use hexapod_model::keys::{parse_topic, Keys};
 use serde::Deserialize;
 
-/// The header fields every message carries; the rest of the payload is skipped unread.
+/// The sequence number wherever a message's envelope is: nested as `header` or, in Foxglove's
+/// layouts, at the root. The rest of the payload is skipped unread.
 #[derive(Deserialize)]
-struct Header {
+struct Envelope {
+    seq: Option<u64>,
+    header: Option<Sequenced>,
+}
+
+#[derive(Deserialize)]
+struct Sequenced {
     seq: Option<u64>,
 }
 
 /// The sequence number of a JSON message payload, if it has one.
 pub fn sequence_number(payload: &[u8]) -> Option<u64> {
-    serde_json::from_slice::<Header>(payload).ok()?.seq
+    let envelope = serde_json::from_slice::<Envelope>(payload).ok()?;
+    envelope.header.and_then(|h| h.seq).or(envelope.seq)
 }
 
 /// What is known of one key expression.
@@ -179,6 +187,16 @@ mod tests {
             "x".repeat(padding)
         )
         .into_bytes()
+    }
+
+    #[test]
+    fn the_sequence_number_is_read_from_either_envelope() {
+        let nested = br#"{"header":{"timestamp":{"sec":1,"nsec":0},"seq":9,"frame_id":"body"},"seq_like":3}"#;
+        assert_eq!(sequence_number(nested), Some(9));
+        let root = br#"{"timestamp":{"sec":1,"nsec":0},"seq":7,"frame_id":"ground","data":"AAAA"}"#;
+        assert_eq!(sequence_number(root), Some(7));
+        assert_eq!(sequence_number(br#"{"header":{"frame_id":"x"}}"#), None);
+        assert_eq!(sequence_number(b"not json"), None);
     }
 
     #[test]

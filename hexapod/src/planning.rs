@@ -94,7 +94,13 @@ pub fn run(set: &ConfigSet, args: &PlanArgs) -> Result<Value> {
             30,
             Some(ground),
         )?;
-        TerrainMap::from_message(&mapper.map.to_message(robot.stamp_ns, 0))?
+        let map = &mapper.map;
+        TerrainMap::from_cells(
+            map.origin_m(),
+            map.settings().cell_m,
+            map.cells_per_side(),
+            map.window_layers(),
+        )?
     };
     let goal = args.goal.as_deref().map(parse_point).transpose()?;
     let path = ReferencePath::toward([p.x, p.y], heading, goal.map(|(x, y)| [x, y]));

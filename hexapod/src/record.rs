@@ -270,14 +270,12 @@ pub fn read_samples<'a>(bytes: &'a [u8], path: &Path) -> Result<Vec<Recorded<'a>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hexapod_model::messages::encode;
+    use hexapod_model::messages::{encode, Header, GROUND_FRAME};
     use std::io::Cursor;
 
     fn state(seq: u64) -> RobotState {
         RobotState {
-            timestamp: messages::Time { sec: 1, nsec: 0 },
-            seq,
-            frame_id: "ground".into(),
+            header: Header::new(messages::Time { sec: 1, nsec: 0 }, seq, GROUND_FRAME),
             screws_m: [[0.9; 3]; 6],
             feet_body_m: [[0.6, 0.2, -0.7]; 6],
             contacts: [true; 6],

@@ -2,13 +2,13 @@
 //! publishes over Zenoh: echo prints them decoded, monitor counts their rate, last sequence
 //! number and gaps, and follows the publisher's liveliness token.
 
+use hexapod_model::messages::{Header, Imu, Message, Time, BODY_FRAME};
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hexapod_model::keys::{Keys, Process, Topic};
-use hexapod_model::messages::{Imu, Message, Time};
 use hexapod_model::YawPitchRoll;
 use hexapod_node::SessionArgs;
 
@@ -37,9 +37,11 @@ fn tool(args: &[&str]) -> Killed {
 
 fn imu(seq: u64) -> Imu {
     Imu {
-        timestamp: Time::from_nanos(1_000_000_000 + seq * 50_000_000),
-        seq,
-        frame_id: "body".into(),
+        header: Header::new(
+            Time::from_nanos(1_000_000_000 + seq * 50_000_000),
+            seq,
+            BODY_FRAME,
+        ),
         orientation: YawPitchRoll::new(0.01 * seq as f64, 0.0, 0.0),
     }
 }

@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod geometry;
+pub mod grid;
 pub mod interval;
 pub mod keys;
 pub mod leg;

@@ -3,8 +3,9 @@
 //! Wire format: JSON (Zenoh encoding `application/json;<schema name>`), with a JSON Schema per type
 //! from schemars. Bulk numeric arrays (cloud points, map layers) are packed little-endian and
 //! base64-encoded in the layouts of foxglove.PointCloud and foxglove.Grid, so a recording opens in
-//! Foxglove. Every message carries `timestamp` (`{sec, nsec}`, nanosecond resolution), `seq` and
-//! `frame_id`. Decoding checks the schema name, the JSON shape and every invariant ([`Message::
+//! Foxglove. Every message carries one [`Header`]: `timestamp` (`{sec, nsec}`, nanosecond
+//! resolution), `seq` and `frame_id`, nested as `header` on the wire except in Foxglove's layouts,
+//! whose root holds them. Decoding checks the schema name, the JSON shape and every invariant ([`Message::
 //! validate`]): a bad message is an error, never a panic.
 
 use base64::Engine;
@@ -123,7 +124,10 @@ pub trait Message: Serialize + DeserializeOwned + JsonSchema {
     /// Schema name, also the Zenoh encoding's schema and the MCAP schema name.
     const SCHEMA: &'static str;
 
-    /// Checks every invariant the type does not express (lengths, finiteness, ranges).
+    fn header(&self) -> &Header;
+
+    /// Checks every invariant of the payload the type does not express (lengths, finiteness,
+    /// ranges); [`decode`] checks the header's.
     fn validate(&self) -> Result<(), Invalid>;
 }
 
@@ -151,10 +155,14 @@ pub fn decode<T: Message>(bytes: &[u8], schema: Option<&str>) -> Result<T, Messa
         schema: T::SCHEMA,
         source,
     })?;
-    message.validate().map_err(|reason| MessageError::Invalid {
-        schema: T::SCHEMA,
-        reason,
-    })?;
+    message
+        .header()
+        .validate()
+        .and_then(|()| message.validate())
+        .map_err(|reason| MessageError::Invalid {
+            schema: T::SCHEMA,
+            reason,
+        })?;
     Ok(message)
 }
 
@@ -174,11 +182,39 @@ fn finite(name: &str, values: &[f64]) -> Result<(), Invalid> {
     }
 }
 
-fn frame(frame_id: &str) -> Result<(), Invalid> {
-    if frame_id.is_empty() || !frame_id.bytes().all(|b| b.is_ascii_graphic()) {
-        return Err(Invalid::FrameId(frame_id.to_owned()));
+/// The ground (world) frame: z up, fixed to the terrain.
+pub const GROUND_FRAME: &str = "ground";
+/// The body frame: origin at the body centre, x forward, z up.
+pub const BODY_FRAME: &str = "body";
+
+/// Every message's envelope, apart from its payload: when it was made (the time of the data it
+/// holds), its number in its stream, and the frame its coordinates are in.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Header {
+    pub timestamp: Time,
+    pub seq: u64,
+    pub frame_id: String,
+}
+
+impl Header {
+    pub fn new(timestamp: Time, seq: u64, frame_id: impl Into<String>) -> Self {
+        Self {
+            timestamp,
+            seq,
+            frame_id: frame_id.into(),
+        }
     }
-    Ok(())
+
+    /// A frame id is printable ASCII without spaces, as a key-expression chunk and a Foxglove
+    /// frame name must be.
+    pub fn validate(&self) -> Result<(), Invalid> {
+        let frame_id = &self.frame_id;
+        if frame_id.is_empty() || !frame_id.bytes().all(|b| b.is_ascii_graphic()) {
+            return Err(Invalid::FrameId(frame_id.to_owned()));
+        }
+        Ok(())
+    }
 }
 
 /// foxglove.PackedElementField numeric types used here.
@@ -350,12 +386,10 @@ impl Pose {
 
 /// An organized depth point cloud in the layout of foxglove.PointCloud (plus `width`, `height`).
 /// Invalid pixels are NaN points: marked invalid, never faked.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(from = "PointCloudWire")]
 pub struct PointCloud {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     /// Sensor origin in `frame_id`.
     pub pose: Pose,
     pub width: u32,
@@ -365,11 +399,85 @@ pub struct PointCloud {
     pub data: PackedBytes,
 }
 
+/// The wire form of [`PointCloud`]: the envelope flat at the root, as Foxglove reads it.
+#[derive(Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+struct PointCloudWire {
+    timestamp: Time,
+    seq: u64,
+    frame_id: String,
+    /// Sensor origin in `frame_id`.
+    pose: Pose,
+    width: u32,
+    height: u32,
+    point_stride: u32,
+    fields: Vec<PackedElementField>,
+    data: PackedBytes,
+}
+
+/// [`PointCloudWire`] borrowed into its wire form, to serialise without a copy of its data.
+#[derive(Serialize)]
+struct PointCloudWireRef<'a> {
+    timestamp: &'a Time,
+    seq: u64,
+    frame_id: &'a str,
+    pose: &'a Pose,
+    width: &'a u32,
+    height: &'a u32,
+    point_stride: &'a u32,
+    fields: &'a Vec<PackedElementField>,
+    data: &'a PackedBytes,
+}
+
+impl From<PointCloudWire> for PointCloud {
+    fn from(w: PointCloudWire) -> Self {
+        Self {
+            header: Header::new(w.timestamp, w.seq, w.frame_id),
+            pose: w.pose,
+            width: w.width,
+            height: w.height,
+            point_stride: w.point_stride,
+            fields: w.fields,
+            data: w.data,
+        }
+    }
+}
+
+impl Serialize for PointCloud {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        PointCloudWireRef {
+            timestamp: &self.header.timestamp,
+            seq: self.header.seq,
+            frame_id: &self.header.frame_id,
+            pose: &self.pose,
+            width: &self.width,
+            height: &self.height,
+            point_stride: &self.point_stride,
+            fields: &self.fields,
+            data: &self.data,
+        }
+        .serialize(serializer)
+    }
+}
+
+impl JsonSchema for PointCloud {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "PointCloud".into()
+    }
+
+    fn json_schema(generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        PointCloudWire::json_schema(generator)
+    }
+}
+
 impl Message for PointCloud {
     const SCHEMA: &'static str = "hexapod.PointCloud";
 
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         self.pose.validate()?;
         let points = self.width as usize * self.height as usize;
         check_packed(
@@ -384,12 +492,10 @@ impl Message for PointCloud {
 
 /// A grid of float32 layers in the layout of foxglove.Grid: the elevation map (layers `height`,
 /// `variance`) and the planner's cost map (layer `cost`). NaN cells are unknown.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(from = "GridWire")]
 pub struct Grid {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     /// Origin (corner of cell 0) and orientation of the grid in `frame_id`.
     pub pose: Pose,
     pub column_count: u32,
@@ -400,6 +506,81 @@ pub struct Grid {
     pub data: PackedBytes,
 }
 
+/// The wire form of [`Grid`]: the envelope flat at the root, as Foxglove reads it.
+#[derive(Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+struct GridWire {
+    timestamp: Time,
+    seq: u64,
+    frame_id: String,
+    /// Origin (corner of cell 0) and orientation of the grid in `frame_id`.
+    pose: Pose,
+    column_count: u32,
+    cell_size: Vector2Msg,
+    row_stride: u32,
+    cell_stride: u32,
+    fields: Vec<PackedElementField>,
+    data: PackedBytes,
+}
+
+/// [`GridWire`] borrowed into its wire form, to serialise without a copy of its data.
+#[derive(Serialize)]
+struct GridWireRef<'a> {
+    timestamp: &'a Time,
+    seq: u64,
+    frame_id: &'a str,
+    pose: &'a Pose,
+    column_count: &'a u32,
+    cell_size: &'a Vector2Msg,
+    row_stride: &'a u32,
+    cell_stride: &'a u32,
+    fields: &'a Vec<PackedElementField>,
+    data: &'a PackedBytes,
+}
+
+impl From<GridWire> for Grid {
+    fn from(w: GridWire) -> Self {
+        Self {
+            header: Header::new(w.timestamp, w.seq, w.frame_id),
+            pose: w.pose,
+            column_count: w.column_count,
+            cell_size: w.cell_size,
+            row_stride: w.row_stride,
+            cell_stride: w.cell_stride,
+            fields: w.fields,
+            data: w.data,
+        }
+    }
+}
+
+impl Serialize for Grid {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        GridWireRef {
+            timestamp: &self.header.timestamp,
+            seq: self.header.seq,
+            frame_id: &self.header.frame_id,
+            pose: &self.pose,
+            column_count: &self.column_count,
+            cell_size: &self.cell_size,
+            row_stride: &self.row_stride,
+            cell_stride: &self.cell_stride,
+            fields: &self.fields,
+            data: &self.data,
+        }
+        .serialize(serializer)
+    }
+}
+
+impl JsonSchema for Grid {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Grid".into()
+    }
+
+    fn json_schema(generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        GridWire::json_schema(generator)
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Vector2Msg {
@@ -408,8 +589,66 @@ pub struct Vector2Msg {
 }
 
 impl Grid {
+    /// An axis-aligned grid of float32 layers in `header`'s frame, packed: `column_count`
+    /// columns of square cells, rows along y from the lower-left cell, whose corner is
+    /// `origin_m`; `cells` gives each cell's values in the order of `layers`.
+    pub fn pack<const N: usize>(
+        header: Header,
+        origin_m: (f64, f64),
+        cell_m: f64,
+        column_count: u32,
+        layers: [&str; N],
+        cells: impl IntoIterator<Item = [f32; N]>,
+    ) -> Self {
+        let cell_stride = 4 * N as u32;
+        Grid {
+            header,
+            pose: Pose {
+                position: Vector3Msg {
+                    x: origin_m.0,
+                    y: origin_m.1,
+                    z: 0.0,
+                },
+                ..Pose::identity()
+            },
+            column_count,
+            cell_size: Vector2Msg {
+                x: cell_m,
+                y: cell_m,
+            },
+            row_stride: column_count * cell_stride,
+            cell_stride,
+            fields: PackedElementField::float32_fields(&layers),
+            data: pack_f32(cells.into_iter().flatten()),
+        }
+    }
+
+    /// Each cell's values of `layers`, unpacked row by row; `None` when a layer is missing or
+    /// does not fit in a cell (a validated grid has the layers its schema names).
+    pub fn cells<const N: usize>(
+        &self,
+        layers: [&str; N],
+    ) -> Option<impl Iterator<Item = [f32; N]> + '_> {
+        let stride = self.cell_stride as usize;
+        let mut offsets = [0usize; N];
+        for (at, name) in offsets.iter_mut().zip(layers) {
+            *at = self.fields.iter().find(|f| f.name == name)?.offset as usize;
+            if stride == 0 || *at + 4 > stride {
+                return None;
+            }
+        }
+        Some(self.data.0.chunks_exact(stride).map(move |cell| {
+            offsets
+                .map(|at| f32::from_le_bytes([cell[at], cell[at + 1], cell[at + 2], cell[at + 3]]))
+        }))
+    }
+
+    /// The corner of the lower-left cell, in the grid's frame.
+    pub fn origin_m(&self) -> (f64, f64) {
+        (self.pose.position.x, self.pose.position.y)
+    }
+
     fn validate_layers(&self, layers: &[&str]) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         self.pose.validate()?;
         let (cx, cy) = (self.cell_size.x, self.cell_size.y);
         if !(cx.is_finite() && cx > 0.0 && cy.is_finite() && cy > 0.0) {
@@ -469,6 +708,10 @@ grid_schema!(ElevationMap);
 impl Message for ElevationMap {
     const SCHEMA: &'static str = "hexapod.ElevationMap";
 
+    fn header(&self) -> &Header {
+        &self.0.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
         self.0.validate_layers(&["height", "variance"])
     }
@@ -484,6 +727,10 @@ grid_schema!(CostMap);
 impl Message for CostMap {
     const SCHEMA: &'static str = "hexapod.CostMap";
 
+    fn header(&self) -> &Header {
+        &self.0.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
         self.0.validate_layers(&["cost"])
     }
@@ -493,17 +740,18 @@ impl Message for CostMap {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Imu {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     pub orientation: YawPitchRoll,
 }
 
 impl Message for Imu {
     const SCHEMA: &'static str = "hexapod.Imu";
 
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         let o = &self.orientation;
         finite("orientation", &[o.yaw_rad, o.pitch_rad, o.roll_rad])
     }
@@ -527,9 +775,7 @@ pub enum StepPhase {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RobotState {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     /// Screw lengths L1, L2, L3 of each leg.
     pub screws_m: [[f64; 3]; 6],
     /// Foot positions from the forward kinematics, body frame.
@@ -544,8 +790,11 @@ pub struct RobotState {
 impl Message for RobotState {
     const SCHEMA: &'static str = "hexapod.RobotState";
 
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         finite("screws_m", self.screws_m.as_flattened())?;
         finite("feet_body_m", self.feet_body_m.as_flattened())?;
         if !self.body_pose.is_finite() {
@@ -570,9 +819,7 @@ pub struct FeaturedConfiguration {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct StepPlan {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     /// The step this plan is for; servo accepts only the expected one.
     pub step_index: u64,
     /// Legs 1-6 that swing in this step (one tripod).
@@ -589,8 +836,11 @@ pub struct StepPlan {
 impl Message for StepPlan {
     const SCHEMA: &'static str = "hexapod.StepPlan";
 
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         let mut legs = self.swing_legs;
         legs.sort_unstable();
         if legs != [1, 3, 5] && legs != [2, 4, 6] {
@@ -624,9 +874,7 @@ impl Message for StepPlan {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct StepComplete {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     /// The step that ended.
     pub step_index: u64,
     /// Screw lengths at touchdown, legs 1-6.
@@ -638,8 +886,11 @@ pub struct StepComplete {
 impl Message for StepComplete {
     const SCHEMA: &'static str = "hexapod.StepComplete";
 
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         finite("screws_m", self.screws_m.as_flattened())?;
         if !self.orientation.is_finite() {
             return Err(Invalid::NotFiniteValue("orientation"));
@@ -653,9 +904,7 @@ impl Message for StepComplete {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SimTruth {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     pub body_pose: BodyPose,
     /// World foot positions `[x, y, z]`, legs 1-6.
     pub feet_m: [[f64; 3]; 6],
@@ -682,8 +931,11 @@ pub struct SimTruth {
 impl Message for SimTruth {
     const SCHEMA: &'static str = "hexapod.SimTruth";
 
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         if !self.body_pose.is_finite() {
             return Err(Invalid::NotFiniteValue("body_pose"));
         }
@@ -708,9 +960,7 @@ impl Message for SimTruth {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ServoStatus {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     pub cycle_hz: f64,
     pub cycle_time_p50_us: f64,
     pub cycle_time_max_us: f64,
@@ -724,8 +974,11 @@ pub struct ServoStatus {
 impl Message for ServoStatus {
     const SCHEMA: &'static str = "hexapod.ServoStatus";
 
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         finite(
             "cycle times",
             &[
@@ -755,9 +1008,7 @@ pub enum PlannerState {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlannerStatus {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     pub state: PlannerState,
     pub step_index: u64,
     /// Why the last attempt failed, or a summary of the plan.
@@ -778,8 +1029,11 @@ pub struct PlannerStatus {
 impl Message for PlannerStatus {
     const SCHEMA: &'static str = "hexapod.PlannerStatus";
 
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         finite("plan_ms, qp_ms", &[self.plan_ms, self.qp_ms])?;
         if let Some(plan) = &self.plan {
             plan.validate()?;
@@ -792,9 +1046,7 @@ impl Message for PlannerStatus {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Footholds {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     pub step_index: u64,
     /// One entry per swing leg.
     pub legs: Vec<LegFootholds>,
@@ -815,8 +1067,11 @@ pub struct LegFootholds {
 impl Message for Footholds {
     const SCHEMA: &'static str = "hexapod.Footholds";
 
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         for l in &self.legs {
             if !(1..=6).contains(&l.leg) {
                 return Err(Invalid::NoSuchLeg {
@@ -844,9 +1099,7 @@ impl Message for Footholds {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TerrainProfiles {
-    pub timestamp: Time,
-    pub seq: u64,
-    pub frame_id: String,
+    pub header: Header,
     pub step_index: u64,
     pub legs: Vec<Trapezoid>,
 }
@@ -870,8 +1123,11 @@ pub struct Trapezoid {
 impl Message for TerrainProfiles {
     const SCHEMA: &'static str = "hexapod.TerrainProfiles";
 
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
     fn validate(&self) -> Result<(), Invalid> {
-        frame(&self.frame_id)?;
         for t in &self.legs {
             finite("trapezoid", &[t.k1, t.k2, t.h1_m, t.h2_m, t.clearance_m])?;
             // Profile samples may be NaN (unknown cells) but distances may not.

@@ -1,10 +1,10 @@
 //! The shipped zenoh.json5 works, and messages cross a real Zenoh session with their schema.
 
+use hexapod_model::messages::{Header, Imu, Message, MessageError, Time, BODY_FRAME};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use hexapod_model::keys::{Keys, Topic};
-use hexapod_model::messages::{Imu, Message, MessageError, Time};
 use hexapod_model::YawPitchRoll;
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
 
@@ -62,9 +62,7 @@ async fn a_message_crosses_loopback_with_its_schema_and_bad_ones_are_refused() {
         .await
         .unwrap();
     let imu = Imu {
-        timestamp: Time::from_nanos(123),
-        seq: 5,
-        frame_id: "body".into(),
+        header: Header::new(Time::from_nanos(123), 5, BODY_FRAME),
         orientation: YawPitchRoll::new(0.1, -0.02, 0.03),
     };
     // Peers need a moment to connect and propagate the subscription.

@@ -5,12 +5,14 @@
 //! `cargo bench -p hexapod-perception --bench cloud_to_map [-- --clouds N --width W --height H]`
 //! prints the medians and percentiles.
 
+use hexapod_model::messages::{
+    ElevationMap, Header, PointCloud, RobotState, StepPhase, Time, GROUND_FRAME,
+};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hexapod_model::config::{load_file, SimConfig};
 use hexapod_model::keys::{Keys, Topic};
-use hexapod_model::messages::{ElevationMap, PointCloud, RobotState, StepPhase, Time};
 use hexapod_model::{BodyPose, YawPitchRoll};
 use hexapod_node::testing::{shipped_config, KillOnDrop};
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
@@ -20,9 +22,7 @@ use nalgebra::Vector3;
 
 fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
     RobotState {
-        timestamp: Time::from_nanos(stamp_ns),
-        seq: stamp_ns,
-        frame_id: "ground".into(),
+        header: Header::new(Time::from_nanos(stamp_ns), stamp_ns, GROUND_FRAME),
         screws_m: [[0.9, 0.9, 0.9]; 6],
         feet_body_m: [[0.0, 0.0, -0.69]; 6],
         contacts: [true; 6],
@@ -160,7 +160,7 @@ async fn main() {
         let mut got = None;
         while let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, maps.recv_async()).await {
             let map: ElevationMap = decode_sample(&sample).expect("a valid map");
-            if map.0.timestamp.as_nanos() == cloud.timestamp.as_nanos() {
+            if map.0.header.timestamp.as_nanos() == cloud.header.timestamp.as_nanos() {
                 got = Some(sent.elapsed());
                 break;
             }

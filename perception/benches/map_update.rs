@@ -35,7 +35,7 @@ fn map_update(c: &mut Criterion) {
         min_variance_m2: 1e-6,
     };
     let mut mapper = Mapper::new(
-        ElevationMap::new(settings, 1.0, 0.0),
+        ElevationMap::new(settings, 1.0, 0.0).unwrap(),
         PoseHistory::new(1_000_000_000),
         NoiseModel {
             sigma_at_1m_m: 0.01,

@@ -9,7 +9,7 @@ use crate::map::{BlockOutcome, ElevationMap, GridTransform, BLOCK_POINTS};
 use crate::pose_history::PoseHistory;
 
 /// The frame clouds must be expressed in (with `pose` the sensor's pose in it).
-pub const CLOUD_FRAME: &str = "body";
+pub use hexapod_model::messages::BODY_FRAME as CLOUD_FRAME;
 
 /// Depth noise model of a structured-light sensor: sigma grows with the square of the range.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -284,19 +284,19 @@ impl Mapper {
     /// Fuse one cloud: validated, placed by the body pose at its timestamp, then every valid
     /// point fused. The map is first recentred on the body.
     pub fn fuse_cloud(&mut self, cloud: &PointCloud) -> Result<u64, CloudRejection> {
-        let seq = cloud.seq;
+        let seq = cloud.header.seq;
         if let Err(reason) = cloud.validate() {
             self.counters.clouds_invalid += 1;
             return Err(CloudRejection::Invalid { seq, reason });
         }
-        if cloud.frame_id != CLOUD_FRAME {
+        if cloud.header.frame_id != CLOUD_FRAME {
             self.counters.clouds_unknown_frame += 1;
             return Err(CloudRejection::UnknownFrame {
                 seq,
-                frame: cloud.frame_id.clone(),
+                frame: cloud.header.frame_id.clone(),
             });
         }
-        let stamp_ns = cloud.timestamp.as_nanos();
+        let stamp_ns = cloud.header.timestamp.as_nanos();
         let Some(body) = self.poses.at(stamp_ns) else {
             self.counters.clouds_without_pose += 1;
             return Err(CloudRejection::NoPose { seq, stamp_ns });

@@ -15,6 +15,8 @@
 //! drag the height while a real change takes over within a few frames. Cells never observed stay
 //! NaN.
 
+use hexapod_model::grid::{GridGeometry, GridGeometryError};
+
 /// What happened to one fused point.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FuseOutcome {
@@ -76,6 +78,8 @@ pub const BLOCK_POINTS: usize = 256;
 #[derive(Debug, Clone)]
 pub struct ElevationMap {
     settings: MapSettings,
+    /// The world's cells (cell `(0, 0)` at the ground origin), which the window moves over.
+    world: GridGeometry,
     /// World index of the window's lower-left cell.
     origin: (i64, i64),
     /// One 32-byte struct per cell, aligned, so a fused point touches one cache line.
@@ -135,11 +139,16 @@ impl Cell {
 }
 
 impl ElevationMap {
-    /// An empty map centred on `(x, y)`.
-    pub fn new(settings: MapSettings, centre_x_m: f64, centre_y_m: f64) -> Self {
+    /// An empty map centred on `(x, y)`; refused for a cell size that makes no grid.
+    pub fn new(
+        settings: MapSettings,
+        centre_x_m: f64,
+        centre_y_m: f64,
+    ) -> Result<Self, GridGeometryError> {
         let n = settings.cells_per_side;
         let mut map = Self {
             settings,
+            world: GridGeometry::new((0.0, 0.0), settings.cell_m)?,
             origin: (0, 0),
             cells: vec![Cell::UNSEEN; n * n],
             updated_ns: vec![0; n * n],
@@ -147,7 +156,7 @@ impl ElevationMap {
             batch_stamp_ns: 0,
         };
         map.origin = map.window_origin_for(centre_x_m, centre_y_m);
-        map
+        Ok(map)
     }
 
     pub fn settings(&self) -> &MapSettings {
@@ -170,15 +179,14 @@ impl ElevationMap {
     }
 
     fn window_origin_for(&self, x: f64, y: f64) -> (i64, i64) {
-        let c = self.settings.cell_m;
         let half = (self.settings.cells_per_side / 2) as i64;
-        ((x / c).floor() as i64 - half, (y / c).floor() as i64 - half)
+        let (i, j) = self.world_index(x, y);
+        (i.saturating_sub(half), j.saturating_sub(half))
     }
 
     /// World index of the cell holding `(x, y)`.
     pub fn world_index(&self, x: f64, y: f64) -> (i64, i64) {
-        let c = self.settings.cell_m;
-        ((x / c).floor() as i64, (y / c).floor() as i64)
+        self.world.index_of(x, y)
     }
 
     #[inline]
@@ -276,35 +284,19 @@ impl ElevationMap {
             .collect();
         // Built once: thousands of cells are tested against it.
         let polygon = ConvexPolygon::hull_of(&xy);
-        let (x0, x1) = feet_m
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), f| {
-                (lo.min(f.x), hi.max(f.x))
-            });
-        let (y0, y1) = feet_m
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), f| {
-                (lo.min(f.y), hi.max(f.y))
-            });
-        let (i0, j0) = self.world_index(x0 - margin_m, y0 - margin_m);
-        let (i1, j1) = self.world_index(x1 + margin_m, y1 + margin_m);
         let mut filled = 0;
-        for i in i0..=i1 {
-            for j in j0..=j1 {
-                if self.cell(i, j).is_some() {
-                    continue;
-                }
-                let Some(slot) = self.slot(i, j) else {
-                    continue;
-                };
-                let (x, y) = self.cell_centre_m(i, j);
-                if polygon.margin(&nalgebra::Vector2::new(x, y)) < -margin_m {
-                    continue;
-                }
-                self.updated_ns[slot] = stamp_ns;
-                self.fuse_slot(slot, (a + b * x + c * y) as f32, variance_m2);
-                filled += 1;
+        let world = self.world;
+        for (i, j) in world.cells_near_hull(&polygon, &[], margin_m) {
+            if self.cell(i, j).is_some() {
+                continue;
             }
+            let Some(slot) = self.slot(i, j) else {
+                continue;
+            };
+            let (x, y) = self.cell_centre_m(i, j);
+            self.updated_ns[slot] = stamp_ns;
+            self.fuse_slot(slot, (a + b * x + c * y) as f32, variance_m2);
+            filled += 1;
         }
         filled
     }
@@ -602,8 +594,7 @@ impl ElevationMap {
 
     /// Ground-frame centre of world cell `(i, j)`.
     pub fn cell_centre_m(&self, i: i64, j: i64) -> (f64, f64) {
-        let c = self.settings.cell_m;
-        ((i as f64 + 0.5) * c, (j as f64 + 0.5) * c)
+        self.world.cell_centre_m((i, j))
     }
 
     /// Every cell of the window in row-major order from the lower-left (`row` along y), as
@@ -643,7 +634,7 @@ mod tests {
     fn the_footprint_prior_fills_only_unseen_cells_near_the_feet_with_their_plane() {
         // A 1 m window of 0.1 m cells centred on the origin; feet on the plane z = 0.1 + 0.2 x
         // at the corners of a 0.4 m square.
-        let mut m = ElevationMap::new(settings(), 0.0, 0.0);
+        let mut m = ElevationMap::new(settings(), 0.0, 0.0).unwrap();
         assert_eq!(m.fuse(0.05, 0.05, 0.5, 0.01, 1), FuseOutcome::Initialised);
         let feet: Vec<nalgebra::Vector3<f64>> =
             [(-0.2, -0.2), (0.2, -0.2), (0.2, 0.2), (-0.2, 0.2)]
@@ -662,14 +653,14 @@ mod tests {
         assert_eq!(m.cell_at(0.35, 0.05), None);
         assert_eq!(m.cell_at(-0.45, -0.45), None);
         // Fewer than three feet fix no plane: nothing is invented.
-        let mut empty = ElevationMap::new(settings(), 0.0, 0.0);
+        let mut empty = ElevationMap::new(settings(), 0.0, 0.0).unwrap();
         assert_eq!(empty.fill_footprint(&feet[..2], 0.1, 1e-4, 7), 0);
         assert_eq!(empty.observed_cells(), 0);
     }
 
     #[test]
     fn kalman_update_matches_the_hand_computation() {
-        let mut m = ElevationMap::new(settings(), 0.0, 0.0);
+        let mut m = ElevationMap::new(settings(), 0.0, 0.0).unwrap();
         assert_eq!(m.fuse(0.05, 0.05, 1.0, 0.04, 1), FuseOutcome::Initialised);
         // Second reading 1.2 with variance 0.04: gain 0.5, height 1.1, variance 0.02.
         assert_eq!(m.fuse(0.05, 0.05, 1.2, 0.04, 2), FuseOutcome::Updated);
@@ -680,7 +671,7 @@ mod tests {
 
     #[test]
     fn outliers_never_move_the_cell_but_a_new_surface_takes_over() {
-        let mut m = ElevationMap::new(settings(), 0.0, 0.0);
+        let mut m = ElevationMap::new(settings(), 0.0, 0.0).unwrap();
         for t in 0..5 {
             m.fuse(0.0, 0.0, 0.0, 1e-4, t);
         }
@@ -701,7 +692,7 @@ mod tests {
 
     #[test]
     fn a_batch_equals_the_sequential_updates_gated_against_the_prior() {
-        let mut sequential = ElevationMap::new(settings(), 0.0, 0.0);
+        let mut sequential = ElevationMap::new(settings(), 0.0, 0.0).unwrap();
         let mut batched = sequential.clone();
         let (di, dj) = (5, 5); // world cell (0, 0)
         sequential.fuse(0.05, 0.05, 0.10, 4e-4, 1);
@@ -727,7 +718,7 @@ mod tests {
 
     #[test]
     fn a_block_places_points_like_single_fusion_and_counts_the_rest() {
-        let mut single = ElevationMap::new(settings(), 0.3, -0.2);
+        let mut single = ElevationMap::new(settings(), 0.3, -0.2).unwrap();
         single.recentre(0.31, -0.19);
         let mut block = single.clone();
         // Sensor 0.5 m up and shifted; identity rotation, so ground = sensor + t.
@@ -782,7 +773,7 @@ mod tests {
 
     #[test]
     fn unseen_cells_stay_nan_and_outside_points_are_refused() {
-        let mut m = ElevationMap::new(settings(), 0.0, 0.0);
+        let mut m = ElevationMap::new(settings(), 0.0, 0.0).unwrap();
         assert_eq!(m.cell_at(0.25, -0.25), None);
         assert_eq!(m.fuse(5.0, 0.0, 0.0, 1e-4, 1), FuseOutcome::OutsideMap);
         assert_eq!(m.observed_cells(), 0);
@@ -791,7 +782,7 @@ mod tests {
 
     #[test]
     fn moving_keeps_overlapping_cells_and_clears_the_rest() {
-        let mut m = ElevationMap::new(settings(), 0.0, 0.0);
+        let mut m = ElevationMap::new(settings(), 0.0, 0.0).unwrap();
         // Window x cells -5..5: fill every cell with its world i.
         for i in -5..5 {
             for j in -5..5 {

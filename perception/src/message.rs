@@ -1,20 +1,23 @@
 //! The map as the published message (foxglove.Grid layout, layers `height` and `variance`).
 
 use hexapod_model::config::PerceptionConfig;
-use hexapod_model::messages::{
-    self, pack_f32, Grid, PackedElementField, Pose, Time, Vector2Msg, Vector3Msg,
-};
+use hexapod_model::grid::GridGeometryError;
+use hexapod_model::messages::{self, Grid, Header, Time};
 
 use crate::ingest::{Mapper, NoiseModel};
 use crate::map::{ElevationMap, MapSettings};
 use crate::pose_history::PoseHistory;
 
 /// The frame the map is published in.
-pub const MAP_FRAME: &str = "ground";
+pub use hexapod_model::messages::GROUND_FRAME as MAP_FRAME;
 
 impl Mapper {
     /// A mapper with the settings of `perception.toml`, its window centred on `(x, y)`.
-    pub fn from_config(config: &PerceptionConfig, centre_x_m: f64, centre_y_m: f64) -> Self {
+    pub fn from_config(
+        config: &PerceptionConfig,
+        centre_x_m: f64,
+        centre_y_m: f64,
+    ) -> Result<Self, GridGeometryError> {
         let cells_per_side = (config.map.size_m / config.map.cell_size_m).ceil() as usize;
         let settings = MapSettings {
             cell_m: config.map.cell_size_m,
@@ -22,13 +25,13 @@ impl Mapper {
             mahalanobis_gate: config.fusion.mahalanobis_gate,
             min_variance_m2: config.fusion.min_variance_m2 as f32,
         };
-        Mapper::new(
-            ElevationMap::new(settings, centre_x_m, centre_y_m),
+        Ok(Mapper::new(
+            ElevationMap::new(settings, centre_x_m, centre_y_m)?,
             PoseHistory::new((config.fusion.pose_history_s * 1e9) as u64),
             NoiseModel {
                 sigma_at_1m_m: config.fusion.depth_sigma_at_1m_m,
             },
-        )
+        ))
     }
 }
 
@@ -36,24 +39,14 @@ impl ElevationMap {
     /// The window as a `hexapod.ElevationMap` message: rows along y from the lower-left cell,
     /// NaN where unseen.
     pub fn to_message(&self, stamp_ns: u64, seq: u64) -> messages::ElevationMap {
-        let n = self.cells_per_side() as u32;
-        let (x, y) = self.origin_m();
-        let cell = self.settings().cell_m;
-        messages::ElevationMap(Grid {
-            timestamp: Time::from_nanos(stamp_ns),
-            seq,
-            frame_id: MAP_FRAME.into(),
-            pose: Pose {
-                position: Vector3Msg { x, y, z: 0.0 },
-                ..Pose::identity()
-            },
-            column_count: n,
-            cell_size: Vector2Msg { x: cell, y: cell },
-            row_stride: n * 8,
-            cell_stride: 8,
-            fields: PackedElementField::float32_fields(&["height", "variance"]),
-            data: pack_f32(self.window_layers().flat_map(|(h, v)| [h, v])),
-        })
+        messages::ElevationMap(Grid::pack(
+            Header::new(Time::from_nanos(stamp_ns), seq, MAP_FRAME),
+            self.origin_m(),
+            self.settings().cell_m,
+            self.cells_per_side() as u32,
+            ["height", "variance"],
+            self.window_layers().map(|(h, v)| [h, v]),
+        ))
     }
 }
 
@@ -70,7 +63,7 @@ mod tests {
             mahalanobis_gate: 3.0,
             min_variance_m2: 1e-6,
         };
-        let mut map = ElevationMap::new(settings, 0.0, 0.0);
+        let mut map = ElevationMap::new(settings, 0.0, 0.0).unwrap();
         // Window cells i, j in -2..2; origin corner (-1, -1). Cell (1, -2) is column 3, row 0.
         map.fuse(0.75, -0.75, 0.3, 1e-4, 7);
         let msg = map.to_message(7, 1);

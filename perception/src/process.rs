@@ -25,6 +25,8 @@ pub enum Refused {
     NoStateYet { seq: u64 },
     #[error(transparent)]
     Cloud(#[from] CloudRejection),
+    #[error("no map: {0}")]
+    MapGeometry(hexapod_model::grid::GridGeometryError),
 }
 
 /// The mapping process's state.
@@ -71,12 +73,16 @@ impl MappingLoop {
     /// A robot state: its body pose joins the pose history; standing on six feet, the ground
     /// under the robot, which the camera cannot see, is where its feet are.
     pub fn on_state(&mut self, state: &RobotState) -> Result<(), Refused> {
-        let stamp_ns = state.timestamp.as_nanos();
-        let config = &self.config;
-        let mapper = self.mapper.get_or_insert_with(|| {
-            let p = state.body_pose.position_m;
-            Mapper::from_config(config, p[0], p[1])
-        });
+        let stamp_ns = state.header.timestamp.as_nanos();
+        let mapper = match &mut self.mapper {
+            Some(mapper) => mapper,
+            None => {
+                let p = state.body_pose.position_m;
+                let mapper =
+                    Mapper::from_config(&self.config, p[0], p[1]).map_err(Refused::MapGeometry)?;
+                self.mapper.insert(mapper)
+            }
+        };
         if !mapper.poses.push(stamp_ns, state.body_pose) {
             self.refused += 1;
             return Err(Refused::StalePose { stamp_ns });
@@ -99,13 +105,15 @@ impl MappingLoop {
     pub fn on_cloud(&mut self, cloud: &PointCloud, now_s: f64) -> Result<ElevationMap, Refused> {
         let Some(mapper) = self.mapper.as_mut() else {
             self.refused += 1;
-            return Err(Refused::NoStateYet { seq: cloud.seq });
+            return Err(Refused::NoStateYet {
+                seq: cloud.header.seq,
+            });
         };
         if let Err(e) = mapper.fuse_cloud(cloud) {
             self.refused += 1;
             return Err(e.into());
         }
-        let stamp_ns = cloud.timestamp.as_nanos();
+        let stamp_ns = cloud.header.timestamp.as_nanos();
         self.data_stamp_ns = Some(self.data_stamp_ns.map_or(stamp_ns, |s| s.max(stamp_ns)));
         self.seq += 1;
         self.last_publish_s = now_s;

@@ -2,10 +2,10 @@
 //! state, the ground under six standing feet is filled in, each fused cloud is published at
 //! once with its own stamp, and the timer keeps the rate up only when clouds are slower.
 
+use hexapod_model::messages::{Header, RobotState, StepPhase, Time, GROUND_FRAME};
 use std::path::Path;
 
 use hexapod_model::config::{load_file, PerceptionConfig, SimConfig};
-use hexapod_model::messages::{RobotState, StepPhase, Time};
 use hexapod_model::{BodyPose, YawPitchRoll};
 use hexapod_perception::process::{MappingLoop, Refused};
 use hexapod_sim::camera::DepthCamera;
@@ -18,9 +18,7 @@ fn config(name: &str) -> std::path::PathBuf {
 
 fn state(stamp_ns: u64, body: BodyPose, contacts: [bool; 6]) -> RobotState {
     RobotState {
-        timestamp: Time::from_nanos(stamp_ns),
-        seq: stamp_ns,
-        frame_id: "ground".into(),
+        header: Header::new(Time::from_nanos(stamp_ns), stamp_ns, GROUND_FRAME),
         screws_m: [[0.9, 0.9, 0.9]; 6],
         // Feet at the corners of a 1.2 m x 1.0 m box 0.69 m below the body.
         feet_body_m: [
@@ -75,14 +73,14 @@ fn clouds_wait_for_a_state_are_published_at_once_and_the_timer_fills_gaps_only()
     ));
     // The cloud now: fused and published at once, stamped with the cloud's time.
     let map = mapping.on_cloud(&cloud, 1.0).unwrap();
-    assert_eq!(map.0.timestamp.as_nanos(), 1_050_000_000);
-    assert_eq!(map.0.seq, 1);
+    assert_eq!(map.0.header.timestamp.as_nanos(), 1_050_000_000);
+    assert_eq!(map.0.header.seq, 1);
     // Within a period of it the timer adds nothing; after one it republishes with the data's
     // stamp (not the clock's).
     assert!(mapping.on_tick(1.0 + 0.5 * period_s, 42).is_none());
     let again = mapping.on_tick(1.0 + 1.01 * period_s, 42).unwrap();
-    assert_eq!(again.0.timestamp.as_nanos(), 1_050_000_000);
-    assert_eq!(again.0.seq, 2);
+    assert_eq!(again.0.header.timestamp.as_nanos(), 1_050_000_000);
+    assert_eq!(again.0.header.seq, 2);
     assert_eq!(mapping.published(), 2);
     assert_eq!(mapping.refused, 2);
 }

@@ -1,12 +1,14 @@
 //! Cross-process: the `hexapod-perception` binary turns a cloud published over Zenoh into a map
 //! on the map key.
 
+use hexapod_model::messages::{
+    ElevationMap, Header, PointCloud, RobotState, StepPhase, Time, GROUND_FRAME,
+};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hexapod_model::config::{load_file, SimConfig};
 use hexapod_model::keys::{Keys, Topic};
-use hexapod_model::messages::{ElevationMap, PointCloud, RobotState, StepPhase, Time};
 use hexapod_model::{BodyPose, YawPitchRoll};
 use hexapod_node::testing::{shipped_config, KillOnDrop};
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
@@ -16,9 +18,7 @@ use nalgebra::Vector3;
 
 fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
     RobotState {
-        timestamp: Time::from_nanos(stamp_ns),
-        seq: stamp_ns,
-        frame_id: "ground".into(),
+        header: Header::new(Time::from_nanos(stamp_ns), stamp_ns, GROUND_FRAME),
         screws_m: [[0.9, 0.9, 0.9]; 6],
         feet_body_m: [[0.0, 0.0, -0.69]; 6],
         contacts: [true; 6],
@@ -111,7 +111,7 @@ async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
             break map;
         }
     };
-    assert_eq!(map.0.frame_id, "ground");
+    assert_eq!(map.0.header.frame_id, "ground");
     // perception.toml: 4 m at 0.025 m.
     assert_eq!(map.0.column_count, 160);
     let n = map.0.column_count as usize;

@@ -29,7 +29,7 @@ fn mapper(x: f64) -> Mapper {
         min_variance_m2: 1e-6,
     };
     Mapper::new(
-        ElevationMap::new(settings, x, 0.0),
+        ElevationMap::new(settings, x, 0.0).unwrap(),
         PoseHistory::new(2_000_000_000),
         NoiseModel {
             sigma_at_1m_m: 0.01,
@@ -157,13 +157,13 @@ fn bad_clouds_are_rejected_and_counted() {
     let good = camera.render(&t, &body, 1_500, 1);
 
     let mut late = good.clone();
-    late.timestamp = Time::from_nanos(9_000);
+    late.header.timestamp = Time::from_nanos(9_000);
     assert!(matches!(
         m.fuse_cloud(&late),
         Err(CloudRejection::NoPose { .. })
     ));
     let mut framed = good.clone();
-    framed.frame_id = "map".into();
+    framed.header.frame_id = "map".into();
     assert!(matches!(
         m.fuse_cloud(&framed),
         Err(CloudRejection::UnknownFrame { .. })

@@ -3,7 +3,8 @@
 //! tools and tests, sampled from a true terrain.
 
 use hexapod_model::geometry::ConvexPolygon;
-use hexapod_model::messages::{ElevationMap, Invalid, Message};
+use hexapod_model::grid::{Cell, CellBox, GridGeometry};
+use hexapod_model::messages::{ElevationMap, Grid, Header, Invalid, Message, Time, GROUND_FRAME};
 use hexapod_terrain::HeightField;
 use nalgebra::Vector2;
 use thiserror::Error;
@@ -20,15 +21,18 @@ pub enum MapError {
     NotSquare(f64, f64),
     #[error("elevation map is not axis-aligned in the ground frame (orientation {0:?})")]
     Rotated([f64; 4]),
+    #[error("elevation map rejected: no float32 `height` and `variance` layers")]
+    Layers,
     #[error("elevation map has {0} cells, expected whole rows of {1}")]
     Shape(usize, usize),
 }
 
-/// A height grid: cell `(col, row)` covers `[x0 + col c, x0 + (col + 1) c) x [y0 + row c, ...)`.
+/// A height grid: cell `(col, row)` covers `[x0 + col c, x0 + (col + 1) c) x [y0 + row c, ...)`
+/// (the stack's one [`GridGeometry`]); `cols` x `rows` cells of it are known or unknown, the
+/// rest off the grid.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TerrainMap {
-    origin_m: (f64, f64),
-    cell_m: f64,
+    geometry: GridGeometry,
     cols: usize,
     rows: usize,
     heights_m: Vec<f64>,
@@ -47,10 +51,8 @@ impl TerrainMap {
         if cols == 0 || heights_m.len() % cols != 0 || heights_m.len() != variances_m2.len() {
             return Err(MapError::Shape(heights_m.len(), cols));
         }
-        if !(cell_m.is_finite() && cell_m > 0.0 && origin_m.0.is_finite() && origin_m.1.is_finite())
-        {
-            return Err(MapError::Geometry { cell_m, origin_m });
-        }
+        let geometry = GridGeometry::new(origin_m, cell_m)
+            .map_err(|_| MapError::Geometry { cell_m, origin_m })?;
         // Infinite heights are not measurements: treat them as unknown.
         let clean = |v: Vec<f64>| -> Vec<f64> {
             v.into_iter()
@@ -58,8 +60,7 @@ impl TerrainMap {
                 .collect()
         };
         Ok(Self {
-            origin_m,
-            cell_m,
+            geometry,
             cols,
             rows: heights_m.len() / cols,
             heights_m: clean(heights_m),
@@ -71,8 +72,8 @@ impl TerrainMap {
     pub fn from_message(map: &ElevationMap) -> Result<Self, MapError> {
         map.validate()?;
         let grid = &map.0;
-        if grid.frame_id != "ground" {
-            return Err(MapError::Frame(grid.frame_id.clone()));
+        if grid.header.frame_id != GROUND_FRAME {
+            return Err(MapError::Frame(grid.header.frame_id.clone()));
         }
         let q = &grid.pose.orientation;
         if (q.w.abs() - 1.0).abs() > 1e-9 {
@@ -81,32 +82,28 @@ impl TerrainMap {
         if (grid.cell_size.x - grid.cell_size.y).abs() > 1e-12 {
             return Err(MapError::NotSquare(grid.cell_size.x, grid.cell_size.y));
         }
-        let offset = |name: &str| {
-            grid.fields
-                .iter()
-                .find(|f| f.name == name)
-                .map(|f| f.offset as usize)
-                .expect("validated layers")
-        };
-        let (h_at, v_at) = (offset("height"), offset("variance"));
-        let stride = grid.cell_stride as usize;
-        let read = |cell: &[u8], at: usize| {
-            f64::from(f32::from_le_bytes(
-                cell[at..at + 4].try_into().expect("four bytes"),
-            ))
-        };
-        let (mut heights, mut variances) = (Vec::new(), Vec::new());
-        for cell in grid.data.0.chunks_exact(stride) {
-            heights.push(read(cell, h_at));
-            variances.push(read(cell, v_at));
-        }
-        Self::new(
-            (grid.pose.position.x, grid.pose.position.y),
+        let cells = grid.cells(["height", "variance"]).ok_or(MapError::Layers)?;
+        Self::from_cells(
+            grid.origin_m(),
             grid.cell_size.x,
             grid.column_count as usize,
-            heights,
-            variances,
+            cells.map(|[h, v]| (h, v)),
         )
+    }
+
+    /// A map from `(height, variance)` cells, row by row (the perception's window in process,
+    /// without packing it into a message).
+    pub fn from_cells(
+        origin_m: (f64, f64),
+        cell_m: f64,
+        cols: usize,
+        cells: impl IntoIterator<Item = (f32, f32)>,
+    ) -> Result<Self, MapError> {
+        let (heights, variances) = cells
+            .into_iter()
+            .map(|(h, v)| (f64::from(h), f64::from(v)))
+            .unzip();
+        Self::new(origin_m, cell_m, cols, heights, variances)
     }
 
     /// The true terrain sampled at cell centres (variance zero) over the square of side
@@ -122,14 +119,16 @@ impl TerrainMap {
             ((centre_m.0 - size_m / 2.0) / cell_m).floor() * cell_m,
             ((centre_m.1 - size_m / 2.0) / cell_m).floor() * cell_m,
         );
-        let mut heights = Vec::with_capacity(n * n);
-        for row in 0..n {
-            for col in 0..n {
-                let x = origin.0 + (col as f64 + 0.5) * cell_m;
-                let y = origin.1 + (row as f64 + 0.5) * cell_m;
-                heights.push(terrain.height_at(x, y).unwrap_or(f64::NAN));
-            }
-        }
+        let geometry = GridGeometry::new(origin, cell_m).map_err(|_| MapError::Geometry {
+            cell_m,
+            origin_m: origin,
+        })?;
+        let heights = CellBox::spanning((0, 0), (n as i64 - 1, n as i64 - 1))
+            .map(|cell| {
+                let (x, y) = geometry.cell_centre_m(cell);
+                terrain.height_at(x, y).unwrap_or(f64::NAN)
+            })
+            .collect::<Vec<_>>();
         let variances = heights
             .iter()
             .map(|h| if h.is_nan() { f64::NAN } else { 0.0 })
@@ -139,40 +138,25 @@ impl TerrainMap {
 
     /// As a `hexapod.ElevationMap` message (the layout the perception publishes).
     pub fn to_message(&self, stamp_ns: u64, seq: u64) -> ElevationMap {
-        use hexapod_model::messages::{
-            pack_f32, Grid, PackedElementField, Pose, Time, Vector2Msg, Vector3Msg,
-        };
-        ElevationMap(Grid {
-            timestamp: Time::from_nanos(stamp_ns),
-            seq,
-            frame_id: "ground".into(),
-            pose: Pose {
-                position: Vector3Msg {
-                    x: self.origin_m.0,
-                    y: self.origin_m.1,
-                    z: 0.0,
-                },
-                ..Pose::identity()
-            },
-            column_count: self.cols as u32,
-            cell_size: Vector2Msg {
-                x: self.cell_m,
-                y: self.cell_m,
-            },
-            row_stride: self.cols as u32 * 8,
-            cell_stride: 8,
-            fields: PackedElementField::float32_fields(&["height", "variance"]),
-            data: pack_f32(
-                self.heights_m
-                    .iter()
-                    .zip(&self.variances_m2)
-                    .flat_map(|(h, v)| [*h as f32, *v as f32]),
-            ),
-        })
+        ElevationMap(Grid::pack(
+            Header::new(Time::from_nanos(stamp_ns), seq, GROUND_FRAME),
+            self.origin_m(),
+            self.cell_m(),
+            self.cols as u32,
+            ["height", "variance"],
+            self.heights_m
+                .iter()
+                .zip(&self.variances_m2)
+                .map(|(h, v)| [*h as f32, *v as f32]),
+        ))
+    }
+
+    pub fn geometry(&self) -> &GridGeometry {
+        &self.geometry
     }
 
     pub fn cell_m(&self) -> f64 {
-        self.cell_m
+        self.geometry.cell_m()
     }
 
     pub fn cols(&self) -> usize {
@@ -184,23 +168,17 @@ impl TerrainMap {
     }
 
     pub fn origin_m(&self) -> (f64, f64) {
-        self.origin_m
+        self.geometry.origin_m()
     }
 
     /// The cell holding `(x, y)` (possibly off the grid).
     #[inline]
     pub fn index_of(&self, x: f64, y: f64) -> (i64, i64) {
-        (
-            floor_i64((x - self.origin_m.0) / self.cell_m),
-            floor_i64((y - self.origin_m.1) / self.cell_m),
-        )
+        self.geometry.index_of(x, y)
     }
 
     pub fn cell_centre_m(&self, col: i64, row: i64) -> (f64, f64) {
-        (
-            self.origin_m.0 + (col as f64 + 0.5) * self.cell_m,
-            self.origin_m.1 + (row as f64 + 0.5) * self.cell_m,
-        )
+        self.geometry.cell_centre_m((col, row))
     }
 
     #[inline]
@@ -243,21 +221,12 @@ impl TerrainMap {
         if !(x0.is_finite() && y0.is_finite() && x1.is_finite() && y1.is_finite()) {
             return Err((x0, y0));
         }
-        let (c0, r0) = self.index_of(x0, y0);
-        let (c1, r1) = self.index_of(x1, y1);
-        if c1 - c0 >= max_cells || r1 - r0 >= max_cells {
+        let region = self.geometry.cells_in_box((x0, y0), (x1, y1));
+        let (cols, rows) = region.size();
+        if cols > max_cells || rows > max_cells {
             return Err((x0, y0));
         }
-        let mut best = f64::NEG_INFINITY;
-        for row in r0..=r1 {
-            for col in c0..=c1 {
-                match self.height(col, row) {
-                    Some(h) => best = best.max(h),
-                    None => return Err(self.cell_centre_m(col, row)),
-                }
-            }
-        }
-        Ok(best)
+        self.max_height_of(region)
     }
 
     /// Highest cell whose centre lies within `radius_m` of the convex hull of `points` (the
@@ -269,61 +238,26 @@ impl TerrainMap {
         radius_m: f64,
     ) -> Result<f64, (f64, f64)> {
         let hull = ConvexPolygon::hull_of(points);
-        let Some((lo, hi)) = hull.bounds() else {
-            return Ok(f64::NEG_INFINITY);
-        };
-        let (c0, r0) = self.index_of(lo.x - radius_m, lo.y - radius_m);
-        let (c1, r1) = self.index_of(hi.x + radius_m, hi.y + radius_m);
-        let holding: Vec<(i64, i64)> = points.iter().map(|p| self.index_of(p.x, p.y)).collect();
-        let mut best = f64::NEG_INFINITY;
-        for row in r0..=r1 {
-            for col in c0..=c1 {
-                let (cx, cy) = self.cell_centre_m(col, row);
-                let near = hull.distance(&Vector2::new(cx, cy)) <= radius_m;
-                if !(near || holding.contains(&(col, row))) {
-                    continue;
-                }
-                match self.height(col, row) {
-                    Some(h) => best = best.max(h),
-                    None => return Err((cx, cy)),
-                }
-            }
-        }
-        Ok(best)
+        self.max_height_of(self.geometry.cells_near_hull(&hull, points, radius_m))
     }
 
     /// Highest cell whose centre lies within `radius_m` of `(x, y)` (the cell holding the point
     /// always counts). `Err` with the first unknown cell's centre if any cell there is unknown.
     pub fn max_height_in_disc(&self, x: f64, y: f64, radius_m: f64) -> Result<f64, (f64, f64)> {
-        let (c0, r0) = self.index_of(x, y);
-        let reach = (radius_m / self.cell_m).ceil() as i64 + 1;
+        self.max_height_of(self.geometry.cells_in_disc((x, y), radius_m))
+    }
+
+    /// Highest of `cells` (minus infinity for none), or the first unknown one's centre.
+    #[inline]
+    fn max_height_of(&self, cells: impl Iterator<Item = Cell>) -> Result<f64, (f64, f64)> {
         let mut best = f64::NEG_INFINITY;
-        for row in r0 - reach..=r0 + reach {
-            for col in c0 - reach..=c0 + reach {
-                let (cx, cy) = self.cell_centre_m(col, row);
-                let inside = (cx - x).powi(2) + (cy - y).powi(2) <= radius_m * radius_m;
-                if !(inside || (col, row) == (c0, r0)) {
-                    continue;
-                }
-                match self.height(col, row) {
-                    Some(h) => best = best.max(h),
-                    None => return Err((cx, cy)),
-                }
+        for (col, row) in cells {
+            match self.height(col, row) {
+                Some(h) => best = best.max(h),
+                None => return Err(self.cell_centre_m(col, row)),
             }
         }
         Ok(best)
-    }
-}
-
-/// `v.floor() as i64` without a call into libm (baseline x86-64 has no rounding instruction;
-/// the validation looks cells up for every millisecond of a step).
-#[inline]
-fn floor_i64(v: f64) -> i64 {
-    let t = v as i64;
-    if (t as f64) > v {
-        t - 1
-    } else {
-        t
     }
 }
 
@@ -411,13 +345,6 @@ mod tests {
             assert_eq!(back.height(c, r), map.height(c, r));
         }
         assert!((back.variance(0, 0).unwrap() - 1e-4).abs() < 1e-9);
-    }
-
-    #[test]
-    fn the_fast_floor_is_floor() {
-        for v in [-2.5, -2.0, -1e-12, 0.0, 1e-12, 0.999, 1.0, 3.7, -1e15, 1e15] {
-            assert_eq!(floor_i64(v), v.floor() as i64, "{v}");
-        }
     }
 
     #[test]

@@ -1,9 +1,9 @@
 //! The planner's outputs as messages: the step plan, and the debug layers (the footstep cost map
 //! over the search windows, candidate and chosen footholds, trapezoids).
 
+use hexapod_model::grid::CellBox;
 use hexapod_model::messages::{
-    pack_f32, CostMap, Footholds, Grid, PackedElementField, Pose, StepPlan, TerrainProfiles, Time,
-    Vector2Msg, Vector3Msg,
+    CostMap, Footholds, Grid, Header, StepPlan, TerrainProfiles, Time, GROUND_FRAME,
 };
 
 use crate::cost::FootstepCost;
@@ -25,16 +25,12 @@ impl StepOutcome {
     ) -> (StepPlan, Footholds, TerrainProfiles, CostMap) {
         let timestamp = Time::from_nanos(stamp_ns);
         let footholds = Footholds {
-            timestamp,
-            seq,
-            frame_id: "ground".into(),
+            header: Header::new(timestamp, seq, GROUND_FRAME),
             step_index,
             legs: self.foothold_report(),
         };
         let profiles = TerrainProfiles {
-            timestamp,
-            seq,
-            frame_id: "ground".into(),
+            header: Header::new(timestamp, seq, GROUND_FRAME),
             step_index,
             legs: self.trapezoid_report(),
         };
@@ -66,41 +62,24 @@ impl StepOutcome {
         }
         let m = COST_MAP_MARGIN_CELLS;
         let (c0, r0, c1, r1) = (c0 - m, r0 - m, c1 + m, r1 + m);
-        let cols = (c1 - c0 + 1) as u32;
-        let mut values = Vec::new();
-        for row in r0..=r1 {
-            for col in c0..=c1 {
-                let v = if map.height(col, row).is_none() {
-                    f32::NAN
-                } else {
-                    cost.cost(map, col, row) as f32
-                };
-                values.push(v);
+        let region = CellBox::spanning((c0, r0), (c1, r1));
+        let cols = region.size().0 as u32;
+        let values = region.map(|(col, row)| {
+            if map.height(col, row).is_none() {
+                [f32::NAN]
+            } else {
+                [cost.cost(map, col, row) as f32]
             }
-        }
+        });
         let (x, y) = map.cell_centre_m(c0, r0);
         let half = map.cell_m() / 2.0;
-        CostMap(Grid {
-            timestamp: Time::from_nanos(stamp_ns),
-            seq,
-            frame_id: "ground".into(),
-            pose: Pose {
-                position: Vector3Msg {
-                    x: x - half,
-                    y: y - half,
-                    z: 0.0,
-                },
-                ..Pose::identity()
-            },
-            column_count: cols,
-            cell_size: Vector2Msg {
-                x: map.cell_m(),
-                y: map.cell_m(),
-            },
-            row_stride: cols * 4,
-            cell_stride: 4,
-            fields: PackedElementField::float32_fields(&["cost"]),
-            data: pack_f32(values),
-        })
+        CostMap(Grid::pack(
+            Header::new(Time::from_nanos(stamp_ns), seq, GROUND_FRAME),
+            (x - half, y - half),
+            map.cell_m(),
+            cols,
+            ["cost"],
+            values,
+        ))
     }
 }

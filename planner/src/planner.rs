@@ -7,7 +7,7 @@ use hexapod_model::config::PlannerConfig;
 use hexapod_model::messages::{
     FeaturedConfiguration, LegFootholds, RobotState, StepPlan, Time, Trapezoid as TrapezoidMsg,
 };
-use hexapod_model::messages::{Invalid, Message};
+use hexapod_model::messages::{Header, Invalid, Message, GROUND_FRAME};
 use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, YawPitchRoll};
 use nalgebra::{Vector2, Vector3};
 use thiserror::Error;
@@ -41,7 +41,7 @@ impl RobotSnapshot {
             return Err(PlanError::NotInContact { leg: k as u8 + 1 });
         }
         Ok(Self {
-            stamp_ns: state.timestamp.as_nanos(),
+            stamp_ns: state.header.timestamp.as_nanos(),
             body: state.body_pose,
             feet_m: std::array::from_fn(|i| {
                 state
@@ -107,9 +107,7 @@ impl RobotSnapshot {
             })?;
         }
         Ok(RobotState {
-            timestamp: Time::from_nanos(self.stamp_ns),
-            seq: 0,
-            frame_id: "ground".into(),
+            header: Header::new(Time::from_nanos(self.stamp_ns), 0, GROUND_FRAME),
             screws_m,
             feet_body_m,
             contacts: [true; 6],
@@ -525,9 +523,7 @@ impl StepOutcome {
         let t = &self.trajectory;
         let v = |p: &Vector3<f64>| [p.x, p.y, p.z];
         StepPlan {
-            timestamp: Time::from_nanos(stamp_ns),
-            seq,
-            frame_id: "ground".into(),
+            header: Header::new(Time::from_nanos(stamp_ns), seq, GROUND_FRAME),
             step_index,
             swing_legs: self.swing.map(|l| l.number()),
             start_orientation: t.start_orientation,

@@ -4,6 +4,7 @@
 //! on: Zenoh puts are best effort), and the status answered to queries. The node only decodes,
 //! publishes and keeps time.
 
+use hexapod_model::messages::{Header, GROUND_FRAME};
 use std::time::Instant;
 
 use hexapod_model::config::PlannerConfig;
@@ -63,9 +64,7 @@ impl PlanningLoop {
             holding: false,
             path: None,
             status: PlannerStatus {
-                timestamp: Time::from_nanos(0),
-                seq: 0,
-                frame_id: "ground".into(),
+                header: Header::new(Time::from_nanos(0), 0, GROUND_FRAME),
                 state: PlannerState::Waiting,
                 step_index: 0,
                 message: "waiting for a robot state and a map".into(),
@@ -155,8 +154,8 @@ impl PlanningLoop {
         let result = self.planner.plan_step(r, m, p);
         let plan_ms = started.elapsed().as_secs_f64() * 1e3;
         let status = &mut self.status;
-        status.seq += 1;
-        status.timestamp = Time::from_nanos(r.stamp_ns);
+        status.header.seq += 1;
+        status.header.timestamp = Time::from_nanos(r.stamp_ns);
         status.step_index = r.step_index;
         status.plan_ms = plan_ms;
         let mut layers = None;
@@ -164,7 +163,7 @@ impl PlanningLoop {
             Ok(outcome) => {
                 let cost = self.planner.footstep_cost(m);
                 let (plan, footholds, profiles, cost_map) =
-                    outcome.messages(m, &cost, r.stamp_ns, status.seq, r.step_index);
+                    outcome.messages(m, &cost, r.stamp_ns, status.header.seq, r.step_index);
                 if let Err(e) = plan.validate() {
                     // Never publish what fails its own invariants.
                     status.state = PlannerState::Failed;

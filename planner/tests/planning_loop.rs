@@ -55,7 +55,7 @@ fn it_plans_once_per_step_held_with_a_map_and_republishes_only_that_step() {
 fn bad_maps_and_states_are_refused_and_counted() {
     let (mut planning, state, map) = setup();
     let mut bad_map = map.clone();
-    bad_map.0.frame_id = "body".into();
+    bad_map.0.header.frame_id = "body".into();
     assert!(planning.on_map(&bad_map).is_err());
     let mut lifted = state.clone();
     lifted.contacts[2] = false;

@@ -17,7 +17,9 @@ use hexapod_bridge::master::{
 use hexapod_bridge::units::{Scaling, UnitError};
 use hexapod_bridge::CanFrame;
 use hexapod_model::config::RobotConfig;
-use hexapod_model::messages::{RobotState, ServoStatus, StepComplete, StepPlan, Time};
+use hexapod_model::messages::{
+    Header, RobotState, ServoStatus, StepComplete, StepPlan, Time, GROUND_FRAME,
+};
 use hexapod_model::{BodyPose, KinematicsError, LegId, RobotKinematics, Screws, YawPitchRoll};
 use nalgebra::Vector3;
 use thiserror::Error;
@@ -38,7 +40,6 @@ const INBOX_FRAMES: usize = 4096;
 /// Plans kept between cycles: more than the planner ever sends in one.
 const PLAN_QUEUE: usize = 8;
 /// The frame of the servo's messages.
-const GROUND: &str = "ground";
 /// The robot state's period (100 Hz) and the status's (1 Hz), nanoseconds.
 const STATE_PERIOD_NS: u64 = 10_000_000;
 const STATUS_PERIOD_NS: u64 = 1_000_000_000;
@@ -772,9 +773,7 @@ impl ServoLoop {
         if r.core.step_index() != step_before {
             // The touchdown configuration, for the next plan.
             out.events.push(ServoEvent::StepComplete(StepComplete {
-                timestamp,
-                seq: step_before,
-                frame_id: GROUND.into(),
+                header: Header::new(timestamp, step_before, GROUND_FRAME),
                 step_index: step_before,
                 screws_m: r.screws_m,
                 orientation: body.orientation,
@@ -791,9 +790,7 @@ impl ServoLoop {
                 }
             }
             out.events.push(ServoEvent::State(RobotState {
-                timestamp,
-                seq: self.state_seq,
-                frame_id: GROUND.into(),
+                header: Header::new(timestamp, self.state_seq, GROUND_FRAME),
                 screws_m: r.screws_m,
                 feet_body_m,
                 contacts: r.core.contacts(),
@@ -807,9 +804,7 @@ impl ServoLoop {
             let mut times = std::mem::take(&mut self.stats.work_us);
             times.sort_by(f64::total_cmp);
             out.events.push(ServoEvent::Status(ServoStatus {
-                timestamp,
-                seq: self.status_seq,
-                frame_id: GROUND.into(),
+                header: Header::new(timestamp, self.status_seq, GROUND_FRAME),
                 cycle_hz: self.config.drives.cycle_hz,
                 cycle_time_p50_us: times.get(times.len() / 2).copied().unwrap_or(0.0),
                 cycle_time_max_us: times.last().copied().unwrap_or(0.0),

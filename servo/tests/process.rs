@@ -89,7 +89,7 @@ async fn a_plan_over_zenoh_is_executed_on_drives_in_other_processes() {
 
     // The plan of step 0 from the standing start the servo assumes (0, 0, facing +x).
     let mut plan = FirstStep::shipped().shifted(-1.0, 0.0).plan;
-    plan.seq = 1;
+    plan.header.seq = 1;
     let duration: f64 = plan.segment_durations_s.iter().sum();
 
     let started = Instant::now();

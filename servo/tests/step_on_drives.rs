@@ -40,7 +40,7 @@ fn model() -> &'static RobotKinematics {
 fn planned_step() -> (FirstStep, StepPlan) {
     let start = FirstStep::shipped();
     let mut plan = start.plan.clone();
-    plan.seq = 1;
+    plan.header.seq = 1;
     (start, plan)
 }
 
@@ -406,12 +406,12 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
     });
     assert!(states.len() > 100, "{} states", states.len());
     for w in states.windows(2) {
-        assert_eq!(w[1].seq, w[0].seq + 1);
-        let period_ns = w[1].timestamp.as_nanos() - w[0].timestamp.as_nanos();
+        assert_eq!(w[1].header.seq, w[0].header.seq + 1);
+        let period_ns = w[1].header.timestamp.as_nanos() - w[0].header.timestamp.as_nanos();
         assert_eq!(
             period_ns, 10_000_000,
             "states {} and {}",
-            w[0].seq, w[1].seq
+            w[0].header.seq, w[1].header.seq
         );
     }
     let last = states.last().unwrap();

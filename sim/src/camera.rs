@@ -11,6 +11,7 @@ use hexapod_model::config::CameraConfig;
 use hexapod_model::messages::{
     pack_f32, PackedElementField, PointCloud, Pose, QuaternionMsg, Time, Vector3Msg,
 };
+use hexapod_model::messages::{Header, BODY_FRAME};
 use hexapod_model::BodyPose;
 use hexapod_terrain::HeightField;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
@@ -127,9 +128,7 @@ impl DepthCamera {
             }
         }
         PointCloud {
-            timestamp: Time::from_nanos(stamp_ns),
-            seq,
-            frame_id: "body".into(),
+            header: Header::new(Time::from_nanos(stamp_ns), seq, BODY_FRAME),
             pose: self.mount_pose(),
             width: self.width_px,
             height: self.height_px,

@@ -5,6 +5,7 @@
 //! (`sensors/depth/points`, 10 Hz), the IMU orientation (`sensors/imu`, 100 Hz), and the ground
 //! truth with the world's own checks (`sim/truth`, 50 Hz).
 
+use hexapod_model::messages::{Header, Imu, PointCloud, SimTruth, Time, BODY_FRAME, GROUND_FRAME};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -16,7 +17,6 @@ use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_bridge::transport::CanTransport;
 use hexapod_model::config::ConfigSet;
 use hexapod_model::keys::{Process, Topic};
-use hexapod_model::messages::{Imu, PointCloud, SimTruth, Time};
 use hexapod_model::{LegId, RobotModel, YawPitchRoll};
 use hexapod_node::clock::Clock;
 use hexapod_node::process::TransportChoice;
@@ -285,9 +285,7 @@ fn simulate(
                 let ypr = o.body.orientation;
                 imu_seq += 1;
                 let imu = Imu {
-                    timestamp: Time::from_nanos(stamp),
-                    seq: imu_seq,
-                    frame_id: "body".into(),
+                    header: Header::new(Time::from_nanos(stamp), imu_seq, BODY_FRAME),
                     orientation: YawPitchRoll::new(
                         ypr.yaw_rad + noise.sample(&mut rng),
                         ypr.pitch_rad + noise.sample(&mut rng),
@@ -307,9 +305,7 @@ fn simulate(
                 seq += 1;
                 let screws_m = plant.screw_lengths();
                 let truth = SimTruth {
-                    timestamp: Time::from_nanos(stamp),
-                    seq,
-                    frame_id: "ground".into(),
+                    header: Header::new(Time::from_nanos(stamp), seq, GROUND_FRAME),
                     body_pose: o.body,
                     feet_m: o.feet_m.map(|f| [f.x, f.y, f.z]),
                     contacts: o.contacts,

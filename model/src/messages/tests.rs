@@ -7,9 +7,7 @@ fn cloud(width: u32, height: u32) -> PointCloud {
         values.extend([i as f32 * 0.01, -0.5, if i == 1 { f32::NAN } else { 0.1 }]);
     }
     PointCloud {
-        timestamp: Time::from_nanos(1_500_000_123),
-        seq: 7,
-        frame_id: "camera".into(),
+        header: Header::new(Time::from_nanos(1_500_000_123), 7, "camera"),
         pose: Pose::identity(),
         width,
         height,
@@ -22,9 +20,7 @@ fn cloud(width: u32, height: u32) -> PointCloud {
 fn map(columns: u32, rows: u32) -> ElevationMap {
     let cells = (columns * rows) as usize;
     ElevationMap(Grid {
-        timestamp: Time::from_nanos(42),
-        seq: 1,
-        frame_id: "ground".into(),
+        header: Header::new(Time::from_nanos(42), 1, GROUND_FRAME),
         pose: Pose::identity(),
         column_count: columns,
         cell_size: Vector2Msg { x: 0.025, y: 0.025 },
@@ -57,7 +53,7 @@ fn a_cloud_round_trips_with_its_nan_pixel() {
     // The NaN pixel stays NaN (bit-exact packing), the others are exact.
     let z1 = f32::from_le_bytes(back.data.0[12 + 8..12 + 12].try_into().unwrap());
     assert!(z1.is_nan());
-    assert_eq!(back.timestamp, c.timestamp);
+    assert_eq!(back.header.timestamp, c.header.timestamp);
     assert_eq!(back.fields, c.fields);
 }
 
@@ -104,9 +100,7 @@ fn wrong_schema_malformed_json_and_nan_are_errors() {
     ));
     // NaN cannot be written as JSON at all; a null where a number belongs is a shape error.
     let imu = Imu {
-        timestamp: Time::default(),
-        seq: 0,
-        frame_id: "imu".into(),
+        header: Header::new(Time::default(), 0, "imu"),
         orientation: YawPitchRoll::new(0.1, 0.0, 0.0),
     };
     let text = String::from_utf8(encode(&imu))
@@ -130,9 +124,7 @@ fn a_step_plan_must_swing_a_tripod_for_positive_durations() {
         feet_m: [[0.0; 3]; 6],
     };
     let mut plan = StepPlan {
-        timestamp: Time::default(),
-        seq: 0,
-        frame_id: "ground".into(),
+        header: Header::new(Time::default(), 0, GROUND_FRAME),
         step_index: 3,
         swing_legs: [5, 1, 3],
         start_orientation: YawPitchRoll::default(),
@@ -196,18 +188,14 @@ fn every_schema_is_registered_once_and_dispatches() {
     assert_eq!(unique.len(), names.len());
     for name in &names {
         let schema = json_schema_named(name).unwrap();
-        assert!(
-            schema["properties"].get("timestamp").is_some(),
-            "{name} has no timestamp"
-        );
-        assert!(
-            schema["properties"].get("seq").is_some(),
-            "{name} has no seq"
-        );
-        assert!(
-            schema["properties"].get("frame_id").is_some(),
-            "{name} has no frame_id"
-        );
+        let properties = &schema["properties"];
+        let flat = ["timestamp", "seq", "frame_id"]
+            .iter()
+            .all(|f| properties.get(f).is_some());
+        let nested = properties.get("header").is_some();
+        // Foxglove's layouts keep the envelope at the root; every other message nests it.
+        let foxglove = [PointCloud::SCHEMA, ElevationMap::SCHEMA, CostMap::SCHEMA].contains(name);
+        assert_eq!((flat, nested), (foxglove, !foxglove), "{name}: {schema}");
     }
     let value = decode_named(PointCloud::SCHEMA, &encode(&cloud(2, 1))).unwrap();
     assert_eq!(value["width"], 2);
@@ -222,4 +210,60 @@ fn every_schema_is_registered_once_and_dispatches() {
             assert!(names.contains(&schema));
         }
     }
+}
+
+#[test]
+fn foxglove_layouts_carry_the_header_at_the_root_and_refuse_unknown_fields() {
+    let original = cloud(2, 1);
+    let bytes = encode(&original);
+    let json: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+    assert_eq!(json["timestamp"]["sec"], 1);
+    assert_eq!(json["seq"], 7);
+    assert_eq!(json["frame_id"], "camera");
+    assert!(json.get("header").is_none());
+    let back: PointCloud = decode(&bytes, Some(PointCloud::SCHEMA)).unwrap();
+    assert_eq!(back, original);
+    let mut extra = json.clone();
+    extra["header"] = serde_json::json!({});
+    let refused = decode::<PointCloud>(&serde_json::to_vec(&extra).unwrap(), None).unwrap_err();
+    assert!(refused.to_string().contains("header"), "{refused}");
+    // The header's own rule holds for them too.
+    let mut bad = json;
+    bad["frame_id"] = "has space".into();
+    let refused = decode::<PointCloud>(&serde_json::to_vec(&bad).unwrap(), None).unwrap_err();
+    assert!(matches!(
+        refused,
+        MessageError::Invalid {
+            reason: Invalid::FrameId(_),
+            ..
+        }
+    ));
+}
+
+#[test]
+fn a_packed_grid_unpacks_to_its_cells_and_validates() {
+    let cells: Vec<[f32; 2]> = (0..6).map(|k| [k as f32, f32::NAN]).collect();
+    let grid = Grid::pack(
+        Header::new(Time::from_nanos(5), 3, GROUND_FRAME),
+        (-1.0, 2.0),
+        0.5,
+        3,
+        ["height", "variance"],
+        cells.iter().copied(),
+    );
+    assert_eq!(grid.origin_m(), (-1.0, 2.0));
+    assert_eq!((grid.row_stride, grid.cell_stride), (24, 8));
+    let map = ElevationMap(grid);
+    map.validate().unwrap();
+    let back: Vec<[f32; 2]> = map.0.cells(["height", "variance"]).unwrap().collect();
+    assert_eq!(back.len(), 6);
+    for (a, b) in back.iter().zip(&cells) {
+        assert_eq!(a[0], b[0]);
+        assert!(a[1].is_nan());
+    }
+    // Layers in another order, one layer, a layer that is not there.
+    let swapped: Vec<[f32; 2]> = map.0.cells(["variance", "height"]).unwrap().collect();
+    assert_eq!(swapped[4][1], 4.0);
+    assert_eq!(map.0.cells(["height"]).unwrap().nth(5), Some([5.0]));
+    assert!(map.0.cells(["cost"]).is_none());
 }
