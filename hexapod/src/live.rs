@@ -249,7 +249,7 @@ mod tests {
         .unwrap();
         assert_eq!(line["key"], "hexapod/r1/sensors/imu");
         assert_eq!(line["received_ns"], 42);
-        assert_eq!(line["message"]["seq"], 7);
+        assert_eq!(line["message"]["header"]["seq"], 7);
         assert_eq!(line["message"]["orientation"]["pitch_rad"], -0.2);
         // A message its schema refuses (here, not finite) is reported, not printed as valid.
         let bad = String::from_utf8(payload).unwrap().replace("0.3", "1e999");

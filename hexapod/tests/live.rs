@@ -116,7 +116,7 @@ async fn echo_prints_what_is_published_and_monitor_counts_rate_gaps_and_liveline
     assert_eq!(lines.len(), 5, "{lines:?}");
     let first_seq = {
         let line: serde_json::Value = serde_json::from_str(&lines[0]).unwrap();
-        line["message"]["seq"].as_u64().unwrap()
+        line["message"]["header"]["seq"].as_u64().unwrap()
     };
     for (k, line) in lines.iter().enumerate() {
         let line: serde_json::Value = serde_json::from_str(line).unwrap();

@@ -38,6 +38,15 @@ pub enum ServoFault {
         min_m: f64,
         max_m: f64,
     },
+    #[error(
+        "leg {leg} screw L{screw}: command at {speed_m_s:.4} m/s, over the screw's {max_m_s} m/s, refused"
+    )]
+    TooFast {
+        leg: u8,
+        screw: usize,
+        speed_m_s: f64,
+        max_m_s: f64,
+    },
     #[error("leg {leg} found no ground within {max_extension_m} m below its foothold")]
     NoGround { leg: u8, max_extension_m: f64 },
     #[error("bus {interface} node {node}: EMCY 0x{error_code:04X}")]
@@ -487,6 +496,21 @@ impl ServoCore {
                         length_m,
                         min_m,
                         max_m,
+                    };
+                    self.fault = Some(fault.clone());
+                    self.phase = StepPhase::Fault;
+                    return Err(fault);
+                }
+                // Nor faster than the screw goes: the planner checked the plan's speeds every
+                // millisecond, but this holds for whatever plan reaches the servo.
+                let max_m_s = self.model.screw_max_speed_m_s;
+                let speed_m_s = (length_m - self.command_m[i][s]).abs() / dt;
+                if speed_m_s > max_m_s {
+                    let fault = ServoFault::TooFast {
+                        leg: leg.number(),
+                        screw: s + 1,
+                        speed_m_s,
+                        max_m_s,
                     };
                     self.fault = Some(fault.clone());
                     self.phase = StepPhase::Fault;

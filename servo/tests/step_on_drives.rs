@@ -729,6 +729,56 @@ fn a_plan_that_would_leave_the_screw_bounds_stops_the_robot_before_any_target_le
 }
 
 #[test]
+fn a_plan_faster_than_the_screws_stops_the_robot_before_any_target_outruns_them() {
+    let (mut rig, plan) = on_flat_ground();
+    // The same step in a tenth of its time: well-formed, on the same footholds, but its screws
+    // would have to run several times their top speed.
+    let mut fast = plan.clone();
+    for t in &mut fast.segment_durations_s {
+        *t /= 10.0;
+    }
+    rig.servo.plan(fast.clone());
+    let mut before = rig.measured();
+    for _ in 0..step_limit_ms(&fast) {
+        before = rig.measured();
+        rig.tick();
+        if !rig.faults().is_empty() {
+            break;
+        }
+    }
+    let max_m_s = model().screw_max_speed_m_s;
+    match rig.faults()[..] {
+        [ServoFault::TooFast {
+            speed_m_s,
+            max_m_s: limit,
+            ..
+        }] => {
+            assert_eq!(*limit, max_m_s);
+            assert!(*speed_m_s > max_m_s);
+        }
+        ref other => panic!("no too-fast fault: {other:?}"),
+    }
+    // No target moved a screw faster than it goes: consecutive targets of one screw are at
+    // most a cycle's travel apart (the rig's cycle is robot.toml's, 1 ms), give or take the
+    // two counts that rounding each target to a count can add.
+    let cycle_s = 1.0 / robot_config().drives.cycle_hz;
+    let rounding_m_s = 2.0 * robot_config().drives.metres_per_count / cycle_s;
+    let mut last: std::collections::HashMap<(usize, usize), f64> = Default::default();
+    for (leg, screw, m) in &rig.targets {
+        if let Some(previous) = last.insert((*leg, *screw), *m) {
+            let speed_m_s = (m - previous).abs() / cycle_s;
+            assert!(
+                speed_m_s <= max_m_s + rounding_m_s,
+                "leg {} L{} target moved at {speed_m_s} m/s",
+                leg + 1,
+                screw + 1
+            );
+        }
+    }
+    rig.assert_all_stopped(&before);
+}
+
+#[test]
 fn the_plan_waits_for_every_drive_to_answer_the_sync_of_its_last_commands() {
     let (mut rig, plan) = on_flat_ground();
     rig.servo.plan(plan);
