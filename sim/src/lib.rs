@@ -4,6 +4,7 @@
 pub mod camera;
 pub mod node;
 pub mod plant;
+pub mod sensors;
 pub mod world;
 
 pub use camera::DepthCamera;

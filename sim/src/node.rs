@@ -5,7 +5,7 @@
 //! (`sensors/depth/points`, 10 Hz), the IMU orientation (`sensors/imu`, 100 Hz), and the ground
 //! truth with the world's own checks (`sim/truth`, 50 Hz).
 
-use hexapod_model::messages::{Header, Imu, PointCloud, SimTruth, Time, BODY_FRAME, GROUND_FRAME};
+use hexapod_model::messages::{Imu, PointCloud, SimTruth};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -17,17 +17,15 @@ use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_bridge::transport::CanTransport;
 use hexapod_model::config::ConfigSet;
 use hexapod_model::keys::{Process, Topic};
-use hexapod_model::{LegId, RobotModel, YawPitchRoll};
+use hexapod_model::{LegId, RobotModel};
 use hexapod_node::clock::Clock;
 use hexapod_node::process::TransportChoice;
 use hexapod_node::{Event, LocalSender, Node, ProcessArgs};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use tracing::{debug, error, info, warn};
 
 use crate::camera::DepthCamera;
 use crate::plant::{BusDrives, Plant};
+use crate::sensors::{FrameRequest, Sensors};
 use crate::world::World;
 
 #[derive(Debug, Parser)]
@@ -188,15 +186,9 @@ fn simulate(
     // scale); the loop waits the wall-clock share of a period.
     let clock = Clock::of_sim(&set.sim);
     let period = clock.wall(Duration::from_secs_f64(1.0 / set.robot.drives.cycle_hz));
-    let every = |hz: f64| ((set.robot.drives.cycle_hz / hz).round() as u64).max(1);
-    let (world_every, imu_every, truth_every) =
-        (every(200.0), every(set.sim.imu.rate_hz), every(50.0));
-    let camera_every = every(set.sim.camera.rate_hz);
-    let mut rng = ChaCha8Rng::seed_from_u64(set.sim.terrain.seed ^ 0x1A0);
-    let noise = Normal::new(0.0, set.sim.imu.orientation_noise_rad.max(0.0))?;
+    let mut sensors = Sensors::new(set)?;
     // The camera renders on its own thread: a frame takes longer than a cycle.
-    let (frame_tx, frame_rx) =
-        std::sync::mpsc::sync_channel::<(hexapod_model::BodyPose, u64, u64)>(1);
+    let (frame_tx, frame_rx) = std::sync::mpsc::sync_channel::<FrameRequest>(1);
     let terrain = plant.world().terrain().clone();
     let cloud_out = out.clone();
     std::thread::Builder::new()
@@ -205,8 +197,8 @@ fn simulate(
             // Rendering is the sensor's work, not the drives': it yields the cores to the
             // drive loop when they are short.
             hexapod_node::process::lower_priority("camera thread", CAMERA_NICE);
-            while let Ok((pose, stamp, seq)) = frame_rx.recv() {
-                let cloud = camera.render(&terrain, &pose, stamp, seq);
+            while let Ok(frame) = frame_rx.recv() {
+                let cloud = camera.render(&terrain, &frame.body, frame.stamp_ns, frame.seq);
                 // A cloud the publishers have no room for is dropped, as a busy camera's is.
                 cloud_out.send(Outgoing::Cloud(cloud));
             }
@@ -218,7 +210,6 @@ fn simulate(
     let mut deadline = start + period;
     let mut plant_clock = crate::PlantClock::new(start, period);
     let mut cycle: u64 = 0;
-    let (mut seq, mut imu_seq, mut cloud_seq) = (0u64, 0u64, 0u64);
     let mut failure_logged = false;
     let mut last_contacts = [true; 6];
     let mut received: Vec<Vec<hexapod_bridge::CanFrame>> = vec![Vec::new(); buses.len()];
@@ -240,7 +231,7 @@ fn simulate(
         }
         let elapsed_s = plant_clock.step_s() * clock.scale();
         let now = ms(deadline);
-        let output = plant.cycle(&received, now, elapsed_s, cycle % world_every == 0);
+        let output = plant.cycle(&received, now, elapsed_s, sensors.world_due(cycle));
         for r in received.iter_mut() {
             r.clear();
         }
@@ -251,13 +242,6 @@ fn simulate(
                 failure_logged = true;
             }
         }
-        let truth_due = cycle % truth_every == 0;
-        // What the truth message takes out of the plant, before the observation is borrowed.
-        let edge_touchdowns = if truth_due {
-            plant.take_edge_touchdowns()
-        } else {
-            Vec::new()
-        };
         let stamp = clock.now_ns();
         if let Some(o) = plant.observation() {
             if o.contacts != last_contacts {
@@ -281,49 +265,19 @@ fn simulate(
                 );
                 last_contacts = o.contacts;
             }
-            if cycle % imu_every == 0 {
-                let ypr = o.body.orientation;
-                imu_seq += 1;
-                let imu = Imu {
-                    header: Header::new(Time::from_nanos(stamp), imu_seq, BODY_FRAME),
-                    orientation: YawPitchRoll::new(
-                        ypr.yaw_rad + noise.sample(&mut rng),
-                        ypr.pitch_rad + noise.sample(&mut rng),
-                        ypr.roll_rad + noise.sample(&mut rng),
-                    ),
-                };
-                out.send(Outgoing::Imu(imu));
+        }
+        let readings = sensors.read(&mut plant, cycle, stamp);
+        if let Some(imu) = readings.imu {
+            out.send(Outgoing::Imu(imu));
+        }
+        // Dropped when the camera is still busy with the last frame.
+        if let Some(frame) = readings.frame {
+            if frame_tx.try_send(frame).is_ok() {
+                sensors.frame_taken();
             }
-            if cycle % camera_every == 0 {
-                // Dropped when the camera is still busy with the last frame; the clouds are
-                // numbered as published.
-                if frame_tx.try_send((o.body, stamp, cloud_seq + 1)).is_ok() {
-                    cloud_seq += 1;
-                }
-            }
-            if truth_due {
-                seq += 1;
-                let screws_m = plant.screw_lengths();
-                let truth = SimTruth {
-                    header: Header::new(Time::from_nanos(stamp), seq, GROUND_FRAME),
-                    body_pose: o.body,
-                    feet_m: o.feet_m.map(|f| [f.x, f.y, f.z]),
-                    contacts: o.contacts,
-                    stability_margin_m: if o.stability_margin_m.is_finite() {
-                        o.stability_margin_m
-                    } else {
-                        -1.0
-                    },
-                    screws_m,
-                    screw_loads_n: o.screw_loads_n,
-                    collisions: o.checks.collisions.clone(),
-                    penetration_m: o.checks.penetration_m.max(0.0),
-                    screw_violations: o.checks.screw_violations.clone(),
-                    edge_touchdowns,
-                    failure: plant.failure().map(|e| e.to_string()),
-                };
-                out.send(Outgoing::Truth(Box::new(truth)));
-            }
+        }
+        if let Some(truth) = readings.truth {
+            out.send(Outgoing::Truth(truth));
         }
         cycle += 1;
         deadline += period;

@@ -220,3 +220,68 @@ fn frames_after_the_last_sync_wait_for_the_next_one_without_a_replay() {
         "moved {moved_m}"
     );
 }
+
+#[test]
+fn the_sensors_read_at_their_rates_and_number_what_they_publish() {
+    use hexapod_model::config::ConfigSet;
+    use hexapod_sim::sensors::Sensors;
+
+    let (mut plant, c) = plant();
+    let mut set =
+        ConfigSet::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")).unwrap();
+    set.robot.drives.cycle_hz = CYCLE_HZ;
+    let mut sensors = Sensors::new(&set).unwrap();
+    let hold = cycle_frames(&c, &plant.screw_lengths());
+    let (mut world, mut imu, mut truths, mut frames) = (0, Vec::new(), Vec::new(), Vec::new());
+    // One simulated second.
+    for cycle in 0..CYCLE_HZ as u64 {
+        let observe = sensors.world_due(cycle);
+        world += usize::from(observe);
+        plant.cycle(&hold, 2000 + 4 * cycle, 1.0 / CYCLE_HZ, observe);
+        let stamp_ns = 1_000_000_000 + cycle * 4_000_000;
+        let readings = sensors.read(&mut plant, cycle, stamp_ns);
+        let truth_yaw = plant.observation().unwrap().body.orientation.yaw_rad;
+        if let Some(m) = readings.imu {
+            imu.push((m.header.seq, m.orientation.yaw_rad - truth_yaw));
+        }
+        if let Some(frame) = readings.frame {
+            assert_eq!(frame.stamp_ns, stamp_ns);
+            // A busy camera takes every other frame.
+            if frames.len() % 2 == 0 {
+                sensors.frame_taken();
+            }
+            frames.push(frame.seq);
+        }
+        if let Some(t) = readings.truth {
+            assert_eq!(t.header.timestamp.as_nanos(), stamp_ns);
+            truths.push(t.header.seq);
+        }
+    }
+    // 200 Hz of contact solves at 250 Hz is every cycle; 50 Hz of truth is every fifth.
+    assert_eq!(world, 250);
+    assert_eq!(truths, (1..=50).collect::<Vec<_>>());
+    // 10 Hz of frames, numbered by the frames the camera took.
+    assert_eq!(frames, [1, 2, 2, 3, 3, 4, 4, 5, 5, 6]);
+    // The IMU: numbered as published, within a cycle's rounding of its rate (every third
+    // cycle for 100 Hz at 250 Hz), its noise of sim.toml's deviation about the truth.
+    let seqs: Vec<u64> = imu.iter().map(|(s, _)| *s).collect();
+    assert_eq!(seqs, (1..=seqs.len() as u64).collect::<Vec<_>>());
+    let rate_hz = seqs.len() as f64;
+    let cycles_per_sample = (CYCLE_HZ / set.sim.imu.rate_hz).round();
+    assert!(
+        (rate_hz - CYCLE_HZ / cycles_per_sample).abs() <= 1.0,
+        "{rate_hz} Hz"
+    );
+    let sigma = set.sim.imu.orientation_noise_rad;
+    let errors: Vec<f64> = imu.iter().map(|(_, e)| *e).collect();
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    let std = (errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / errors.len() as f64).sqrt();
+    assert!(
+        mean.abs() < 3.0 * sigma / (errors.len() as f64).sqrt() + 1e-12,
+        "mean {mean}"
+    );
+    assert!(
+        (std - sigma).abs() < 0.3 * sigma,
+        "deviation {std} against {sigma}"
+    );
+}
