@@ -161,6 +161,26 @@ impl Iterator for CellBox {
         };
         Some((i, j))
     }
+
+    /// Row by row in two plain loops: what `for_each`, `fold` and the adaptors over them
+    /// (`filter`, `map`) run, as fast as the nested loops a caller would write.
+    #[inline]
+    fn fold<B, F: FnMut(B, Cell) -> B>(self, init: B, mut f: F) -> B {
+        let mut acc = init;
+        if self.first.0 > self.last.0 {
+            return acc;
+        }
+        let (mut i, mut j) = self.next;
+        while j <= self.last.1 {
+            while i <= self.last.0 {
+                acc = f(acc, (i, j));
+                i += 1;
+            }
+            i = self.first.0;
+            j += 1;
+        }
+        acc
+    }
 }
 
 /// `v.floor() as i64` without a call into libm (baseline x86-64 has no rounding instruction;
@@ -200,6 +220,14 @@ mod tests {
         let g = grid();
         let cells: Vec<Cell> = g.cells_in_box((-0.9, 2.1), (-0.4, 2.6)).collect();
         assert_eq!(cells, [(0, 0), (1, 0), (0, 1), (1, 1)]);
+        // Internal iteration (fold) visits the same cells in the same order, also part-way.
+        let mut region = g.cells_in_box((-0.9, 2.1), (-0.4, 2.6));
+        assert_eq!(region.next(), Some((0, 0)));
+        let rest = region.fold(Vec::new(), |mut v, c| {
+            v.push(c);
+            v
+        });
+        assert_eq!(rest, [(1, 0), (0, 1), (1, 1)]);
         assert_eq!(g.cells_in_box((-0.9, 2.1), (-0.9, 2.1)).count(), 1);
         assert_eq!(g.cells_in_box((0.0, 0.0), (-1.0, 0.0)).count(), 0);
         assert_eq!(g.cells_in_box((f64::NAN, 0.0), (1.0, 1.0)).count(), 0);

@@ -247,17 +247,17 @@ impl TerrainMap {
         self.max_height_of(self.geometry.cells_in_disc((x, y), radius_m))
     }
 
-    /// Highest of `cells` (minus infinity for none), or the first unknown one's centre.
+    /// Highest of `cells` (minus infinity for none), or the first unknown one's centre. A fold,
+    /// so that the regions run as plain loops; an unknown cell is rare, so the rest is scanned.
     #[inline]
     fn max_height_of(&self, cells: impl Iterator<Item = Cell>) -> Result<f64, (f64, f64)> {
-        let mut best = f64::NEG_INFINITY;
-        for (col, row) in cells {
-            match self.height(col, row) {
-                Some(h) => best = best.max(h),
-                None => return Err(self.cell_centre_m(col, row)),
-            }
-        }
-        Ok(best)
+        cells.fold(Ok(f64::NEG_INFINITY), |acc, (col, row)| match acc {
+            Ok(best) => match self.height(col, row) {
+                Some(h) => Ok(best.max(h)),
+                None => Err(self.cell_centre_m(col, row)),
+            },
+            unknown => unknown,
+        })
     }
 }
 
