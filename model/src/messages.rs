@@ -384,6 +384,64 @@ impl Pose {
     }
 }
 
+/// For a message in a Foxglove layout (foxglove.PointCloud, foxglove.Grid): in Rust its envelope
+/// is the one [`Header`]; on the wire the envelope's fields sit at the root beside the payload's,
+/// where Foxglove reads `timestamp` and `frame_id`. Given the message's payload fields, this
+/// writes its private wire mirror (refusing unknown fields, so decoding stays as strict as every
+/// other message's), the conversion from it, a serialisation through a borrowed mirror (no copy
+/// of the data), and the mirror's JSON Schema as the message's.
+macro_rules! foxglove_envelope {
+    ($name:ident, $wire:ident { $($(#[$doc:meta])* $field:ident: $ty:ty,)* }) => {
+        /// The wire form: the envelope flat at the root, as Foxglove reads it.
+        #[derive(Deserialize, JsonSchema)]
+        #[serde(deny_unknown_fields)]
+        struct $wire {
+            timestamp: Time,
+            seq: u64,
+            frame_id: String,
+            $($(#[$doc])* $field: $ty,)*
+        }
+
+        impl From<$wire> for $name {
+            fn from(w: $wire) -> Self {
+                Self {
+                    header: Header::new(w.timestamp, w.seq, w.frame_id),
+                    $($field: w.$field,)*
+                }
+            }
+        }
+
+        impl Serialize for $name {
+            fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+                #[derive(Serialize)]
+                struct Borrowed<'a> {
+                    timestamp: &'a Time,
+                    seq: u64,
+                    frame_id: &'a str,
+                    $($field: &'a $ty,)*
+                }
+                Borrowed {
+                    timestamp: &self.header.timestamp,
+                    seq: self.header.seq,
+                    frame_id: &self.header.frame_id,
+                    $($field: &self.$field,)*
+                }
+                .serialize(serializer)
+            }
+        }
+
+        impl JsonSchema for $name {
+            fn schema_name() -> std::borrow::Cow<'static, str> {
+                stringify!($name).into()
+            }
+
+            fn json_schema(generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+                $wire::json_schema(generator)
+            }
+        }
+    };
+}
+
 /// An organized depth point cloud in the layout of foxglove.PointCloud (plus `width`, `height`).
 /// Invalid pixels are NaN points: marked invalid, never faked.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -399,13 +457,7 @@ pub struct PointCloud {
     pub data: PackedBytes,
 }
 
-/// The wire form of [`PointCloud`]: the envelope flat at the root, as Foxglove reads it.
-#[derive(Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
-struct PointCloudWire {
-    timestamp: Time,
-    seq: u64,
-    frame_id: String,
+foxglove_envelope!(PointCloud, PointCloudWire {
     /// Sensor origin in `frame_id`.
     pose: Pose,
     width: u32,
@@ -413,62 +465,7 @@ struct PointCloudWire {
     point_stride: u32,
     fields: Vec<PackedElementField>,
     data: PackedBytes,
-}
-
-/// [`PointCloudWire`] borrowed into its wire form, to serialise without a copy of its data.
-#[derive(Serialize)]
-struct PointCloudWireRef<'a> {
-    timestamp: &'a Time,
-    seq: u64,
-    frame_id: &'a str,
-    pose: &'a Pose,
-    width: &'a u32,
-    height: &'a u32,
-    point_stride: &'a u32,
-    fields: &'a Vec<PackedElementField>,
-    data: &'a PackedBytes,
-}
-
-impl From<PointCloudWire> for PointCloud {
-    fn from(w: PointCloudWire) -> Self {
-        Self {
-            header: Header::new(w.timestamp, w.seq, w.frame_id),
-            pose: w.pose,
-            width: w.width,
-            height: w.height,
-            point_stride: w.point_stride,
-            fields: w.fields,
-            data: w.data,
-        }
-    }
-}
-
-impl Serialize for PointCloud {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        PointCloudWireRef {
-            timestamp: &self.header.timestamp,
-            seq: self.header.seq,
-            frame_id: &self.header.frame_id,
-            pose: &self.pose,
-            width: &self.width,
-            height: &self.height,
-            point_stride: &self.point_stride,
-            fields: &self.fields,
-            data: &self.data,
-        }
-        .serialize(serializer)
-    }
-}
-
-impl JsonSchema for PointCloud {
-    fn schema_name() -> std::borrow::Cow<'static, str> {
-        "PointCloud".into()
-    }
-
-    fn json_schema(generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
-        PointCloudWire::json_schema(generator)
-    }
-}
+});
 
 impl Message for PointCloud {
     const SCHEMA: &'static str = "hexapod.PointCloud";
@@ -506,13 +503,7 @@ pub struct Grid {
     pub data: PackedBytes,
 }
 
-/// The wire form of [`Grid`]: the envelope flat at the root, as Foxglove reads it.
-#[derive(Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
-struct GridWire {
-    timestamp: Time,
-    seq: u64,
-    frame_id: String,
+foxglove_envelope!(Grid, GridWire {
     /// Origin (corner of cell 0) and orientation of the grid in `frame_id`.
     pose: Pose,
     column_count: u32,
@@ -521,65 +512,7 @@ struct GridWire {
     cell_stride: u32,
     fields: Vec<PackedElementField>,
     data: PackedBytes,
-}
-
-/// [`GridWire`] borrowed into its wire form, to serialise without a copy of its data.
-#[derive(Serialize)]
-struct GridWireRef<'a> {
-    timestamp: &'a Time,
-    seq: u64,
-    frame_id: &'a str,
-    pose: &'a Pose,
-    column_count: &'a u32,
-    cell_size: &'a Vector2Msg,
-    row_stride: &'a u32,
-    cell_stride: &'a u32,
-    fields: &'a Vec<PackedElementField>,
-    data: &'a PackedBytes,
-}
-
-impl From<GridWire> for Grid {
-    fn from(w: GridWire) -> Self {
-        Self {
-            header: Header::new(w.timestamp, w.seq, w.frame_id),
-            pose: w.pose,
-            column_count: w.column_count,
-            cell_size: w.cell_size,
-            row_stride: w.row_stride,
-            cell_stride: w.cell_stride,
-            fields: w.fields,
-            data: w.data,
-        }
-    }
-}
-
-impl Serialize for Grid {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        GridWireRef {
-            timestamp: &self.header.timestamp,
-            seq: self.header.seq,
-            frame_id: &self.header.frame_id,
-            pose: &self.pose,
-            column_count: &self.column_count,
-            cell_size: &self.cell_size,
-            row_stride: &self.row_stride,
-            cell_stride: &self.cell_stride,
-            fields: &self.fields,
-            data: &self.data,
-        }
-        .serialize(serializer)
-    }
-}
-
-impl JsonSchema for Grid {
-    fn schema_name() -> std::borrow::Cow<'static, str> {
-        "Grid".into()
-    }
-
-    fn json_schema(generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
-        GridWire::json_schema(generator)
-    }
-}
+});
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]

@@ -251,13 +251,18 @@ impl TerrainMap {
     /// so that the regions run as plain loops; an unknown cell is rare, so the rest is scanned.
     #[inline]
     fn max_height_of(&self, cells: impl Iterator<Item = Cell>) -> Result<f64, (f64, f64)> {
-        cells.fold(Ok(f64::NEG_INFINITY), |acc, (col, row)| match acc {
-            Ok(best) => match self.height(col, row) {
-                Some(h) => Ok(best.max(h)),
-                None => Err(self.cell_centre_m(col, row)),
-            },
-            unknown => unknown,
-        })
+        let (best, unknown) =
+            cells.fold((f64::NEG_INFINITY, None), |(best, unknown), cell| {
+                match (unknown, self.height(cell.0, cell.1)) {
+                    (None, Some(h)) => (best.max(h), None),
+                    (None, None) => (best, Some(cell)),
+                    (first, _) => (best, first),
+                }
+            });
+        match unknown {
+            Some((col, row)) => Err(self.cell_centre_m(col, row)),
+            None => Ok(best),
+        }
     }
 }
 

@@ -208,6 +208,20 @@ impl Rig {
         panic!("bring-up did not finish: {:?}", self.events);
     }
 
+    /// Tick until the loop faults, for at most `limit_ms`: the screws measured in the tick
+    /// before the fault (where the quick stop began) and the time of the fault.
+    fn run_until_fault(&mut self, limit_ms: u64) -> ([[f64; 3]; 6], Option<u64>) {
+        let mut before = self.measured();
+        for _ in 0..limit_ms {
+            before = self.measured();
+            self.tick();
+            if !self.faults().is_empty() {
+                return (before, Some(self.now_ms));
+            }
+        }
+        (before, None)
+    }
+
     fn core(&self) -> &ServoCore {
         self.servo.core().expect("running")
     }
@@ -652,16 +666,7 @@ fn a_drive_whose_heartbeat_stops_is_named_and_every_drive_quick_stops() {
     let c = robot_config();
     let timeout_ms =
         u64::from(c.drives.heartbeat_ms) * u64::from(c.drives.heartbeat_timeout_periods);
-    let mut before = rig.measured();
-    let mut faulted_at = None;
-    for _ in 0..(2 * timeout_ms + 1000) {
-        before = rig.measured();
-        rig.tick();
-        if !rig.faults().is_empty() {
-            faulted_at = Some(rig.now_ms);
-            break;
-        }
-    }
+    let (before, faulted_at) = rig.run_until_fault(2 * timeout_ms + 1000);
     let faulted_at = faulted_at.expect("no fault for a silent heartbeat");
     // Not before the time-out (the last heartbeat came up to one period before the silence),
     // and within a heartbeat period and a cycle after it.
@@ -694,14 +699,7 @@ fn a_plan_that_would_leave_the_screw_bounds_stops_the_robot_before_any_target_le
         }
     }
     rig.servo.plan(high.clone());
-    let mut before = rig.measured();
-    for _ in 0..step_limit_ms(&high) {
-        before = rig.measured();
-        rig.tick();
-        if !rig.faults().is_empty() {
-            break;
-        }
-    }
+    let (before, _) = rig.run_until_fault(step_limit_ms(&high));
     match rig.faults()[..] {
         [ServoFault::OutOfBounds {
             leg,
@@ -738,14 +736,7 @@ fn a_plan_faster_than_the_screws_stops_the_robot_before_any_target_outruns_them(
         *t /= 10.0;
     }
     rig.servo.plan(fast.clone());
-    let mut before = rig.measured();
-    for _ in 0..step_limit_ms(&fast) {
-        before = rig.measured();
-        rig.tick();
-        if !rig.faults().is_empty() {
-            break;
-        }
-    }
+    let (before, _) = rig.run_until_fault(step_limit_ms(&fast));
     let max_m_s = model().screw_max_speed_m_s;
     match rig.faults()[..] {
         [ServoFault::TooFast {
