@@ -575,13 +575,14 @@ impl Stack {
     fn poll(&mut self) -> Option<String> {
         let now_s = self.began.elapsed().as_secs_f64();
         let mut actions = Vec::new();
-        for m in &mut self.members {
-            if let Ok(Some(status)) = m.child.try_wait() {
-                actions.extend(self.supervisor.exited(m.name, Exit::of(status), now_s));
+        let supervisor = &mut self.supervisor;
+        self.members.retain_mut(|m| match m.child.try_wait() {
+            Ok(Some(status)) => {
+                actions.extend(supervisor.exited(m.name, Exit::of(status), now_s));
+                false
             }
-        }
-        self.members
-            .retain_mut(|m| !matches!(m.child.try_wait(), Ok(Some(_))));
+            _ => true,
+        });
         actions.extend(self.supervisor.poll(now_s));
         self.act(actions)
     }

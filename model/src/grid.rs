@@ -104,10 +104,11 @@ impl GridGeometry {
             ),
             None => CellBox::EMPTY,
         };
+        // The vertices' cells once, not once per cell of the region.
+        let holding: Vec<Cell> = vertices.iter().map(|v| self.index_of(v.x, v.y)).collect();
         region.filter(move |cell| {
             let (cx, cy) = self.cell_centre_m(*cell);
-            hull.distance(&Vector2::new(cx, cy)) <= radius_m
-                || vertices.iter().any(|v| self.index_of(v.x, v.y) == *cell)
+            hull.distance(&Vector2::new(cx, cy)) <= radius_m || holding.contains(cell)
         })
     }
 }
