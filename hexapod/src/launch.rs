@@ -14,7 +14,8 @@ use hexapod_model::messages::{
     PlannerState, PlannerStatus, RobotState, ServoStatus, SimTruth, StepComplete,
 };
 use hexapod_node::clock::{wall_now_ns, Clock};
-use hexapod_node::{decode_sample, SessionArgs};
+use hexapod_node::decode_sample;
+use hexapod_node::hub::HubArgs;
 use serde_json::{json, Value};
 use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
@@ -71,6 +72,11 @@ pub struct SimArgs {
     /// too: on two cores, lower --cycle-hz with it (e.g. `--time-scale 2 --cycle-hz 125`).
     #[arg(long, default_value_t = 1.0)]
     pub time_scale: f64,
+    /// Robot id in the key expressions [default: robot.toml's id].
+    #[arg(long)]
+    pub robot_id: Option<String>,
+    #[command(flatten)]
+    pub hub: HubArgs,
 }
 
 /// How `hexapod sim` picks the CAN transport.
@@ -122,6 +128,10 @@ fn run_config(
     let dir = std::env::temp_dir().join(format!("hexapod-sim-config-{}", std::process::id()));
     Ok(run.write_to(&dir)?)
 }
+
+/// Set in every process the launcher starts to its own process id: tests find the run's
+/// processes by it, orphans too.
+pub const LAUNCHER_ENV: &str = "HEXAPOD_LAUNCHER_PID";
 
 /// A running child process of the stack.
 struct Member {
@@ -532,9 +542,10 @@ impl Stack {
             .unwrap_or_default();
         let child = Command::new(binary(name)?)
             .args(["--config-dir", &self.config_dir])
-            .args(["--connect", &self.endpoint, "--listen", "tcp/127.0.0.1:0"])
+            .args(["--connect", &self.endpoint])
             .args(["--robot-id", &self.robot_id])
             .args(&extra)
+            .env(LAUNCHER_ENV, std::process::id().to_string())
             .env(
                 "RUST_LOG",
                 std::env::var("RUST_LOG").unwrap_or("warn".into()),
@@ -668,9 +679,10 @@ async fn walk(
     if transport == "socketcan" && args.time_scale != 1.0 {
         bail!("--time-scale needs the virtual bus (--can virtual): SocketCAN drives run on the wall clock");
     }
-    let (listener, endpoint) = SessionArgs::loopback_listener()?;
-    let robot_id = format!("sim{}", std::process::id());
-    let session = listener.open(&set.dir).await?;
+    let hub = args.hub.open(&set.dir).await?;
+    let endpoint = hub.endpoint().to_string();
+    let robot_id = args.robot_id.clone().unwrap_or(set.robot.id.clone());
+    let session = hub.session;
     let keys = Keys::new(&robot_id)?;
     let subscriptions = Subscriptions::declare(&session, &keys).await?;
 

@@ -14,7 +14,7 @@ use hexapod_node::SessionArgs;
 use serde_json::json;
 use zenoh::sample::SampleKind;
 
-use crate::monitor::{render, Monitor};
+use crate::monitor::{link_rows, render, render_links, Monitor};
 
 #[derive(Debug, Args)]
 pub struct MonitorArgs {
@@ -30,6 +30,10 @@ pub struct MonitorArgs {
     /// Stop after this many seconds [default: until SIGINT or SIGTERM].
     #[arg(long)]
     pub duration: Option<f64>,
+    /// Show the hub's sessions and links instead (from Zenoh's admin space): who is
+    /// connected, over which protocol and address, since when.
+    #[arg(long)]
+    pub links: bool,
     #[command(flatten)]
     pub session: SessionArgs,
 }
@@ -165,6 +169,9 @@ pub fn monitor(config_dir: &Path, args: &MonitorArgs) -> Result<()> {
     }
     crate::runtime()?.block_on(async {
         let session = args.session.open(config_dir).await?;
+        if args.links {
+            return monitor_links(&session, args).await;
+        }
         // Samples are counted on Zenoh's thread, reading only the header off the payload in
         // place (clouds and maps are megabytes a second): no copy, no queue.
         let monitor = Arc::new(Mutex::new(Monitor::new(args.window)));
@@ -207,14 +214,7 @@ pub fn monitor(config_dir: &Path, args: &MonitorArgs) -> Result<()> {
                         let tokens: Vec<&str> = m.tokens().collect();
                         render(&rows, &tokens)
                     };
-                    // A terminal gets the table redrawn in place; a pipe gets each one.
-                    let mut stdout = std::io::stdout().lock();
-                    let written = if tty {
-                        write!(stdout, "\x1b[H\x1b[2J{table}")
-                    } else {
-                        writeln!(stdout, "{table}")
-                    };
-                    if written.and_then(|_| stdout.flush()).is_err() {
+                    if !show(&table, tty) {
                         break;
                     }
                 }
@@ -224,6 +224,41 @@ pub fn monitor(config_dir: &Path, args: &MonitorArgs) -> Result<()> {
         session.close().await.map_err(anyhow::Error::msg)?;
         Ok(())
     })
+}
+
+/// Redraw `table` in place on a terminal, or write it on a line of its own; false when
+/// stdout is gone.
+fn show(table: &str, tty: bool) -> bool {
+    let mut stdout = std::io::stdout().lock();
+    let written = if tty {
+        write!(stdout, "\x1b[H\x1b[2J{table}")
+    } else {
+        writeln!(stdout, "{table}")
+    };
+    written.and_then(|_| stdout.flush()).is_ok()
+}
+
+/// `hexapod monitor --links`.
+async fn monitor_links(session: &zenoh::Session, args: &MonitorArgs) -> Result<()> {
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(args.interval));
+    let stop = until_stopped(args.duration);
+    tokio::pin!(stop);
+    let tty = std::io::stdout().is_terminal();
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {
+                let routers = hexapod_node::hub::routers(session).await?;
+                let clients = hexapod_node::hub::clients(session).await?;
+                let rows = link_rows(&routers, &clients, wall_now_ns() / 1_000_000);
+                if !show(&render_links(&rows), tty) {
+                    break;
+                }
+            }
+            _ = &mut stop => break,
+        }
+    }
+    session.close().await.map_err(anyhow::Error::msg)?;
+    Ok(())
 }
 
 #[cfg(test)]

@@ -175,9 +175,141 @@ pub fn render(rows: &[Row], tokens: &[&str]) -> String {
     out
 }
 
+/// One session of a hub, as `hexapod monitor --links` shows it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkRow {
+    pub hub: String,
+    pub zid: String,
+    pub whatami: String,
+    /// The program and process on the other side, from its admin space, if it answered.
+    pub name: Option<String>,
+    pub pid: Option<u32>,
+    pub host: Option<String>,
+    /// Each link's protocol and remote address (`tcp/127.0.0.1:43122`).
+    pub links: Vec<String>,
+    pub since_s: Option<f64>,
+}
+
+/// The rows of every hub's sessions, joined with what each client says of itself.
+pub fn link_rows(
+    routers: &[hexapod_node::hub::RouterInfo],
+    clients: &[hexapod_node::hub::ClientInfo],
+    now_ms: u64,
+) -> Vec<LinkRow> {
+    use hexapod_node::hub::metadata_of;
+    let mut rows = Vec::new();
+    for router in routers {
+        let hub = metadata_of(&router.metadata).map_or(short_zid(&router.zid), |m| {
+            format!("{} ({})", short_zid(&router.zid), m.host)
+        });
+        for session in &router.sessions {
+            let metadata = clients
+                .iter()
+                .find(|c| c.zid == session.peer)
+                .and_then(|c| metadata_of(&c.metadata));
+            rows.push(LinkRow {
+                hub: hub.clone(),
+                zid: short_zid(&session.peer),
+                whatami: session.whatami.clone(),
+                name: metadata.as_ref().map(|m| m.name.clone()),
+                pid: metadata.as_ref().map(|m| m.pid),
+                host: metadata.as_ref().map(|m| m.host.clone()),
+                links: session.links.iter().map(|l| l.dst.clone()).collect(),
+                since_s: metadata
+                    .as_ref()
+                    .map(|m| now_ms.saturating_sub(m.started_unix_ms) as f64 / 1e3),
+            });
+        }
+    }
+    rows.sort_by(|a, b| (&a.hub, &a.name, &a.zid).cmp(&(&b.hub, &b.name, &b.zid)));
+    rows
+}
+
+/// Zenoh ids are 32 hex digits; eight tell them apart.
+fn short_zid(zid: &str) -> String {
+    zid.chars().take(8).collect()
+}
+
+/// The table of sessions.
+pub fn render_links(rows: &[LinkRow]) -> String {
+    let name_width = rows
+        .iter()
+        .filter_map(|r| r.name.as_ref().map(String::len))
+        .max()
+        .unwrap_or(4)
+        .max(4);
+    let mut out = format!(
+        "{:<20}  {:<8}  {:<6}  {:<name_width$}  {:>7}  {:<10}  {:>9}  links\n",
+        "hub", "zid", "kind", "name", "pid", "host", "since"
+    );
+    for r in rows {
+        out.push_str(&format!(
+            "{:<20}  {:<8}  {:<6}  {:<name_width$}  {:>7}  {:<10}  {:>9}  {}\n",
+            r.hub,
+            r.zid,
+            r.whatami,
+            r.name.as_deref().unwrap_or("?"),
+            r.pid.map_or("-".into(), |p| p.to_string()),
+            r.host.as_deref().unwrap_or("-"),
+            r.since_s.map_or("-".into(), duration),
+            r.links.join(" "),
+        ));
+    }
+    if rows.is_empty() {
+        out.push_str("(no sessions: is a hub running, with its admin space readable?)\n");
+    }
+    out
+}
+
+/// `3h02m`, `4m10s`, `12.5s`.
+fn duration(s: f64) -> String {
+    let whole = s as u64;
+    match whole {
+        0..60 => format!("{s:.1}s"),
+        60..3600 => format!("{}m{:02}s", whole / 60, whole % 60),
+        _ => format!("{}h{:02}m", whole / 3600, (whole % 3600) / 60),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn links_join_the_hub_sessions_with_what_each_client_says_of_itself() {
+        let routers: Vec<hexapod_node::hub::RouterInfo> = serde_json::from_str(
+            r#"[{"zid": "aaaaaaaa11112222", "locators": ["tcp/127.0.0.1:7447"],
+                 "metadata": {"name": "hexapod sim", "pid": 10, "host": "robot", "started_unix_ms": 0},
+                 "sessions": [
+                   {"peer": "bbbbbbbb3333", "whatami": "client",
+                    "links": [{"src": "tcp/127.0.0.1:7447", "dst": "tcp/127.0.0.1:50000"}]},
+                   {"peer": "cccccccc4444", "whatami": "client",
+                    "links": [{"src": "tls/10.0.0.1:7447", "dst": "tls/10.0.0.2:41000"}]}
+                 ]}]"#,
+        )
+        .unwrap();
+        let clients: Vec<hexapod_node::hub::ClientInfo> = serde_json::from_str(
+            r#"[{"zid": "bbbbbbbb3333",
+                 "metadata": {"name": "hexapod-servo", "pid": 42, "host": "robot", "started_unix_ms": 1000}},
+                {"zid": "dddd", "metadata": {"name": "strawberry"}}]"#,
+        )
+        .unwrap();
+        let rows = link_rows(&routers, &clients, 3_726_000);
+        assert_eq!(rows.len(), 2);
+        // Sorted by name: the one that did not say comes first.
+        assert_eq!(rows[0].zid, "cccccccc");
+        assert_eq!(rows[0].name, None);
+        assert_eq!(rows[0].links, ["tls/10.0.0.2:41000"]);
+        assert_eq!(rows[1].name.as_deref(), Some("hexapod-servo"));
+        assert_eq!(rows[1].pid, Some(42));
+        assert_eq!(rows[1].since_s, Some(3725.0));
+        assert_eq!(rows[1].hub, "aaaaaaaa (robot)");
+        let table = render_links(&rows);
+        assert!(table.contains("hexapod-servo"), "{table}");
+        assert!(table.contains("1h02m"), "{table}");
+        assert!(table.contains("tcp/127.0.0.1:50000"), "{table}");
+        assert!(render_links(&[]).contains("no sessions"));
+    }
 
     const S: u64 = 1_000_000_000;
 

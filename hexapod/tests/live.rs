@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use hexapod_model::keys::{Keys, Process, Topic};
 use hexapod_model::YawPitchRoll;
-use hexapod_node::SessionArgs;
+use hexapod_node::hub::HubArgs;
 
 fn config_dir() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../config"))
@@ -48,10 +48,11 @@ fn imu(seq: u64) -> Imu {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn echo_prints_what_is_published_and_monitor_counts_rate_gaps_and_liveliness() {
-    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let keys = Keys::new(&format!("live{}", std::process::id())).unwrap();
     let key = keys.topic(Topic::Imu);
-    let session = listener.open(&config_dir()).await.unwrap();
+    let hub = HubArgs::loopback().open(&config_dir()).await.unwrap();
+    let endpoint = hub.endpoint().to_string();
+    let session = hub.session;
     let config = config_dir().display().to_string();
     let watched = keys.all();
     let mut echo = tool(&[
@@ -80,7 +81,15 @@ async fn echo_prints_what_is_published_and_monitor_counts_rate_gaps_and_liveline
     ]);
     // Both tools connected, and their subscriptions given time to reach this session.
     let connected = Instant::now();
-    while session.info().peers_zid().await.count() < 2 {
+    let clients = || async {
+        let routers = hexapod_node::hub::routers(&session).await.unwrap();
+        routers
+            .iter()
+            .flat_map(|r| &r.sessions)
+            .filter(|s| s.whatami == "client")
+            .count()
+    };
+    while clients().await < 2 {
         assert!(
             connected.elapsed() < Duration::from_secs(30),
             "the tools did not connect"

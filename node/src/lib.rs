@@ -6,6 +6,7 @@
 
 pub mod clock;
 pub mod event_loop;
+pub mod hub;
 pub mod process;
 pub mod supervise;
 pub mod testing;
@@ -28,6 +29,11 @@ pub enum NodeError {
     Config { path: PathBuf, message: String },
     #[error("zenoh: {0}")]
     Zenoh(String),
+    #[error(
+        "no hub answered at {endpoints} ({detail}): is `hexapod sim` or `hexapod up` running? \
+         --connect names another endpoint"
+    )]
+    NoHub { endpoints: String, detail: String },
 }
 
 impl NodeError {
@@ -37,21 +43,20 @@ impl NodeError {
     }
 }
 
-/// Zenoh session arguments shared by every process and tool.
+/// Zenoh session arguments shared by every process and tool: a client of the hub
+/// ([`hub`]), which it reaches at the file's endpoint or `--connect`'s.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct SessionArgs {
     /// Zenoh JSON5 configuration [default: <config-dir>/zenoh.json5].
     #[arg(long, env = "ZENOH_CONFIG")]
     pub zenoh_config: Option<PathBuf>,
-    /// Endpoints to connect to, replacing the file's (e.g. tcp/127.0.0.1:7447). Repeatable.
+    /// The hub's endpoint, replacing the file's (e.g. tcp/127.0.0.1:7447). Repeatable: the
+    /// first that answers is taken.
     #[arg(long = "connect", value_name = "ENDPOINT")]
     pub connect: Vec<String>,
-    /// Endpoints to listen on, replacing the file's (e.g. tcp/127.0.0.1:7447). Repeatable.
-    #[arg(long = "listen", value_name = "ENDPOINT")]
-    pub listen: Vec<String>,
 }
 
-fn json_list(items: &[String]) -> String {
+pub(crate) fn json_list(items: &[String]) -> String {
     let quoted: Vec<String> = items.iter().map(|e| format!("{e:?}")).collect();
     format!("[{}]", quoted.join(","))
 }
@@ -74,35 +79,77 @@ impl SessionArgs {
                 .insert_json5("connect/endpoints", &json_list(&self.connect))
                 .map_err(|e| config_error(format!("--connect: {e}")))?;
         }
-        if !self.listen.is_empty() {
-            config
-                .insert_json5("listen/endpoints", &json_list(&self.listen))
-                .map_err(|e| config_error(format!("--listen: {e}")))?;
-        }
+        set_metadata(&mut config).map_err(config_error)?;
         Ok(config)
     }
 
-    /// Listening on a free TCP port of 127.0.0.1 (IPv4: User-Mode Linux has no IPv6), for a
-    /// session others join (the launcher's, a test's); with the endpoint to connect them to.
-    pub fn loopback_listener() -> std::io::Result<(Self, String)> {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")?
-            .local_addr()?
-            .port();
-        let endpoint = format!("tcp/127.0.0.1:{port}");
-        Ok((
-            Self {
-                listen: vec![endpoint.clone()],
-                ..Self::default()
-            },
-            endpoint,
-        ))
+    /// A client of the hub at `endpoint`.
+    pub fn connecting_to(endpoint: &str) -> Self {
+        Self {
+            connect: vec![endpoint.to_string()],
+            ..Self::default()
+        }
     }
 
     /// Open a session with this configuration.
     pub async fn open(&self, config_dir: &Path) -> Result<zenoh::Session, NodeError> {
         let config = self.zenoh_config(config_dir)?;
-        zenoh::open(config).await.map_err(NodeError::zenoh)
+        let endpoints = config.get_json("connect/endpoints").unwrap_or_default();
+        zenoh::open(config).await.map_err(|e| {
+            let detail = e.to_string();
+            if detail.contains("Unable to connect") {
+                NodeError::NoHub {
+                    endpoints,
+                    detail: "timed out".into(),
+                }
+            } else {
+                NodeError::zenoh(detail)
+            }
+        })
     }
+}
+
+/// What a session says of itself in its admin space (Zenoh's `metadata`), for
+/// `hexapod monitor --links`: which program, which process, on which host, since when.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SessionMetadata {
+    /// The program, with its subcommand (`hexapod-planner`, `hexapod monitor`).
+    pub name: String,
+    pub pid: u32,
+    pub host: String,
+    pub started_unix_ms: u64,
+}
+
+impl SessionMetadata {
+    /// This process's.
+    pub fn of_this_process() -> Self {
+        let mut args = std::env::args();
+        let program = args
+            .next()
+            .map(|a| a.rsplit('/').next().unwrap_or_default().to_string())
+            .unwrap_or_default();
+        let name = match args.next() {
+            Some(sub) if !sub.starts_with('-') => format!("{program} {sub}"),
+            _ => program,
+        };
+        Self {
+            name,
+            pid: std::process::id(),
+            host: std::fs::read_to_string("/proc/sys/kernel/hostname")
+                .map(|h| h.trim().to_string())
+                .unwrap_or_default(),
+            started_unix_ms: clock::wall_now_ns() / 1_000_000,
+        }
+    }
+}
+
+/// This process's [`SessionMetadata`] into a Zenoh configuration.
+pub(crate) fn set_metadata(config: &mut zenoh::Config) -> Result<(), String> {
+    let metadata =
+        serde_json::to_string(&SessionMetadata::of_this_process()).map_err(|e| e.to_string())?;
+    config
+        .insert_json5("metadata", &metadata)
+        .map_err(|e| format!("metadata: {e}"))
 }
 
 /// The Zenoh encoding of a message type: JSON with the type's schema name.

@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 use hexapod_bridge::transport::{CanTransport, TransportKind};
 use hexapod_bridge::CanFrame;
 use hexapod_model::keys::Keys;
+use hexapod_node::hub::HubArgs;
 use hexapod_node::virtual_can::VirtualCanTransport;
 use hexapod_node::SessionArgs;
 
@@ -16,16 +17,13 @@ fn config_dir() -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_cross_between_processes_like_a_broadcast_bus() {
-    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
-    let a = listener.open(&config_dir()).await.unwrap();
-    let b = SessionArgs {
-        listen: vec!["tcp/127.0.0.1:0".into()],
-        connect: vec![endpoint],
-        ..Default::default()
-    }
-    .open(&config_dir())
-    .await
-    .unwrap();
+    let hub = HubArgs::loopback().open(&config_dir()).await.unwrap();
+    let endpoint = hub.endpoint().to_string();
+    let a = hub.session;
+    let b = SessionArgs::connecting_to(&endpoint)
+        .open(&config_dir())
+        .await
+        .unwrap();
     let keys = Keys::new(&format!("vc{}", std::process::id())).unwrap();
     let (ka, kb) = (keys.clone(), keys.clone());
     // The transports are blocking, as the control thread uses them: run them off the runtime.

@@ -6,29 +6,39 @@ use std::time::Duration;
 
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::YawPitchRoll;
+use hexapod_node::hub::HubArgs;
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
 
 fn config_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+/// A hub on a free port and two clients of it: what passes between them passes the hub.
+async fn hub_and_two_clients() -> (hexapod_node::hub::Hub, zenoh::Session, zenoh::Session) {
+    let hub = HubArgs::loopback().open(&config_dir()).await.unwrap();
+    let client = || async {
+        SessionArgs::connecting_to(hub.endpoint())
+            .open(&config_dir())
+            .await
+            .unwrap()
+    };
+    let (a, b) = (client().await, client().await);
+    (hub, a, b)
 }
 
 #[test]
-fn the_shipped_zenoh_config_loads_and_overrides_apply() {
-    let args = SessionArgs {
-        listen: vec!["tcp/127.0.0.1:7999".into()],
-        ..SessionArgs::default()
-    };
-    let config = args.zenoh_config(&config_dir()).unwrap();
-    let text = format!("{config}");
-    assert!(text.contains("tcp/127.0.0.1:7999"), "{text}");
+fn the_shipped_zenoh_config_is_a_client_of_the_hub_and_overrides_apply() {
+    let config = SessionArgs::default().zenoh_config(&config_dir()).unwrap();
+    assert_eq!(config.get_json("mode").unwrap(), "\"client\"");
+    assert_eq!(
+        config.get_json("connect/endpoints").unwrap(),
+        "[\"tcp/127.0.0.1:7447\"]"
+    );
+    let config = SessionArgs::connecting_to("tcp/127.0.0.1:7999")
+        .zenoh_config(&config_dir())
+        .unwrap();
+    let text = config.get_json("connect/endpoints").unwrap();
+    assert_eq!(text, "[\"tcp/127.0.0.1:7999\"]");
     let missing = SessionArgs {
         zenoh_config: Some("/nonexistent/zenoh.json5".into()),
         ..SessionArgs::default()
@@ -42,19 +52,7 @@ fn the_shipped_zenoh_config_loads_and_overrides_apply() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_message_crosses_loopback_with_its_schema_and_bad_ones_are_refused() {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let listener = SessionArgs {
-        listen: vec![endpoint.clone()],
-        connect: vec![],
-        ..Default::default()
-    };
-    let dialer = SessionArgs {
-        listen: vec!["tcp/127.0.0.1:0".into()],
-        connect: vec![endpoint],
-        ..Default::default()
-    };
-    let a = listener.open(&config_dir()).await.unwrap();
-    let b = dialer.open(&config_dir()).await.unwrap();
+    let (_hub, a, b) = hub_and_two_clients().await;
     let keys = Keys::new("t1").unwrap();
     let key = keys.topic(Topic::Imu);
     let subscriber = b.declare_subscriber(&key).await.unwrap();
@@ -113,22 +111,7 @@ async fn a_message_crosses_loopback_with_its_schema_and_bad_ones_are_refused() {
 async fn liveliness_tokens_appear_and_vanish() {
     use hexapod_model::keys::Process;
     use zenoh::sample::SampleKind;
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let a = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open(&config_dir())
-    .await
-    .unwrap();
-    let b = SessionArgs {
-        listen: vec!["tcp/127.0.0.1:0".into()],
-        connect: vec![endpoint],
-        ..Default::default()
-    }
-    .open(&config_dir())
-    .await
-    .unwrap();
+    let (_hub, a, b) = hub_and_two_clients().await;
     let keys = Keys::new("t2").unwrap();
     let watcher = b
         .liveliness()

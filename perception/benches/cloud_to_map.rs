@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 use hexapod_model::config::{load_file, SimConfig};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::{BodyPose, YawPitchRoll};
+use hexapod_node::hub::HubArgs;
 use hexapod_node::testing::{shipped_config, KillOnDrop};
 use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
 use hexapod_sim::DepthCamera;
@@ -30,14 +31,6 @@ fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
         step_index: 0,
         phase: StepPhase::Holding,
     }
-}
-
-fn free_endpoint() -> String {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port();
-    format!("tcp/127.0.0.1:{port}")
 }
 
 fn percentile_ms(sorted: &[Duration], q: f64) -> f64 {
@@ -72,27 +65,21 @@ async fn main() {
     // `cargo bench` passes `--bench`; `cargo test --benches` runs it once, quickly.
     let quick = !std::env::args().any(|a| a == "--bench");
     let clouds_n = if quick { 3 } else { arg("--clouds", 100) };
-    let endpoint = free_endpoint();
+    let hub = HubArgs::loopback()
+        .open(&shipped_config())
+        .await
+        .expect("the hub");
+    let endpoint = hub.endpoint().to_string();
     let robot_id = format!("lat{}", std::process::id());
-    let session = SessionArgs {
-        listen: vec![endpoint.clone()],
-        ..Default::default()
-    }
-    .open(&shipped_config())
-    .await
-    .expect("zenoh session");
-    let peer = SessionArgs {
-        connect: vec![endpoint.clone()],
-        listen: vec!["tcp/127.0.0.1:0".into()],
-        ..Default::default()
-    }
-    .open(&shipped_config())
-    .await
-    .expect("second zenoh session");
+    let session = hub.session;
+    let peer = SessionArgs::connecting_to(&endpoint)
+        .open(&shipped_config())
+        .await
+        .expect("second zenoh session");
     let _perception = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_hexapod-perception"))
             .args(["--config-dir", shipped_config().to_str().unwrap()])
-            .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
+            .args(["--connect", &endpoint])
             .args(["--robot-id", &robot_id])
             .stdout(Stdio::null())
             .stderr(Stdio::null())

@@ -10,8 +10,9 @@ use std::time::{Duration, Instant};
 use hexapod_model::config::{load_file, SimConfig};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::{BodyPose, YawPitchRoll};
+use hexapod_node::hub::HubArgs;
 use hexapod_node::testing::{shipped_config, KillOnDrop};
-use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+use hexapod_node::{decode_sample, JsonPublisher};
 use hexapod_sim::DepthCamera;
 use hexapod_terrain::{Generator, GeneratorParams};
 use nalgebra::Vector3;
@@ -30,19 +31,13 @@ fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
-    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
+    let hub = HubArgs::loopback().open(&shipped_config()).await.unwrap();
+    let endpoint = hub.endpoint().to_string();
     let robot_id = format!("xp{}", std::process::id());
-    let session = listener.open(&shipped_config()).await.unwrap();
+    let session = hub.session;
     let child = Command::new(env!("CARGO_BIN_EXE_hexapod-perception"))
         .args(["--config-dir", shipped_config().to_str().unwrap()])
-        .args([
-            "--connect",
-            &endpoint,
-            "--listen",
-            "tcp/127.0.0.1:0",
-            "--robot-id",
-            &robot_id,
-        ])
+        .args(["--connect", &endpoint, "--robot-id", &robot_id])
         .stdout(Stdio::null())
         .stderr(Stdio::inherit())
         .spawn()

@@ -10,20 +10,22 @@ use hexapod_model::messages::{
     self, ElevationMap, Message, PlannerState, PlannerStatus, RobotState, StepPlan,
 };
 use hexapod_model::RobotModel;
+use hexapod_node::hub::HubArgs;
 use hexapod_node::testing::{shipped_config, KillOnDrop};
-use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+use hexapod_node::{decode_sample, JsonPublisher};
 use hexapod_planner::{RobotSnapshot, TerrainMap};
 use hexapod_terrain::{Generator, GeneratorParams};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_state_and_a_map_over_zenoh_come_back_as_a_step_plan() {
-    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let robot_id = format!("pp{}", std::process::id());
-    let session = listener.open(&shipped_config()).await.unwrap();
+    let hub = HubArgs::loopback().open(&shipped_config()).await.unwrap();
+    let endpoint = hub.endpoint().to_string();
+    let session = hub.session;
     let _child = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_hexapod-planner"))
             .args(["--config-dir", shipped_config().to_str().unwrap()])
-            .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
+            .args(["--connect", &endpoint])
             .args(["--robot-id", &robot_id, "--goal", "5,0"])
             .stdout(Stdio::null())
             .stderr(Stdio::inherit())

@@ -12,8 +12,9 @@ use std::time::{Duration, Instant};
 use hexapod_model::config::ConfigSet;
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{RobotState, ServoStatus, StepComplete, StepPhase, StepPlan};
+use hexapod_node::hub::HubArgs;
 use hexapod_node::testing::{shipped_config, KillOnDrop};
-use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+use hexapod_node::{decode_sample, JsonPublisher};
 use hexapod_servo::testing::FirstStep;
 
 /// The shipped configuration with a longer heartbeat time-out and a 250 Hz cycle: seven
@@ -48,12 +49,13 @@ fn simdrive() -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_plan_over_zenoh_is_executed_on_drives_in_other_processes() {
-    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let robot_id = format!("sv{}", std::process::id());
-    let session = listener.open(&config_dir()).await.unwrap();
+    let hub = HubArgs::loopback().open(&config_dir()).await.unwrap();
+    let endpoint = hub.endpoint().to_string();
+    let session = hub.session;
     let common = |cmd: &mut Command| {
         cmd.args(["--config-dir", config_dir().to_str().unwrap()])
-            .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
+            .args(["--connect", &endpoint])
             .args(["--robot-id", &robot_id, "--transport", "virtual"])
             .stdout(Stdio::null())
             .stderr(Stdio::null());

@@ -8,18 +8,19 @@ use hexapod_bridge::canopen::NodeId;
 use hexapod_bridge::master::{BringUp, DriveSetup};
 use hexapod_bridge::transport::CanTransport;
 use hexapod_model::keys::Keys;
+use hexapod_node::hub::HubArgs;
 use hexapod_node::testing::{shipped_config, KillOnDrop};
 use hexapod_node::virtual_can::VirtualCanTransport;
-use hexapod_node::SessionArgs;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_simdrive_process_is_brought_up_over_the_virtual_bus() {
-    let (listener, endpoint) = SessionArgs::loopback_listener().unwrap();
     let robot_id = format!("sd{}", std::process::id());
-    let session = listener.open(&shipped_config()).await.unwrap();
+    let hub = HubArgs::loopback().open(&shipped_config()).await.unwrap();
+    let endpoint = hub.endpoint().to_string();
+    let session = hub.session;
     let child = Command::new(env!("CARGO_BIN_EXE_simdrive"))
         .args(["--config-dir", shipped_config().to_str().unwrap()])
-        .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
+        .args(["--connect", &endpoint])
         .args([
             "--robot-id",
             &robot_id,

@@ -165,16 +165,6 @@ impl Drop for Process {
     }
 }
 
-/// A free TCP port on 127.0.0.1 (IPv4: User-Mode Linux's kernel has no IPv6).
-pub fn free_endpoint() -> String {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("address")
-        .port();
-    format!("tcp/127.0.0.1:{port}")
-}
-
 /// One frame of a `candump -L` log.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoggedFrame {

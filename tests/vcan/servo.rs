@@ -18,9 +18,10 @@ use hexapod_bridge::master::DriveSetup;
 use hexapod_model::config::{load_file, RobotConfig};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{RobotState, ServoStatus, StepPhase, StepPlan};
-use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+use hexapod_node::hub::HubArgs;
+use hexapod_node::{decode_sample, JsonPublisher};
 use hexapod_system_tests::{
-    binary, first_step_plan, free_endpoint, patched_config, Capture, LoggedFrame, Process, VcanEnv,
+    binary, first_step_plan, patched_config, Capture, LoggedFrame, Process, VcanEnv,
 };
 use nix::sys::signal::Signal;
 use zenoh::handlers::{RingChannel, RingChannelHandler};
@@ -61,15 +62,10 @@ impl Stack {
         }
         let config_dir = patched_config(tag, &patches);
         let robot: RobotConfig = load_file(&config_dir.join("robot.toml")).unwrap();
-        let endpoint = free_endpoint();
+        let hub = HubArgs::loopback().open(&config_dir).await.unwrap();
+        let endpoint = hub.endpoint().to_string();
         let robot_id = format!("{tag}{}", std::process::id());
-        let session = SessionArgs {
-            listen: vec![endpoint.clone()],
-            ..Default::default()
-        }
-        .open(&config_dir)
-        .await
-        .unwrap();
+        let session = hub.session;
         let keys = Keys::new(&robot_id).unwrap();
         // Ring channels keep the newest samples: a full FIFO would block Zenoh's receive path
         // and so every other subscription.
@@ -109,7 +105,7 @@ impl Stack {
             "--rt-priority",
             "70",
         ])
-        .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
+        .args(["--connect", &endpoint])
         .args(["--robot-id", &robot_id])
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())

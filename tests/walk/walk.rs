@@ -22,7 +22,7 @@ fn scratch(name: &str) -> PathBuf {
 fn walk(terrain: &str, extra: &[&str]) -> (Value, String, Option<i32>) {
     let report = scratch(&format!("{terrain}.json"));
     let output = Command::new(binary("hexapod"))
-        .args(["sim", "--config-dir"])
+        .args(["sim", "--hub-listen", "tcp/127.0.0.1:0", "--config-dir"])
         .arg(shipped_config())
         .args(["--terrain", terrain, "--report"])
         .arg(&report)
@@ -269,7 +269,7 @@ fn a_walk_at_twice_the_wall_clock_keeps_every_process_in_step() {
 fn a_process_killed_mid_walk_stops_the_stack_with_the_drives_holding() {
     let report = scratch("killed.json");
     let mut launcher = Command::new(binary("hexapod"))
-        .args(["sim", "--config-dir"])
+        .args(["sim", "--hub-listen", "tcp/127.0.0.1:0", "--config-dir"])
         .arg(shipped_config())
         .args(["--terrain", "flat", "--report"])
         .arg(&report)
@@ -339,27 +339,30 @@ fn a_process_killed_mid_walk_stops_the_stack_with_the_drives_holding() {
 }
 
 /// Processes of the run `hexapod sim` (process `launcher`) started whose program is `name`:
-/// they carry the run's robot id `sim<launcher pid>` on their command lines (an orphan would
-/// no longer have the launcher as its parent).
+/// the launcher sets HEXAPOD_LAUNCHER_PID in their environments (an orphan would no longer have
+/// the launcher as its parent).
 fn children_named(launcher: u32, name: &str) -> Vec<u32> {
-    let robot_id = format!("sim{launcher}");
+    let mark = format!("HEXAPOD_LAUNCHER_PID={launcher}");
     let mut found = Vec::new();
     for entry in std::fs::read_dir("/proc").unwrap().flatten() {
         let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
             continue;
         };
-        let Ok(cmdline) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+        let (Ok(cmdline), Ok(environ)) = (
+            std::fs::read(format!("/proc/{pid}/cmdline")),
+            std::fs::read(format!("/proc/{pid}/environ")),
+        ) else {
             continue;
         };
-        let args: Vec<String> = cmdline
-            .split(|b| *b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        let program = args.first().map(|a| a.rsplit('/').next().unwrap_or(""));
-        if program == Some(name)
-            && args
-                .windows(2)
-                .any(|w| w[0] == "--robot-id" && w[1] == robot_id)
+        let program = cmdline.split(|b| *b == 0).next().map(|a| {
+            String::from_utf8_lossy(a)
+                .rsplit('/')
+                .next()
+                .unwrap_or("")
+                .to_string()
+        });
+        if program.as_deref() == Some(name)
+            && environ.split(|b| *b == 0).any(|v| v == mark.as_bytes())
         {
             found.push(pid);
         }

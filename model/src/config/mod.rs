@@ -27,6 +27,8 @@ pub const PLANNER_FILE: &str = "planner.toml";
 pub const PERCEPTION_FILE: &str = "perception.toml";
 pub const SIM_FILE: &str = "sim.toml";
 pub const ZENOH_FILE: &str = "zenoh.json5";
+/// The hub's (the Zenoh router's) configuration.
+pub const HUB_FILE: &str = "hub.json5";
 
 /// Environment variable naming the configuration directory when `--config-dir` is not given.
 pub const CONFIG_DIR_ENV: &str = "HEXAPOD_CONFIG_DIR";
@@ -200,8 +202,10 @@ pub struct ConfigSet {
     pub planner: PlannerConfig,
     pub perception: PerceptionConfig,
     pub sim: SimConfig,
-    /// Path of the Zenoh JSON5 configuration (read by Zenoh itself).
+    /// Path of the processes' Zenoh JSON5 configuration (read by Zenoh itself).
     pub zenoh_path: PathBuf,
+    /// Path of the hub's Zenoh JSON5 configuration.
+    pub hub_path: PathBuf,
 }
 
 impl ConfigSet {
@@ -222,13 +226,16 @@ impl ConfigSet {
         );
         let sim = take(load_file::<SimConfig>(&dir.join(SIM_FILE)), &mut errors);
         let zenoh_path = dir.join(ZENOH_FILE);
-        if let Err(e) = std::fs::metadata(&zenoh_path) {
-            errors.push(ConfigError {
-                file: zenoh_path.clone(),
-                key: None,
-                line: None,
-                message: format!("cannot read the file: {e}"),
-            });
+        let hub_path = dir.join(HUB_FILE);
+        for path in [&zenoh_path, &hub_path] {
+            if let Err(e) = std::fs::metadata(path) {
+                errors.push(ConfigError {
+                    file: path.clone(),
+                    key: None,
+                    line: None,
+                    message: format!("cannot read the file: {e}"),
+                });
+            }
         }
         match (robot, planner, perception, sim) {
             (Some(robot), Some(planner), Some(perception), Some(sim)) if errors.is_empty() => {
@@ -239,6 +246,7 @@ impl ConfigSet {
                     perception,
                     sim,
                     zenoh_path,
+                    hub_path,
                 })
             }
             _ => Err(ConfigErrors(errors)),
@@ -269,11 +277,10 @@ impl ConfigSet {
         write(dir, PLANNER_FILE, &self.planner)?;
         write(dir, PERCEPTION_FILE, &self.perception)?;
         write(dir, SIM_FILE, &self.sim)?;
-        let zenoh = dir.join(ZENOH_FILE);
-        std::fs::copy(&self.zenoh_path, &zenoh).map_err(|source| WriteError::Io {
-            path: zenoh,
-            source,
-        })?;
+        for (from, file) in [(&self.zenoh_path, ZENOH_FILE), (&self.hub_path, HUB_FILE)] {
+            let to = dir.join(file);
+            std::fs::copy(from, &to).map_err(|source| WriteError::Io { path: to, source })?;
+        }
         Ok(ConfigSet::load(dir)?)
     }
 }

@@ -135,6 +135,7 @@ fn a_missing_file_is_named() {
         PERCEPTION_FILE,
         SIM_FILE,
         ZENOH_FILE,
+        HUB_FILE,
     ] {
         assert!(
             files.iter().any(|f| f == name),
