@@ -504,19 +504,20 @@ fn start_recorder(
 }
 
 /// The stack's processes, as the supervisor starts them: the hardware first (the servo's
-/// bring-up needs the drives), the planner last. In `hexapod sim` every one is needed.
+/// bring-up needs the drives), the planner last. The perception and the planner are restarted
+/// when they exit: the servo holds the robot on six feet meanwhile, and both take up their
+/// state from the servo's. The servo is not: its drives have quick-stopped by themselves (the
+/// master's heartbeat is gone), and bringing them up again from wherever they stand is a
+/// decision for an operator, so its exit ends the run. The hardware's exit ends it too.
 fn stack_members() -> Vec<MemberSpec> {
     [
-        "hexapod-sim",
-        "hexapod-servo",
-        "hexapod-perception",
-        "hexapod-planner",
+        ("hexapod-sim", Restart::Never),
+        ("hexapod-servo", Restart::Never),
+        ("hexapod-perception", Restart::TRANSIENT),
+        ("hexapod-planner", Restart::TRANSIENT),
     ]
     .into_iter()
-    .map(|name| MemberSpec {
-        name,
-        restart: Restart::Never,
-    })
+    .map(|(name, restart)| MemberSpec { name, restart })
     .collect()
 }
 
@@ -577,6 +578,14 @@ impl Stack {
                     }
                 }
                 Action::EndRun { reason } => ended = Some(reason),
+                Action::Restarting {
+                    name,
+                    exit,
+                    after_s,
+                    restarts,
+                } => eprintln!(
+                    "sim: {name} exited ({exit}): restarting in {after_s:.1} s (restart {restarts} within the window)"
+                ),
             }
         }
         ended
@@ -782,6 +791,11 @@ async fn walk(
         }
     }
     let cpu_share = stack.cpu_share();
+    let restarts: serde_json::Map<String, Value> = stack
+        .supervisor
+        .all_restarts()
+        .map(|(name, n)| (name.to_string(), json!(n)))
+        .collect();
     stack
         .stop(tally.failure.as_deref().unwrap_or("the walk ended"))
         .await;
@@ -807,7 +821,15 @@ async fn walk(
             }
         }
     }
-    let report = report(&tally, args, duration_s, wall_s, heartbeat_ms, cpu_share);
+    let report = report(
+        &tally,
+        args,
+        duration_s,
+        wall_s,
+        heartbeat_ms,
+        cpu_share,
+        restarts,
+    );
     let t = &tally;
     eprintln!(
         "sim: {} after {} steps, {:.2} m in {:.0} s; min margin {:.3} m; {} collisions, {} penetrations, {} screw violations{}",
@@ -836,6 +858,7 @@ fn report(
     wall_s: f64,
     heartbeat_ms: u16,
     cpu_share: serde_json::Map<String, Value>,
+    restarts: serde_json::Map<String, Value>,
 ) -> Value {
     json!({
         "terrain": args.terrain,
@@ -858,6 +881,7 @@ fn report(
         "qp_ms": percentiles(t.qp_ms.clone()),
         "perception_latency_ms": percentiles(t.perception_latency_ms.clone()),
         "cpu_share": cpu_share,
+        "restarts": restarts,
         "speed_m_s": t.distance_m / duration_s,
         "servo_deadline_misses": t.deadline_misses,
         "can_transport": t.can_transport,

@@ -11,13 +11,26 @@ use std::fmt;
 pub enum Restart {
     /// The run cannot go on without it: its exit ends the run.
     Never,
-    /// Start it again `backoff_s` after it exits, at most `max_restarts` times within any
-    /// `window_s`; one more exit in that window ends the run.
+    /// Start it again after a back-off, `backoff_s` after its first exit within `window_s` and
+    /// doubling with each further one up to `backoff_max_s`, at most `max_restarts` times within
+    /// any `window_s`; one more exit in that window ends the run.
     After {
         backoff_s: f64,
+        backoff_max_s: f64,
         max_restarts: usize,
         window_s: f64,
     },
+}
+
+impl Restart {
+    /// The stack's restartable processes (perception, planner): from 0.5 s to 8 s, five
+    /// times a minute.
+    pub const TRANSIENT: Restart = Restart::After {
+        backoff_s: 0.5,
+        backoff_max_s: 8.0,
+        max_restarts: 5,
+        window_s: 60.0,
+    };
 }
 
 /// One process of the stack.
@@ -61,6 +74,14 @@ pub enum Action {
     Start(&'static str),
     /// The run is over: stop every process, in [`Supervisor::stop_order`].
     EndRun { reason: String },
+    /// `name` exited and will be started again in `after_s`: the `restarts`-th time within the
+    /// window (for the log; the start comes from [`Supervisor::poll`]).
+    Restarting {
+        name: &'static str,
+        exit: Exit,
+        after_s: f64,
+        restarts: usize,
+    },
 }
 
 /// Where a process stands.
@@ -83,8 +104,10 @@ pub enum MemberState {
 pub struct Supervisor {
     specs: Vec<MemberSpec>,
     states: Vec<MemberState>,
-    /// When each process exited, for its restart budget.
+    /// When each process exited within its window, for its restart budget.
     exits_s: Vec<Vec<f64>>,
+    /// How often each process has been restarted over the whole run.
+    restarts: Vec<usize>,
     ended: bool,
 }
 
@@ -96,6 +119,7 @@ impl Supervisor {
             specs,
             states: vec![MemberState::NotStarted; n],
             exits_s: vec![Vec::new(); n],
+            restarts: vec![0; n],
             ended: false,
         }
     }
@@ -133,23 +157,32 @@ impl Supervisor {
             }
             Restart::After {
                 backoff_s,
+                backoff_max_s,
                 max_restarts,
                 window_s,
             } => {
+                self.restarts[k] += 1;
                 let exits = &mut self.exits_s[k];
                 exits.retain(|t| now_s - t < window_s);
                 exits.push(now_s);
                 let count = exits.len();
                 if count > max_restarts {
                     self.states[k] = MemberState::Exited(exit);
+                    self.restarts[k] -= 1;
                     return self.end(format!(
                         "{name} exited ({exit}) {count} times within {window_s:.0} s"
                     ));
                 }
+                let after_s = (backoff_s * 2f64.powi(count as i32 - 1)).min(backoff_max_s);
                 self.states[k] = MemberState::Restarting {
-                    at_s: now_s + backoff_s,
+                    at_s: now_s + after_s,
                 };
-                Vec::new()
+                vec![Action::Restarting {
+                    name: self.specs[k].name,
+                    exit,
+                    after_s,
+                    restarts: count,
+                }]
             }
         }
     }
@@ -188,9 +221,17 @@ impl Supervisor {
         self.index(name).map(|k| self.states[k])
     }
 
-    /// How often `name` has been started again.
+    /// How often `name` has been started again (or is about to be) over the run.
     pub fn restarts(&self, name: &str) -> usize {
-        self.index(name).map_or(0, |k| self.exits_s[k].len())
+        self.index(name).map_or(0, |k| self.restarts[k])
+    }
+
+    /// Every process's restarts, in the start order.
+    pub fn all_restarts(&self) -> impl Iterator<Item = (&'static str, usize)> + '_ {
+        self.specs
+            .iter()
+            .map(|s| s.name)
+            .zip(self.restarts.iter().copied())
     }
 
     fn index(&self, name: &str) -> Option<usize> {
@@ -258,19 +299,37 @@ mod tests {
     fn a_restartable_process_starts_again_after_its_backoff_within_its_budget() {
         let mut s = stack(Restart::After {
             backoff_s: 1.0,
+            backoff_max_s: 8.0,
             max_restarts: 2,
             window_s: 60.0,
         });
         running(&mut s);
-        assert!(s.exited("perception", Exit::Signal(9), 10.0).is_empty());
+        assert_eq!(
+            s.exited("perception", Exit::Signal(9), 10.0),
+            [Action::Restarting {
+                name: "perception",
+                exit: Exit::Signal(9),
+                after_s: 1.0,
+                restarts: 1
+            }]
+        );
         assert!(s.poll(10.5).is_empty(), "not before the back-off");
         assert_eq!(s.poll(11.0), [Action::Start("perception")]);
         s.started("perception", 11.0);
         assert!(s.poll(11.5).is_empty(), "started once");
-        assert!(s.exited("perception", Exit::Code(1), 20.0).is_empty());
-        assert_eq!(s.poll(21.0), [Action::Start("perception")]);
-        s.started("perception", 21.0);
+        // The second exit within the window waits twice as long.
+        assert!(matches!(
+            s.exited("perception", Exit::Code(1), 20.0)[..],
+            [Action::Restarting { after_s, restarts: 2, .. }] if after_s == 2.0
+        ));
+        assert!(s.poll(21.5).is_empty(), "not before the doubled back-off");
+        assert_eq!(s.poll(22.0), [Action::Start("perception")]);
+        s.started("perception", 22.0);
         assert_eq!(s.restarts("perception"), 2);
+        assert_eq!(
+            s.all_restarts().collect::<Vec<_>>(),
+            [("sim", 0), ("perception", 2)]
+        );
         // A third exit within the minute ends the run.
         let ended = s.exited("perception", Exit::Code(1), 30.0);
         assert_eq!(
@@ -285,16 +344,50 @@ mod tests {
     fn exits_older_than_the_window_leave_the_budget() {
         let mut s = stack(Restart::After {
             backoff_s: 0.5,
+            backoff_max_s: 8.0,
             max_restarts: 1,
             window_s: 10.0,
         });
         running(&mut s);
         for t in [0.0, 20.0, 40.0] {
-            assert!(s.exited("perception", Exit::Code(1), t).is_empty(), "{t} s");
+            // Alone in its window: the first back-off each time.
+            assert!(
+                matches!(
+                    s.exited("perception", Exit::Code(1), t)[..],
+                    [Action::Restarting { after_s, restarts: 1, .. }] if after_s == 0.5
+                ),
+                "{t} s"
+            );
             assert_eq!(s.poll(t + 0.5), [Action::Start("perception")]);
             s.started("perception", t + 0.5);
         }
-        assert!(!s.exited("perception", Exit::Code(1), 45.0).is_empty());
+        assert_eq!(s.restarts("perception"), 3);
+        assert!(matches!(
+            s.exited("perception", Exit::Code(1), 45.0)[..],
+            [Action::EndRun { .. }]
+        ));
+    }
+
+    #[test]
+    fn the_back_off_doubles_up_to_its_ceiling() {
+        let mut s = stack(Restart::TRANSIENT);
+        running(&mut s);
+        let mut waits = Vec::new();
+        for k in 0..5 {
+            let t = k as f64 * 10.0;
+            for action in s.exited("perception", Exit::Signal(9), t) {
+                if let Action::Restarting { after_s, .. } = action {
+                    waits.push(after_s);
+                }
+            }
+            s.started("perception", t + 8.0);
+        }
+        assert_eq!(waits, [0.5, 1.0, 2.0, 4.0, 8.0]);
+        // The sixth within the minute is one too many.
+        assert!(matches!(
+            s.exited("perception", Exit::Signal(9), 55.0)[..],
+            [Action::EndRun { .. }]
+        ));
     }
 
     #[test]

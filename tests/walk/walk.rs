@@ -264,78 +264,136 @@ fn a_walk_at_twice_the_wall_clock_keeps_every_process_in_step() {
     }
 }
 
+/// A `hexapod sim` running, its progress lines read on a thread.
+struct Launched {
+    launcher: std::process::Child,
+    lines: std::sync::mpsc::Receiver<String>,
+    reader: std::thread::JoinHandle<String>,
+    report: PathBuf,
+}
+
+impl Launched {
+    fn start(terrain: &str, extra: &[&str]) -> Self {
+        let report = scratch(&format!("{terrain}-launched.json"));
+        let mut launcher = Command::new(binary("hexapod"))
+            .args(["sim", "--hub-listen", "tcp/127.0.0.1:0", "--config-dir"])
+            .arg(shipped_config())
+            .args(["--terrain", terrain, "--report"])
+            .arg(&report)
+            .args(extra)
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stderr = launcher.stderr.take().unwrap();
+        let (tx, lines) = std::sync::mpsc::channel::<String>();
+        let reader = std::thread::spawn(move || {
+            use std::io::BufRead;
+            let mut all = String::new();
+            for line in std::io::BufReader::new(stderr)
+                .lines()
+                .map_while(Result::ok)
+            {
+                let _ = tx.send(line.clone());
+                all.push_str(&line);
+                all.push('\n');
+            }
+            all
+        });
+        Self {
+            launcher,
+            lines,
+            reader,
+            report,
+        }
+    }
+
+    /// Wait for a progress line starting with `prefix`.
+    fn wait_for(&self, prefix: &str, within: Duration) {
+        let deadline = Instant::now() + within;
+        loop {
+            let line = self
+                .lines
+                .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+                .unwrap_or_else(|_| panic!("no line `{prefix}` within {within:?}"));
+            if line.starts_with(prefix) {
+                return;
+            }
+        }
+    }
+
+    /// SIGKILL the run's one process named `name`.
+    fn kill(&self, name: &str) {
+        let pids = children_named(self.launcher.id(), name);
+        assert_eq!(pids.len(), 1, "one {name} under the launcher: {pids:?}");
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(pids[0] as i32),
+            nix::sys::signal::Signal::SIGKILL,
+        )
+        .unwrap();
+    }
+
+    /// Wait for the launcher; its exit code, the report and the whole log. No process of the
+    /// run may be left.
+    fn finish(mut self) -> (Option<i32>, Value, String) {
+        let status = self.launcher.wait().unwrap();
+        let log = self.reader.join().unwrap();
+        let text = std::fs::read_to_string(&self.report)
+            .unwrap_or_else(|e| panic!("no report ({e}):\n{log}"));
+        std::thread::sleep(Duration::from_millis(500));
+        for name in [
+            "hexapod-sim",
+            "hexapod-servo",
+            "hexapod-perception",
+            "hexapod-planner",
+        ] {
+            assert!(
+                children_named(self.launcher.id(), name).is_empty(),
+                "{name} outlived the launcher:\n{log}"
+            );
+        }
+        (status.code(), serde_json::from_str(&text).unwrap(), log)
+    }
+}
+
 #[test]
 #[ignore = "a walk of its own; run by tests/walk/run"]
-fn a_process_killed_mid_walk_stops_the_stack_with_the_drives_holding() {
-    let report = scratch("killed.json");
-    let mut launcher = Command::new(binary("hexapod"))
-        .args(["sim", "--hub-listen", "tcp/127.0.0.1:0", "--config-dir"])
-        .arg(shipped_config())
-        .args(["--terrain", "flat", "--report"])
-        .arg(&report)
-        .env("RUST_LOG", "info")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = launcher.stderr.take().unwrap();
-    // Read the progress lines on a thread; kill the planner once the first step is done.
-    let (tx, rx) = std::sync::mpsc::channel::<String>();
-    let reader = std::thread::spawn(move || {
-        use std::io::BufRead;
-        let mut all = String::new();
-        for line in std::io::BufReader::new(stderr)
-            .lines()
-            .map_while(Result::ok)
-        {
-            let _ = tx.send(line.clone());
-            all.push_str(&line);
-            all.push('\n');
-        }
-        all
-    });
-    let deadline = Instant::now() + Duration::from_secs(180);
-    loop {
-        let line = rx
-            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
-            .expect("the first step completes within 3 minutes");
-        if line.starts_with("step   0:") {
-            break;
-        }
-    }
-    // Mid-step: the next plan is being executed now.
+fn the_planner_and_the_perception_killed_mid_walk_are_restarted_and_the_walk_reaches_its_goal() {
+    let run = Launched::start("flat", &[]);
+    run.wait_for("step   0:", Duration::from_secs(180));
+    // Mid-step: the next plan is being executed now; the servo finishes it alone.
     std::thread::sleep(Duration::from_secs(2));
-    let planner = children_named(launcher.id(), "hexapod-planner");
-    assert_eq!(planner.len(), 1, "one planner process under the launcher");
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(planner[0] as i32),
-        nix::sys::signal::Signal::SIGKILL,
-    )
-    .unwrap();
-    let status = launcher.wait().unwrap();
-    let log = reader.join().unwrap();
-    assert!(!status.success(), "the walk must fail:\n{log}");
-    let report: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-    let failure = report["failure"].as_str().unwrap_or_default();
-    assert!(
-        failure.contains("hexapod-planner exited"),
-        "failure {failure:?}:\n{log}"
-    );
-    assert_eq!(report["reached_goal"], false);
-    // The servo stopped after the kill, quick-stopping its drives (they hold position), and
-    // the robot stood throughout.
-    assert!(log.contains("drives quick-stopped: holding"), "{log}");
-    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
-    assert_eq!(report["collisions"], 0);
-    // No process of the run is left.
-    std::thread::sleep(Duration::from_millis(500));
-    for name in ["hexapod-sim", "hexapod-servo", "hexapod-perception"] {
+    run.kill("hexapod-planner");
+    run.wait_for("step   3:", Duration::from_secs(120));
+    std::thread::sleep(Duration::from_secs(1));
+    run.kill("hexapod-perception");
+    let (code, report, log) = run.finish();
+    assert_safe_walk(&report, &log, code);
+    assert_eq!(report["restarts"]["hexapod-planner"], 1, "{log}");
+    assert_eq!(report["restarts"]["hexapod-perception"], 1, "{log}");
+    for name in ["hexapod-planner", "hexapod-perception"] {
         assert!(
-            children_named(launcher.id(), name).is_empty(),
-            "{name} outlived the launcher"
+            log.contains(&format!(
+                "sim: {name} exited (signal: 9): restarting in 0.5 s"
+            )),
+            "{log}"
         );
     }
+    // The servo held the robot between the steps: no step was lost or taken twice.
+    let steps: Vec<u64> = log
+        .lines()
+        .filter_map(|l| {
+            l.strip_prefix("step ")?
+                .split(':')
+                .next()?
+                .trim()
+                .parse()
+                .ok()
+        })
+        .collect();
+    assert_eq!(steps, (0..steps.len() as u64).collect::<Vec<_>>(), "{log}");
 }
 
 /// Processes of the run `hexapod sim` (process `launcher`) started whose program is `name`:
