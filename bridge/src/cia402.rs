@@ -7,6 +7,9 @@ pub mod object {
     pub const DEVICE_TYPE: u16 = 0x1000;
     pub const ERROR_REGISTER: u16 = 0x1001;
     pub const HEARTBEAT_PRODUCER_MS: u16 = 0x1017;
+    /// Consumer heartbeat time (CiA 301): sub 1 is the producer's node id (bits 16-23) and
+    /// its time-out in ms (bits 0-15); zero in either turns the watch off.
+    pub const CONSUMER_HEARTBEAT_TIME: u16 = 0x1016;
     /// Identity object (CiA 301, mandatory): sub 1 is the vendor id.
     pub const IDENTITY: u16 = 0x1018;
     /// The simulated drive's vendor id (none assigned: zero, as in its EDS).

@@ -14,11 +14,28 @@ use crate::canopen::{sync_frame, Function, NmtCommand, NmtState, NodeId};
 use crate::cia402::{command_towards_enabled, object as od, State};
 use crate::frame::CanFrame;
 
+/// The master's heartbeat, as a drive is told to watch it: whose, and how long it may be
+/// missing before the drive's fault reaction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MasterHeartbeat {
+    pub node: NodeId,
+    pub timeout_ms: u16,
+}
+
+impl MasterHeartbeat {
+    /// The value of 0x1016 sub 1.
+    pub fn consumer_entry(&self) -> u32 {
+        (u32::from(self.node.get()) << 16) | u32::from(self.timeout_ms)
+    }
+}
+
 /// How one drive is set up.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DriveSetup {
     pub node: NodeId,
     pub heartbeat_ms: u16,
+    /// The master's heartbeat the drive is to watch.
+    pub master_heartbeat: Option<MasterHeartbeat>,
     /// Software position limits, counts.
     pub limits_counts: [i32; 2],
     pub following_window_counts: u32,
@@ -82,7 +99,43 @@ impl DriveSetup {
             at: at(od::HEARTBEAT_PRODUCER_MS, 0),
             data: self.heartbeat_ms.to_le_bytes().to_vec(),
         });
+        if let Some(master) = self.master_heartbeat {
+            writes.push(Request::Download {
+                at: at(od::CONSUMER_HEARTBEAT_TIME, 1),
+                data: master.consumer_entry().to_le_bytes().to_vec(),
+            });
+        }
         writes
+    }
+}
+
+/// The master's heartbeat producer (CiA 301): an Operational heartbeat every `period_ms`.
+#[derive(Debug, Clone)]
+pub struct HeartbeatProducer {
+    node: NodeId,
+    period_ms: u64,
+    last_ms: Option<u64>,
+}
+
+impl HeartbeatProducer {
+    pub fn new(node: NodeId, period_ms: u16) -> Self {
+        Self {
+            node,
+            period_ms: u64::from(period_ms.max(1)),
+            last_ms: None,
+        }
+    }
+
+    /// The heartbeat, when one is due at `now_ms` (at once the first time).
+    pub fn due(&mut self, now_ms: u64) -> Option<CanFrame> {
+        if self
+            .last_ms
+            .is_some_and(|last| now_ms.saturating_sub(last) < self.period_ms)
+        {
+            return None;
+        }
+        self.last_ms = Some(now_ms);
+        Some(NmtState::Operational.heartbeat(self.node))
     }
 }
 
@@ -429,5 +482,54 @@ impl HeartbeatMonitor {
 
     pub fn state(&self, node: NodeId) -> Option<NmtState> {
         self.last.get(&node).map(|e| e.1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn node(n: u8) -> NodeId {
+        NodeId::new(n).unwrap()
+    }
+
+    #[test]
+    fn the_configuration_ends_by_telling_the_drive_to_watch_the_master() {
+        let mut setup = DriveSetup {
+            node: node(4),
+            heartbeat_ms: 50,
+            master_heartbeat: None,
+            limits_counts: [0, 100],
+            following_window_counts: 10,
+        };
+        let without = setup.configuration();
+        setup.master_heartbeat = Some(MasterHeartbeat {
+            node: node(127),
+            timeout_ms: 150,
+        });
+        let with = setup.configuration();
+        assert_eq!(with.len(), without.len() + 1);
+        // Node 127 (0x7F) in bits 16-23, 150 ms (0x0096) below: little-endian on the wire.
+        assert_eq!(
+            with.last(),
+            Some(&Request::Download {
+                at: Address {
+                    index: od::CONSUMER_HEARTBEAT_TIME,
+                    subindex: 1
+                },
+                data: vec![0x96, 0x00, 0x7F, 0x00],
+            })
+        );
+    }
+
+    #[test]
+    fn the_master_beats_at_once_and_then_every_period() {
+        let mut producer = HeartbeatProducer::new(node(127), 50);
+        let beats: Vec<u64> = (1000..1200)
+            .filter(|now| producer.due(*now).is_some())
+            .collect();
+        assert_eq!(beats, [1000, 1050, 1100, 1150]);
+        let frame = HeartbeatProducer::new(node(127), 50).due(0).unwrap();
+        assert_eq!(format!("{frame:?}"), "77F#05");
     }
 }

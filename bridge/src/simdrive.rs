@@ -81,6 +81,11 @@ pub struct SimDrive {
     load_force_n: f64,
     error_register: u8,
     last_heartbeat_ms: u64,
+    /// 0x1016 sub 1: the producer watched (its node id) and its time-out; off when zero.
+    consumer_heartbeat: u32,
+    /// When the watched producer was last heard; the watch starts at its first heartbeat
+    /// (CiA 301) and stops once it has been lost, until it is heard again.
+    producer_heard_ms: Option<u64>,
     last_statusword_sent: Option<u16>,
     /// Faults raised by the test harness (e.g. an injected drive fault).
     injected_fault: Option<u16>,
@@ -129,6 +134,8 @@ impl SimDrive {
             load_force_n: 0.0,
             error_register: 0,
             last_heartbeat_ms: 0,
+            consumer_heartbeat: 0,
+            producer_heard_ms: None,
             last_statusword_sent: None,
             injected_fault: None,
             settings,
@@ -239,6 +246,12 @@ impl SimDrive {
                 }
                 Vec::new()
             }
+            Some((Function::Heartbeat, Some(n)))
+                if Some(n) == self.watched_producer().map(|w| w.0) =>
+            {
+                self.producer_heard_ms = Some(now_ms);
+                Vec::new()
+            }
             Some((Function::Sync, _)) if self.nmt == NmtState::Operational => {
                 self.previous_target = self.latched_target;
                 self.latched_target = self.target;
@@ -322,6 +335,31 @@ impl SimDrive {
         out
     }
 
+    /// The producer the consumer heartbeat watches and its time-out, if on.
+    fn watched_producer(&self) -> Option<(NodeId, u64)> {
+        let node = ((self.consumer_heartbeat >> 16) & 0x7F) as u8;
+        let timeout_ms = u64::from(self.consumer_heartbeat & 0xFFFF);
+        (timeout_ms > 0)
+            .then(|| NodeId::new(node).ok())
+            .flatten()
+            .map(|n| (n, timeout_ms))
+    }
+
+    /// Whether the watched producer has been silent past its time-out at `now_ms`; the watch
+    /// then stops until it is heard again, so the loss is reported once.
+    fn producer_lost(&mut self, now_ms: u64) -> bool {
+        let (Some((_, timeout_ms)), Some(heard)) =
+            (self.watched_producer(), self.producer_heard_ms)
+        else {
+            return false;
+        };
+        let lost = now_ms.saturating_sub(heard) > timeout_ms;
+        if lost {
+            self.producer_heard_ms = None;
+        }
+        lost
+    }
+
     /// Advance the plant by `dt_s`; returns the frames the drive sends meanwhile (EMCY on a
     /// fault, event-driven TPDOs on a state change, heartbeats). A `dt_s` of zero (or not a
     /// positive number) moves nothing but still checks faults and sends what is due.
@@ -329,6 +367,12 @@ impl SimDrive {
         let mut out = Vec::new();
         if dt_s > 0.0 {
             self.integrate(dt_s);
+        }
+        if self.producer_lost(now_ms) {
+            // The master is gone: the fault reaction (CiA 402: a quick-stop ramp, then Fault),
+            // with the communication bit of the error register.
+            self.error_register |= 0x10;
+            self.injected_fault.get_or_insert(Emcy::HEARTBEAT);
         }
         self.check_faults(&mut out);
         self.send_due(now_ms, &mut out);
@@ -442,6 +486,8 @@ impl SimDrive {
             (od::IDENTITY, 0) => vec![1],
             (od::IDENTITY, 1) => le32(od::VENDOR_ID),
             (od::HEARTBEAT_PRODUCER_MS, 0) => self.heartbeat_ms.to_le_bytes().to_vec(),
+            (od::CONSUMER_HEARTBEAT_TIME, 0) => vec![1],
+            (od::CONSUMER_HEARTBEAT_TIME, 1) => le32(self.consumer_heartbeat),
             (od::CONTROLWORD, 0) => self.controlword.to_le_bytes().to_vec(),
             (od::STATUSWORD, 0) => self.statusword().to_le_bytes().to_vec(),
             (od::MODES_OF_OPERATION, 0) => vec![self.mode as u8],
@@ -478,7 +524,11 @@ impl SimDrive {
                 }
             }
             (
-                od::DEVICE_TYPE | od::ERROR_REGISTER | od::HEARTBEAT_PRODUCER_MS | od::IDENTITY,
+                od::DEVICE_TYPE
+                | od::ERROR_REGISTER
+                | od::HEARTBEAT_PRODUCER_MS
+                | od::CONSUMER_HEARTBEAT_TIME
+                | od::IDENTITY,
                 _,
             )
             | (od::CONTROLWORD..=od::SUPPORTED_DRIVE_MODES, _)
@@ -507,6 +557,7 @@ impl SimDrive {
                 | od::DEVICE_TYPE
                 | od::ERROR_REGISTER
                 | od::HEARTBEAT_PRODUCER_MS
+                | od::CONSUMER_HEARTBEAT_TIME
                 | od::IDENTITY
         )
     }
@@ -546,6 +597,16 @@ impl SimDrive {
             (od::HEARTBEAT_PRODUCER_MS, 0) => {
                 need(2)?;
                 self.heartbeat_ms = u16v();
+            }
+            (od::CONSUMER_HEARTBEAT_TIME, 1) => {
+                need(4)?;
+                // Bits 24-31 are reserved, and a node id is 7 bits.
+                let entry = u32v();
+                if entry & 0xFF80_0000 != 0 {
+                    return Err(AbortCode::VALUE_RANGE);
+                }
+                self.consumer_heartbeat = entry;
+                self.producer_heard_ms = None;
             }
             (od::CONTROLWORD, 0) => {
                 need(2)?;
@@ -649,7 +710,8 @@ impl SimDrive {
                 0,
             )
             | (od::SOFTWARE_POSITION_LIMIT | od::SUPPORTED_DRIVE_MODES, 0)
-            | (od::IDENTITY, 0..=1) => return Err(AbortCode::READ_ONLY),
+            | (od::IDENTITY, 0..=1)
+            | (od::CONSUMER_HEARTBEAT_TIME, 0) => return Err(AbortCode::READ_ONLY),
             (i, _) if self.exists(i) => return Err(AbortCode::NO_SUBINDEX),
             _ => return Err(AbortCode::NO_OBJECT),
         }

@@ -235,6 +235,134 @@ fn heartbeats_come_at_their_period_and_faults_raise_emcy() {
     assert_eq!(d.state(), State::SwitchOnDisabled);
 }
 
+/// A drive enabled in CSP, watching node 127's heartbeat with a 150 ms time-out.
+fn watching_the_master(node: u8) -> SimDrive {
+    let mut d = drive(node);
+    bring_up(&mut d);
+    let entry = (127u32 << 16) | 150;
+    write(&mut d, od::CONSUMER_HEARTBEAT_TIME, 1, &entry.to_le_bytes());
+    let mut last_cw = 0;
+    for _ in 0..6 {
+        if let Some(cw) = command_towards_enabled(d.state(), last_cw) {
+            d.on_frame(&rpdo(&d, cw, 0), 0);
+            last_cw = cw;
+        }
+    }
+    assert_eq!(d.state(), State::OperationEnabled);
+    d
+}
+
+#[test]
+fn a_drive_whose_master_falls_silent_runs_its_fault_reaction_with_an_emcy() {
+    let mut d = watching_the_master(2);
+    let master = NmtState::Operational.heartbeat(NodeId::new(127).unwrap());
+    let other = NmtState::Operational.heartbeat(NodeId::new(3).unwrap());
+    let counts = |m: f64| (m / METRES_PER_COUNT).round() as i32;
+    let mut emcy = Vec::new();
+    let mut stopped_at_m = None;
+    let mut faulted_at_ms = None;
+    // The master beats every 50 ms and ramps the screw at 5 cm/s for 1 s; then it is gone
+    // (killed): the SYNCs, the targets and its heartbeat all stop. Another node's heartbeat
+    // goes on and must not count for the master's.
+    for now in 1..=2000u64 {
+        let alive = now <= 1000;
+        if alive {
+            if now % 50 == 0 {
+                d.on_frame(&master, now);
+            }
+            let target = counts(0.9 + 0.05 * now as f64 / 1000.0);
+            d.on_frame(&rpdo(&d, controlword::ENABLE_OPERATION, target), now);
+            d.on_frame(&sync_frame(), now);
+        }
+        if now % 50 == 25 {
+            d.on_frame(&other, now);
+        }
+        for f in d.step(0.001, now) {
+            if f.id() == Function::Emcy.cob_id(d.node()) {
+                emcy.push((now, Emcy::parse(&f).unwrap().1));
+            }
+        }
+        if d.state() == State::Fault && faulted_at_ms.is_none() {
+            faulted_at_ms = Some(now);
+            stopped_at_m = Some(d.position_m());
+        }
+    }
+    // Last heard at 1000 ms: lost once 150 ms have passed, reported once.
+    assert_eq!(emcy.len(), 1, "{emcy:?}");
+    let (at_ms, e) = emcy[0];
+    assert_eq!(at_ms, 1151);
+    assert_eq!(e.error_code, Emcy::HEARTBEAT);
+    assert_eq!(
+        e.error_register & 0x11,
+        0x11,
+        "generic and communication bits"
+    );
+    // The fault reaction brought the screw to rest, and it stays there.
+    assert_eq!(d.state(), State::Fault);
+    let faulted_at_ms = faulted_at_ms.unwrap();
+    assert!(
+        faulted_at_ms >= at_ms && faulted_at_ms <= at_ms + 100,
+        "{faulted_at_ms}"
+    );
+    assert_eq!(Some(d.position_m()), stopped_at_m);
+    let consumer = sdo(
+        &mut d,
+        Request::Upload {
+            at: Address {
+                index: od::CONSUMER_HEARTBEAT_TIME,
+                subindex: 1,
+            },
+        },
+    );
+    assert!(
+        matches!(consumer, Response::Uploaded { data, .. } if data == ((127u32 << 16) | 150).to_le_bytes())
+    );
+}
+
+#[test]
+fn the_watch_starts_at_the_masters_first_heartbeat_and_a_zero_time_turns_it_off() {
+    // Configured but never heard: no fault (CiA 301 starts the watch at the first heartbeat).
+    let mut d = watching_the_master(4);
+    for now in 1..=1000u64 {
+        assert!(d
+            .step(0.001, now)
+            .iter()
+            .all(|f| f.id() != Function::Emcy.cob_id(d.node())));
+    }
+    assert_eq!(d.state(), State::OperationEnabled);
+    // Heard, then the watch turned off (time zero): silence is no fault either.
+    let master = NmtState::Operational.heartbeat(NodeId::new(127).unwrap());
+    d.on_frame(&master, 1001);
+    write(
+        &mut d,
+        od::CONSUMER_HEARTBEAT_TIME,
+        1,
+        &(127u32 << 16).to_le_bytes(),
+    );
+    for now in 1002..=2000u64 {
+        d.step(0.001, now);
+    }
+    assert_eq!(d.state(), State::OperationEnabled);
+    // Reserved bits are refused.
+    let at = Address {
+        index: od::CONSUMER_HEARTBEAT_TIME,
+        subindex: 1,
+    };
+    assert_eq!(
+        sdo(
+            &mut d,
+            Request::Download {
+                at,
+                data: (1u32 << 24 | 150).to_le_bytes().to_vec()
+            }
+        ),
+        Response::Abort {
+            at,
+            code: AbortCode::VALUE_RANGE
+        }
+    );
+}
+
 #[test]
 fn a_target_beyond_the_following_window_faults_with_following_error() {
     let mut d = drive(4);
@@ -379,6 +507,7 @@ fn setup(node: u8) -> hexapod_bridge::master::DriveSetup {
     hexapod_bridge::master::DriveSetup {
         node: NodeId::new(node).unwrap(),
         heartbeat_ms: 50,
+        master_heartbeat: None,
         limits_counts: [
             (0.691 / METRES_PER_COUNT) as i32,
             (1.112 / METRES_PER_COUNT) as i32,

@@ -21,7 +21,7 @@ use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 
-use hexapod_node::supervise::{Action, Exit, MemberSpec, Restart, Supervisor};
+use hexapod_node::supervise::{Action, Exit, MemberSpec, MemberState, Restart, Supervisor};
 
 #[derive(Debug, Args)]
 pub struct SimArgs {
@@ -224,6 +224,8 @@ struct Tally {
     edge_touchdowns: u64,
     /// The standing start (x, y, yaw): distance is measured along its heading.
     start: (f64, f64, f64),
+    /// Where the body is, by the newest truth.
+    body_position_m: Option<[f64; 3]>,
     seen_state: bool,
     /// The least margin of the step under way.
     step_margin_m: Option<f64>,
@@ -244,6 +246,7 @@ struct WalkLimits {
 impl Tally {
     fn truth(&mut self, t: &SimTruth) {
         let p = t.body_pose.position_m;
+        self.body_position_m = Some(p);
         let (x0, y0, yaw) = self.start;
         self.step_margin_m = Some(
             self.step_margin_m
@@ -627,11 +630,24 @@ impl Stack {
             .collect()
     }
 
-    /// Stop every process in the supervisor's order.
-    async fn stop(&mut self, reason: &str) {
+    /// Stop every process in the supervisor's order. When the servo is already gone (it
+    /// exited by itself), the simulated hardware runs on for `drives_react` first: its drives
+    /// notice the master's heartbeat missing and react by themselves, as a robot's would.
+    async fn stop(&mut self, reason: &str, drives_react: Duration) {
+        let servo_lost = matches!(
+            self.supervisor.state("hexapod-servo"),
+            Some(MemberState::Exited(_))
+        );
         self.supervisor.end(reason.to_string());
         let order: Vec<&'static str> = self.supervisor.stop_order().collect();
         for name in order {
+            if name == "hexapod-sim" && servo_lost {
+                eprintln!(
+                    "sim: the servo is gone: the drives' own reaction to its lost heartbeat within {:.1} s",
+                    drives_react.as_secs_f64()
+                );
+                tokio::time::sleep(drives_react).await;
+            }
             if let Some(m) = self.members.iter_mut().find(|m| m.name == name) {
                 stop(m).await;
             }
@@ -796,8 +812,13 @@ async fn walk(
         .all_restarts()
         .map(|(name, n)| (name.to_string(), json!(n)))
         .collect();
+    // The drives' heartbeat time-out (of the run's configuration) and some slack.
+    let drives_react = Duration::from_millis(run.robot.drives.heartbeat_timeout_ms() + 500);
     stack
-        .stop(tally.failure.as_deref().unwrap_or("the walk ended"))
+        .stop(
+            tally.failure.as_deref().unwrap_or("the walk ended"),
+            drives_react,
+        )
         .await;
     // Simulated seconds (the wall clock's times the time scale).
     let wall_s = stack.began.elapsed().as_secs_f64();
@@ -865,6 +886,7 @@ fn report(
         "reached_goal": t.reached_goal,
         "steps": t.steps,
         "distance_m": t.distance_m,
+        "body_position_m": t.body_position_m,
         "duration_s": duration_s,
         "min_stability_margin_m": t.min_margin_m,
         "min_planned_margin_m": t.min_planned_margin_m,

@@ -9,10 +9,12 @@
 //! that carried the last new commands), heartbeat and EMCY supervision, the quick stop, and the
 //! leg odometry levelled by the IMU.
 
+use hexapod_bridge::canopen::sdo::{Address, Request};
 use hexapod_bridge::canopen::{sync_frame, Emcy, Function, NodeId};
-use hexapod_bridge::cia402::{controlword, State};
+use hexapod_bridge::cia402::{controlword, object, State};
 use hexapod_bridge::master::{
     command_frame, BringUp, BringUpError, DriveFeedback, DriveSetup, HeartbeatMonitor,
+    HeartbeatProducer, MasterHeartbeat,
 };
 use hexapod_bridge::units::{Scaling, UnitError};
 use hexapod_bridge::CanFrame;
@@ -116,6 +118,17 @@ pub struct Tick {
     pub stamp_ns: u64,
 }
 
+/// The SDO write that turns a drive's watch of the master's heartbeat off (0x1016:1 = 0).
+fn stop_watching_the_master() -> Request {
+    Request::Download {
+        at: Address {
+            index: object::CONSUMER_HEARTBEAT_TIME,
+            subindex: 1,
+        },
+        data: 0u32.to_le_bytes().to_vec(),
+    }
+}
+
 /// Why the loop could not be set up.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ServoSetupError {
@@ -123,6 +136,12 @@ pub enum ServoSetupError {
     NodeId { leg: u8, id: u8 },
     #[error("robot.toml: the screw bounds do not fit the drives' counts: {0}")]
     Limits(#[source] UnitError),
+    #[error("robot.toml: drives.master_node_id {0} is not a CANopen node id (1-127)")]
+    MasterNodeId(u8),
+    #[error(
+        "robot.toml: the drives' heartbeat time-out, {0} ms, does not fit 0x1016 (at most 65535 ms)"
+    )]
+    HeartbeatTimeout(u64),
 }
 
 /// Why the loop ended before it could run the robot.
@@ -282,6 +301,9 @@ pub struct ServoLoop {
     start: StartPose,
     buses: Vec<Bus>,
     stage: Stage,
+    /// The master's heartbeat, as the drives are told to watch it.
+    master_heartbeat: MasterHeartbeat,
+    heartbeat: HeartbeatProducer,
     imu: Option<YawPitchRoll>,
     plans: Vec<StepPlan>,
     /// Plans dropped because the queue was full.
@@ -318,6 +340,14 @@ impl ServoLoop {
             scaling.counts(max_m).map_err(ServoSetupError::Limits)?,
         ];
         let cycle_hz = config.drives.cycle_hz;
+        let d = &config.drives;
+        let master_node = NodeId::new(d.master_node_id)
+            .map_err(|_| ServoSetupError::MasterNodeId(d.master_node_id))?;
+        let master_heartbeat = MasterHeartbeat {
+            node: master_node,
+            timeout_ms: u16::try_from(d.heartbeat_timeout_ms())
+                .map_err(|_| ServoSetupError::HeartbeatTimeout(d.heartbeat_timeout_ms()))?,
+        };
         let buses: Vec<Bus> = buses
             .into_iter()
             .map(|layout| Bus {
@@ -339,6 +369,8 @@ impl ServoLoop {
             start,
             buses,
             stage: Stage::Stopped,
+            master_heartbeat,
+            heartbeat: HeartbeatProducer::new(master_node, d.heartbeat_ms),
             imu: None,
             plans: Vec::new(),
             plans_dropped: 0,
@@ -499,6 +531,17 @@ impl ServoLoop {
             }
             Stage::Stopped => {}
         }
+        // The master's heartbeat on every bus brought up, which its drives watch: when it
+        // stops (this process gone), they run their fault reaction by themselves.
+        if !matches!(self.stage, Stage::Stopped) {
+            if let Some(beat) = self.heartbeat.due(tick.drive_ms) {
+                for (bus, burst) in self.buses.iter().zip(&mut out.bursts) {
+                    if bus.up {
+                        burst.push(beat);
+                    }
+                }
+            }
+        }
         Ok(())
     }
 
@@ -512,6 +555,14 @@ impl ServoLoop {
         for (bus, burst) in self.buses.iter_mut().zip(&mut out.bursts) {
             if bus.up {
                 bus.quick_stop(burst);
+                // Leaving in good order, the master tells its drives to stop watching its
+                // heartbeat: a stop is not a loss, and they hold quick-stopped, not faulted.
+                burst.extend(
+                    bus.layout
+                        .drives
+                        .iter()
+                        .filter_map(|d| stop_watching_the_master().frame(d.node).ok()),
+                );
             }
         }
         out.events.push(ServoEvent::Stopped {
@@ -530,6 +581,7 @@ impl ServoLoop {
             .map(|drive| DriveSetup {
                 node: drive.node,
                 heartbeat_ms: d.heartbeat_ms,
+                master_heartbeat: Some(self.master_heartbeat),
                 limits_counts: self.limits_counts,
                 following_window_counts: window,
             })
@@ -670,8 +722,7 @@ impl ServoLoop {
                 }
             }
         }
-        let heartbeat_timeout_ms = u64::from(self.config.drives.heartbeat_ms)
-            * u64::from(self.config.drives.heartbeat_timeout_periods);
+        let heartbeat_timeout_ms = self.config.drives.heartbeat_timeout_ms();
         for bus in &self.buses {
             if let Err(lost) = bus.heartbeats.check(now_ms, heartbeat_timeout_ms) {
                 r.core.fault(ServoFault::Heartbeat {

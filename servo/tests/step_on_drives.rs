@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::sync::OnceLock;
 
-use hexapod_bridge::canopen::{Emcy, Function};
+use hexapod_bridge::canopen::{Emcy, Function, NodeId};
 use hexapod_bridge::cia402::State;
 use hexapod_bridge::master::pdo_layout;
 use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
@@ -179,6 +179,20 @@ impl Rig {
         self.delayed = later;
         for (_, b, f) in due {
             self.servo.receive(b, &f, now);
+        }
+    }
+
+    /// One millisecond with the servo gone (killed): the drives step alone, hearing nothing.
+    fn tick_without_servo(&mut self) {
+        self.now_ms += 1;
+        for (b, drives) in self.buses.iter_mut().enumerate() {
+            for (k, d) in drives.iter_mut().enumerate() {
+                for f in d.step(0.001, self.now_ms) {
+                    if let Ok((_, e)) = Emcy::parse(&f) {
+                        self.emcy.push((b, k, e));
+                    }
+                }
+            }
         }
     }
 
@@ -687,6 +701,73 @@ fn a_drive_whose_heartbeat_stops_is_named_and_every_drive_quick_stops() {
 }
 
 #[test]
+fn the_drives_watch_the_servos_heartbeat_and_run_their_fault_reaction_when_it_dies() {
+    let (mut rig, plan) = on_flat_ground();
+    rig.servo.plan(plan);
+    // The master's heartbeat on every bus, at robot.toml's period (COB-ID 0x700 + its id),
+    // and the drives content with it mid-step.
+    let c = robot_config();
+    let master = Function::Heartbeat.cob_id(NodeId::new(c.drives.master_node_id).unwrap());
+    let mut beats = vec![Vec::new(); rig.layout.len()];
+    for _ in 0..1000 {
+        let now = rig.now_ms;
+        rig.tick();
+        for (b, burst) in rig.out.bursts.iter().enumerate() {
+            if burst.iter().any(|f| f.id() == master) {
+                beats[b].push(now);
+            }
+        }
+    }
+    let period_ms = u64::from(c.drives.heartbeat_ms);
+    for (b, at) in beats.iter().enumerate() {
+        let gaps: Vec<u64> = at.windows(2).map(|w| w[1] - w[0]).collect();
+        assert!(
+            at.len() >= 5 && gaps.iter().all(|g| *g == period_ms),
+            "bus {b}: beats at {at:?}"
+        );
+    }
+    assert!(rig.emcy.is_empty(), "{:?}", rig.emcy);
+    assert!(rig.faults().is_empty());
+    // The servo is killed: nothing more from it. Every drive reacts by itself within the
+    // time-out (after the last heartbeat) and a cycle, with the heartbeat EMCY, and stops.
+    let last_beat_ms = beats
+        .iter()
+        .filter_map(|b| b.last())
+        .max()
+        .copied()
+        .unwrap();
+    let before = rig.measured();
+    let timeout_ms = c.drives.heartbeat_timeout_ms();
+    let mut faulted_at = vec![None; rig.buses.iter().flatten().count()];
+    for _ in 0..2 * timeout_ms {
+        rig.tick_without_servo();
+        for (i, d) in rig.buses.iter().flatten().enumerate() {
+            if d.state() == State::Fault {
+                faulted_at[i].get_or_insert(rig.now_ms);
+            }
+        }
+    }
+    assert_eq!(rig.emcy.len(), 18, "{:?}", rig.emcy);
+    for (_, _, e) in &rig.emcy {
+        assert_eq!(e.error_code, Emcy::HEARTBEAT);
+    }
+    for at in faulted_at {
+        let silent_ms = at.expect("a drive did not fault") - last_beat_ms;
+        assert!(
+            silent_ms > timeout_ms && silent_ms <= timeout_ms + 50,
+            "faulted {silent_ms} ms after the last heartbeat (time-out {timeout_ms} ms)"
+        );
+    }
+    let after = rig.measured();
+    for leg in 0..6 {
+        for k in 0..3 {
+            let moved = (after[leg][k] - before[leg][k]).abs();
+            assert!(moved < 0.006, "leg {} L{} moved {moved} m", leg + 1, k + 1);
+        }
+    }
+}
+
+#[test]
 fn a_plan_that_would_leave_the_screw_bounds_stops_the_robot_before_any_target_leaves_them() {
     let (mut rig, plan) = on_flat_ground();
     // The swing feet lifted 0.35 m at the top of the step, slowly enough for the drives to
@@ -845,15 +926,27 @@ fn stopping_quick_stops_every_drive() {
     assert!(matches!(out.events[..], [ServoEvent::Stopped { .. }]));
     let now = rig.now_ms;
     for (b, burst) in out.bursts.iter().enumerate() {
-        assert_eq!(burst.len(), rig.layout[b].drives.len() + 1);
+        // A quick stop for each drive, the SYNC, and each drive told to stop watching the
+        // master's heartbeat.
+        assert_eq!(burst.len(), 2 * rig.layout[b].drives.len() + 1);
         for d in &mut rig.buses[b] {
             for f in burst {
                 d.on_frame(f, now);
             }
         }
     }
-    // The loop sends nothing more; the drives brake on their own.
+    // The loop sends nothing more, its heartbeat included; the drives brake on their own
+    // and hold quick-stopped, not faulted: a stop is not the master's loss.
     rig.assert_all_stopped(&before);
+    for d in rig.buses.iter().flatten() {
+        assert_eq!(
+            d.state(),
+            State::SwitchOnDisabled,
+            "drive {}",
+            d.node().get()
+        );
+    }
+    assert!(rig.emcy.is_empty(), "{:?}", rig.emcy);
 }
 
 #[test]

@@ -289,9 +289,23 @@ fn simulate(
     Ok(())
 }
 
-/// Send each bus its frames, in order, as one burst.
+/// Send each bus its frames, in order, as one burst; the drives' EMCYs are logged (a drive
+/// faulting by itself, e.g. when the servo is gone, is news the servo may not be there to tell).
 fn send_all(buses: &mut [Bus], frames: Vec<Vec<hexapod_bridge::CanFrame>>) -> Result<()> {
     for (bus, frames) in buses.iter_mut().zip(frames) {
+        for (node, emcy) in frames
+            .iter()
+            .filter_map(|f| hexapod_bridge::canopen::Emcy::parse(f).ok())
+            .filter(|(_, e)| e.error_code != hexapod_bridge::canopen::Emcy::NO_ERROR)
+        {
+            warn!(
+                bus = %bus.name,
+                "drive {}: EMCY 0x{:04X} ({}): fault reaction",
+                node.get(),
+                emcy.error_code,
+                hexapod_bridge::canopen::Emcy::meaning(emcy.error_code)
+            );
+        }
         bus.transport
             .send_burst(&frames)
             .with_context(|| format!("bus {}", bus.name))?;

@@ -62,6 +62,7 @@ fn plant() -> (Plant, RobotConfig) {
                 .map(|n| DriveSetup {
                     node: NodeId::new(*n).unwrap(),
                     heartbeat_ms: c.drives.heartbeat_ms,
+                    master_heartbeat: None,
                     limits_counts: limits,
                     following_window_counts: window,
                 })

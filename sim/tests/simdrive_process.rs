@@ -42,6 +42,7 @@ async fn a_simdrive_process_is_brought_up_over_the_virtual_bus() {
             .map(|n| DriveSetup {
                 node: NodeId::new(*n).unwrap(),
                 heartbeat_ms: 50,
+                master_heartbeat: None,
                 limits_counts: [0, i32::MAX],
                 following_window_counts: 131_072,
             })

@@ -144,6 +144,7 @@ fn our_bridge_brings_up_and_commands_a_python_canopen_slave() {
     let setup = DriveSetup {
         node,
         heartbeat_ms: 100,
+        master_heartbeat: None,
         limits_counts: [-100_000, 100_000],
         following_window_counts: 5_000,
     };

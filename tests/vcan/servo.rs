@@ -355,6 +355,11 @@ async fn bring_up_a_step_and_the_bus_traffic_on_vcan() {
     let setup_writes = DriveSetup {
         node: NodeId::new(1).unwrap(),
         heartbeat_ms: c.heartbeat_ms,
+        // As the servo configures them: the drives watch its heartbeat.
+        master_heartbeat: Some(hexapod_bridge::master::MasterHeartbeat {
+            node: NodeId::new(c.master_node_id).unwrap(),
+            timeout_ms: c.heartbeat_timeout_ms() as u16,
+        }),
         limits_counts: [0, 0],
         following_window_counts: 0,
     }
@@ -681,6 +686,63 @@ async fn a_killed_simdrive_is_a_lost_heartbeat_and_every_drive_stops() {
         after_kill <= silent_s + 2.0 * period_s + 0.01,
         "quick stop {:.1} ms after the kill",
         after_kill * 1e3
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs vcan0..vcan5: run tests/vcan/run"]
+async fn a_killed_servo_is_a_lost_master_heartbeat_and_every_drive_faults_by_itself() {
+    let env = VcanEnv::get();
+    let dir = capture_dir();
+    let mut stack = Stack::standing("vcanmaster", &env).await;
+    let capture = Capture::start(&env.candump, &INTERFACES, &dir.join("master.log"));
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let killed_at = now_s();
+    stack.servo.kill();
+    let c = stack.robot.drives.clone();
+    let timeout_s = c.heartbeat_timeout_ms() as f64 / 1e3;
+    tokio::time::sleep(Duration::from_secs_f64(timeout_s + 0.5)).await;
+    let frames = capture.stop();
+    let master_id = 0x700 + u32::from(c.master_node_id);
+    let mut report = Vec::new();
+    for (iface, ids) in &stack.nodes() {
+        // The master's heartbeat (Operational) on this bus at its period until the kill.
+        let beats: Vec<&LoggedFrame> = on(&frames, iface).filter(|f| f.id == master_id).collect();
+        assert!(beats.len() >= 3, "{iface}: master heartbeats {beats:?}");
+        assert!(beats.iter().all(|f| f.data == [0x05]), "{iface}: {beats:?}");
+        let last_beat = beats.last().unwrap().t_s;
+        assert!(
+            last_beat <= killed_at + 0.01,
+            "{iface}: a heartbeat after the kill"
+        );
+        for &n in ids {
+            let emcy = on(&frames, iface)
+                .find(|f| f.id == 0x080 + u32::from(n))
+                .unwrap_or_else(|| panic!("{iface} node {n}: no EMCY after the servo's kill"));
+            assert_eq!(
+                u16::from_le_bytes([emcy.data[0], emcy.data[1]]),
+                0x8130,
+                "{iface} node {n}: heartbeat-lost EMCY"
+            );
+            let after_s = emcy.t_s - last_beat;
+            // Not before the consumer time-out; within it and a few of the drive's 1 ms steps
+            // (more in a loaded guest).
+            assert!(
+                after_s >= timeout_s - 0.002 && after_s <= timeout_s + 0.1,
+                "{iface} node {n}: EMCY {:.1} ms after the last heartbeat (time-out {:.0} ms)",
+                after_s * 1e3,
+                timeout_s * 1e3
+            );
+            report.push(after_s);
+        }
+    }
+    report.sort_by(f64::total_cmp);
+    println!(
+        "servo killed: all 18 drives sent EMCY 0x8130 {:.1}-{:.1} ms after the master's last \
+         heartbeat (consumer time {:.0} ms)",
+        report[0] * 1e3,
+        report[report.len() - 1] * 1e3,
+        timeout_s * 1e3
     );
 }
 

@@ -396,6 +396,32 @@ fn the_planner_and_the_perception_killed_mid_walk_are_restarted_and_the_walk_rea
     assert_eq!(steps, (0..steps.len() as u64).collect::<Vec<_>>(), "{log}");
 }
 
+#[test]
+#[ignore = "a walk of its own; run by tests/walk/run"]
+fn the_servo_killed_ends_the_run_and_every_drive_stops_by_itself() {
+    let run = Launched::start("flat", &[]);
+    run.wait_for("step   0:", Duration::from_secs(180));
+    std::thread::sleep(Duration::from_secs(2));
+    run.kill("hexapod-servo");
+    let (code, report, log) = run.finish();
+    assert_ne!(code, Some(0), "the walk must fail:\n{log}");
+    let failure = report["failure"].as_str().unwrap_or_default();
+    assert!(
+        failure.contains("hexapod-servo exited (signal: 9)"),
+        "failure {failure:?}:\n{log}"
+    );
+    assert_eq!(report["restarts"]["hexapod-servo"], 0);
+    // With nobody to command them, each of the 18 drives noticed its master's heartbeat gone
+    // and ran its fault reaction (the simulated hardware's log), and the robot stood.
+    let reactions = log
+        .lines()
+        .filter(|l| l.contains("EMCY 0x8130 (the master's heartbeat is lost)"))
+        .count();
+    assert_eq!(reactions, 18, "{log}");
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
+    assert_eq!(report["collisions"], 0);
+}
+
 /// Processes of the run `hexapod sim` (process `launcher`) started whose program is `name`:
 /// the launcher sets HEXAPOD_LAUNCHER_PID in their environments (an orphan would no longer have
 /// the launcher as its parent).

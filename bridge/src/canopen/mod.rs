@@ -195,6 +195,17 @@ impl Emcy {
     /// Heartbeat consumer lost its producer.
     pub const HEARTBEAT: u16 = 0x8130;
 
+    /// What an error code of this stack means, for logs.
+    pub fn meaning(error_code: u16) -> &'static str {
+        match error_code {
+            Self::NO_ERROR => "no error",
+            Self::FOLLOWING_ERROR => "following error",
+            Self::POSITION_LIMIT => "software position limit",
+            Self::HEARTBEAT => "the master's heartbeat is lost",
+            _ => "drive fault",
+        }
+    }
+
     pub fn frame(&self, node: NodeId) -> CanFrame {
         let c = self.error_code.to_le_bytes();
         let v = self.vendor;

@@ -68,8 +68,11 @@ pub struct DrivesConfig {
     pub cycle_hz: f64,
     /// Heartbeat producer time of every drive.
     pub heartbeat_ms: u16,
-    /// A drive silent for this many heartbeat periods is lost: quick stop on all.
+    /// A drive silent for this many heartbeat periods is lost: quick stop on all. The drives
+    /// watch the master's heartbeat (same period) with the same time-out.
     pub heartbeat_timeout_periods: u32,
+    /// The master's (the servo's) node id, for its heartbeat (COB-ID 0x700 + id): no drive's.
+    pub master_node_id: u8,
     /// Following-error window (0x6065) as screw travel.
     pub following_window_m: f64,
     /// Screw load force that draws the rated motor current (1000 per mille in 0x6078).
@@ -244,6 +247,11 @@ impl LegConfig {
 }
 
 impl DrivesConfig {
+    /// How long a heartbeat may be missing before its producer counts as lost, either way.
+    pub fn heartbeat_timeout_ms(&self) -> u64 {
+        u64::from(self.heartbeat_ms) * u64::from(self.heartbeat_timeout_periods)
+    }
+
     fn validate_at(&self, at: &KeyPath, p: &mut Problems) {
         p.positive(at.key("metres_per_count"), self.metres_per_count);
         if !(10_000..=1_000_000).contains(&self.bitrate_bps) {
@@ -263,6 +271,22 @@ impl DrivesConfig {
             p.push(
                 at.key("heartbeat_timeout_periods"),
                 "must be at least 2 (one late heartbeat is not a loss)",
+            );
+        }
+        if self.heartbeat_timeout_ms() > u64::from(u16::MAX) {
+            p.push(
+                at.key("heartbeat_timeout_periods"),
+                format!(
+                    "the time-out, {} ms, must fit a drive's consumer heartbeat time (at most {} ms)",
+                    self.heartbeat_timeout_ms(),
+                    u16::MAX
+                ),
+            );
+        }
+        if !(1..=127).contains(&self.master_node_id) {
+            p.push(
+                at.key("master_node_id"),
+                format!("CANopen node ids are 1 to 127, got {}", self.master_node_id),
             );
         }
         p.positive(at.key("following_window_m"), self.following_window_m);
@@ -307,6 +331,12 @@ impl RobotConfig {
                     p.push(
                         here.key("node_ids").index(k),
                         format!("CANopen node ids are 1 to 127, got {node}"),
+                    );
+                }
+                if node == self.drives.master_node_id {
+                    p.push(
+                        here.key("node_ids").index(k),
+                        format!("node id {node} is the master's (drives.master_node_id)"),
                     );
                 }
             }
