@@ -6,6 +6,7 @@ mod launch;
 mod live;
 mod mapping;
 mod monitor;
+mod operator;
 mod planning;
 mod plot;
 mod record;
@@ -16,6 +17,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use hexapod_model::config::{self, ConfigArgs, ConfigSet, RobotConfig};
+use hexapod_model::messages::OperatorVerb;
 use hexapod_model::{LegId, RobotModel};
 use nalgebra::Vector3;
 use serde_json::json;
@@ -125,6 +127,34 @@ enum Command {
         config: ConfigArgs,
         #[command(flatten)]
         args: live::EchoArgs,
+    },
+    /// Operator: walk to a new goal from the next step; waits for the servo's acknowledgement.
+    Goal {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: operator::GoalArgs,
+    },
+    /// Operator: finish the step under way and hold on six feet.
+    Pause {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: operator::OperatorArgs,
+    },
+    /// Operator: walk on after a pause.
+    Resume {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: operator::OperatorArgs,
+    },
+    /// Operator: quick-stop every drive within a control cycle of the servo's receipt.
+    Stop {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: operator::OperatorArgs,
     },
 }
 
@@ -397,6 +427,16 @@ fn run(cli: Cli) -> Result<()> {
         Command::Replay { config, args } => recording::replay(&config.config_dir, &args)?,
         Command::Monitor { config, args } => live::monitor(&config.config_dir, &args)?,
         Command::Echo { config, args } => live::echo(&config.config_dir, &args)?,
+        Command::Goal { config, args } => operator::goal(&config.config_dir, &args)?,
+        Command::Pause { config, args } => {
+            operator::command(&config.config_dir, OperatorVerb::Pause, &args)?
+        }
+        Command::Resume { config, args } => {
+            operator::command(&config.config_dir, OperatorVerb::Resume, &args)?
+        }
+        Command::Stop { config, args } => {
+            operator::command(&config.config_dir, OperatorVerb::Stop, &args)?
+        }
         Command::Kin { config, command } => {
             let model = load_model(&config)?;
             let output = match command {

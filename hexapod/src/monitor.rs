@@ -4,7 +4,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
-use hexapod_model::keys::{parse_topic, Keys};
+use hexapod_model::keys::{parse_topic, Keys, Process};
 use serde::Deserialize;
 
 /// The sequence number wherever a message's envelope is: nested as `header` or, in Foxglove's
@@ -116,9 +116,12 @@ impl Monitor {
                     stats.recent.pop_front();
                 }
                 let window_s = window_ns as f64 / 1e9;
-                let publisher = parse_topic(key).and_then(|(robot, topic)| {
-                    Keys::new(robot).ok().map(|k| k.alive(topic.publisher()))
-                });
+                // An operator holds no liveliness token: a person, not a process.
+                let publisher = parse_topic(key)
+                    .filter(|(_, topic)| topic.publisher() != Process::Operator)
+                    .and_then(|(robot, topic)| {
+                        Keys::new(robot).ok().map(|k| k.alive(topic.publisher()))
+                    });
                 Row {
                     key: key.clone(),
                     alive: publisher.map(|token| alive.contains(&token)),

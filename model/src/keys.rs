@@ -26,16 +26,19 @@ pub enum Process {
     Sim,
     Launcher,
     Recorder,
+    /// A person's commands (`hexapod goal`, `pause`, `resume`, `stop`).
+    Operator,
 }
 
 impl Process {
-    pub const ALL: [Process; 6] = [
+    pub const ALL: [Process; 7] = [
         Process::Perception,
         Process::Planner,
         Process::Servo,
         Process::Sim,
         Process::Launcher,
         Process::Recorder,
+        Process::Operator,
     ];
 
     pub fn name(self) -> &'static str {
@@ -46,6 +49,7 @@ impl Process {
             Process::Sim => "sim",
             Process::Launcher => "launcher",
             Process::Recorder => "recorder",
+            Process::Operator => "operator",
         }
     }
 }
@@ -76,10 +80,16 @@ pub enum Topic {
     StepComplete,
     /// Simulator ground truth.
     SimTruth,
+    /// An operator's new goal, for the planner.
+    OperatorGoal,
+    /// An operator's commands to the servo: finish the step and hold, walk on, quick stop.
+    OperatorPause,
+    OperatorResume,
+    OperatorStop,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 12] = [
+    pub const ALL: [Topic; 16] = [
         Topic::DepthPoints,
         Topic::Imu,
         Topic::ElevationMap,
@@ -92,6 +102,10 @@ impl Topic {
         Topic::ServoStatus,
         Topic::StepComplete,
         Topic::SimTruth,
+        Topic::OperatorGoal,
+        Topic::OperatorPause,
+        Topic::OperatorResume,
+        Topic::OperatorStop,
     ];
 
     /// The key's chunks after `hexapod/<robot_id>/`.
@@ -109,6 +123,10 @@ impl Topic {
             Topic::ServoStatus => "servo/status",
             Topic::StepComplete => "servo/step_complete",
             Topic::SimTruth => "sim/truth",
+            Topic::OperatorGoal => "operator/goal",
+            Topic::OperatorPause => "operator/pause",
+            Topic::OperatorResume => "operator/resume",
+            Topic::OperatorStop => "operator/stop",
         }
     }
 
@@ -123,6 +141,10 @@ impl Topic {
             | Topic::TerrainProfiles
             | Topic::PlannerStatus => Process::Planner,
             Topic::RobotState | Topic::ServoStatus | Topic::StepComplete => Process::Servo,
+            Topic::OperatorGoal
+            | Topic::OperatorPause
+            | Topic::OperatorResume
+            | Topic::OperatorStop => Process::Operator,
         }
     }
 }
@@ -233,6 +255,8 @@ mod tests {
         );
         assert_eq!(keys.topic(Topic::Imu), "hexapod/r1/sensors/imu");
         assert_eq!(keys.topic(Topic::SimTruth), "hexapod/r1/sim/truth");
+        assert_eq!(keys.topic(Topic::OperatorGoal), "hexapod/r1/operator/goal");
+        assert_eq!(keys.topic(Topic::OperatorStop), "hexapod/r1/operator/stop");
         assert_eq!(keys.alive(Process::Planner), "hexapod/r1/alive/planner");
         assert_eq!(keys.all(), "hexapod/r1/**");
     }

@@ -94,6 +94,10 @@ pub enum Invalid {
     },
     #[error("leg {0}: profile distance not finite")]
     ProfileDistance(u8),
+    #[error("{what}: {detail}")]
+    OutOfRange { what: &'static str, detail: String },
+    #[error("issued_by: at most {max} printable characters, got {got}")]
+    IssuedBy { max: usize, got: usize },
 }
 
 /// A timestamp as foxglove writes it.
@@ -832,6 +836,80 @@ impl Message for StepComplete {
     }
 }
 
+/// An operator's new goal (`operator/goal`): the planner walks there from its next step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct OperatorGoal {
+    pub header: Header,
+    /// Where to walk, ground frame.
+    pub goal_m: [f64; 2],
+    /// The heading to arrive with; the path's own heading when absent.
+    pub heading_rad: Option<f64>,
+    /// Who sent it (`user@host`), for the acknowledgement and the logs.
+    pub issued_by: String,
+}
+
+impl Message for OperatorGoal {
+    const SCHEMA: &'static str = "hexapod.OperatorGoal";
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    fn validate(&self) -> Result<(), Invalid> {
+        issued_by(&self.issued_by)?;
+        finite("goal_m", &self.goal_m)?;
+        if self.goal_m.iter().any(|v| v.abs() > MAX_GOAL_M) {
+            return Err(Invalid::OutOfRange {
+                what: "goal_m",
+                detail: format!("beyond {MAX_GOAL_M} m of the ground frame's origin"),
+            });
+        }
+        if let Some(h) = self.heading_rad {
+            finite("heading_rad", &[h])?;
+        }
+        Ok(())
+    }
+}
+
+/// The farthest goal accepted from the ground frame's origin: a typo, not a walk.
+pub const MAX_GOAL_M: f64 = 10_000.0;
+
+/// An operator's command to the servo (`operator/pause`, `operator/resume`, `operator/stop`):
+/// the key says which.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct OperatorCommand {
+    pub header: Header,
+    /// Who sent it (`user@host`), for the acknowledgement and the logs.
+    pub issued_by: String,
+}
+
+impl Message for OperatorCommand {
+    const SCHEMA: &'static str = "hexapod.OperatorCommand";
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    fn validate(&self) -> Result<(), Invalid> {
+        issued_by(&self.issued_by)
+    }
+}
+
+/// Who sent an operator's message: short printable text (it goes into logs).
+fn issued_by(text: &str) -> Result<(), Invalid> {
+    const MAX: usize = 128;
+    let printable = text.chars().all(|c| !c.is_control());
+    if text.chars().count() > MAX || !printable {
+        return Err(Invalid::IssuedBy {
+            max: MAX,
+            got: text.chars().count(),
+        });
+    }
+    Ok(())
+}
+
 /// The simulated world's ground truth (`sim/truth`), for recordings and checks: what a real
 /// robot cannot measure, and the world's own checks of it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -902,6 +980,34 @@ pub struct ServoStatus {
     pub can_transport: String,
     /// A fault naming the drive, if any.
     pub fault: Option<String>,
+    /// Paused by an operator: the step under way finishes, and no new one starts until
+    /// resumed.
+    pub paused: bool,
+    /// The last operator command taken (the acknowledgement the command-line tools wait for).
+    pub operator_ack: Option<OperatorAck>,
+    /// The last operator goal, which a restarted planner takes up.
+    pub operator_goal: Option<OperatorGoal>,
+}
+
+/// Which operator command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum OperatorVerb {
+    Goal,
+    Pause,
+    Resume,
+    Stop,
+}
+
+/// An operator command as the servo took it: which, from whom, and the command's own header
+/// stamp and number, by which its sender recognises it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct OperatorAck {
+    pub verb: OperatorVerb,
+    pub issued_by: String,
+    pub timestamp: Time,
+    pub seq: u64,
 }
 
 impl Message for ServoStatus {
@@ -919,7 +1025,14 @@ impl Message for ServoStatus {
                 self.cycle_time_p50_us,
                 self.cycle_time_max_us,
             ],
-        )
+        )?;
+        if let Some(ack) = &self.operator_ack {
+            issued_by(&ack.issued_by)?;
+        }
+        if let Some(goal) = &self.operator_goal {
+            goal.validate()?;
+        }
+        Ok(())
     }
 }
 
@@ -1087,7 +1200,9 @@ macro_rules! with_message_types {
             TerrainProfiles,
             PlannerStatus,
             StepComplete,
-            SimTruth
+            SimTruth,
+            OperatorGoal,
+            OperatorCommand
         )
     };
 }
@@ -1145,6 +1260,10 @@ pub fn schema_of_topic(topic: crate::keys::Topic) -> Option<&'static str> {
         Topic::PlannerStatus => PlannerStatus::SCHEMA,
         Topic::StepComplete => StepComplete::SCHEMA,
         Topic::SimTruth => SimTruth::SCHEMA,
+        Topic::OperatorGoal => OperatorGoal::SCHEMA,
+        Topic::OperatorPause | Topic::OperatorResume | Topic::OperatorStop => {
+            OperatorCommand::SCHEMA
+        }
     })
 }
 

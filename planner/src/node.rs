@@ -7,7 +7,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use hexapod_model::keys::{Process, Topic};
-use hexapod_model::messages::{self, ElevationMap, PlannerStatus, RobotState};
+use hexapod_model::messages::{
+    self, ElevationMap, OperatorGoal, PlannerStatus, RobotState, ServoStatus,
+};
 use hexapod_model::RobotModel;
 use hexapod_node::{encoding_of, with_sample, Event, Node, ProcessArgs};
 use tracing::{info, warn};
@@ -34,6 +36,8 @@ enum Input {
     State,
     Status,
     Republish,
+    Goal,
+    ServoStatus,
 }
 
 /// Run until SIGINT or SIGTERM.
@@ -44,6 +48,9 @@ pub async fn run(args: Args) -> Result<()> {
     node.subscribe(Topic::ElevationMap, Input::Map).await?;
     node.subscribe(Topic::RobotState, Input::State).await?;
     node.answer(Topic::PlannerStatus, Input::Status).await?;
+    node.subscribe(Topic::OperatorGoal, Input::Goal).await?;
+    node.subscribe(Topic::ServoStatus, Input::ServoStatus)
+        .await?;
     node.every(Duration::from_millis(500), Input::Republish);
     let plan_out = node.publisher(Topic::StepPlan).await?;
     let footholds_out = node.publisher(Topic::Footholds).await?;
@@ -68,6 +75,23 @@ pub async fn run(args: Args) -> Result<()> {
             Event::Sample(Input::State, sample) => {
                 if let Err(e) = with_sample(&sample, |s: RobotState| planning.on_state(&s)) {
                     warn!(count = planning.refused, "robot state refused: {e}");
+                }
+            }
+            Event::Sample(Input::Goal, sample) => {
+                if let Err(e) = with_sample(&sample, |g: OperatorGoal| {
+                    planning.on_goal(&g);
+                    Ok::<_, std::convert::Infallible>(())
+                }) {
+                    planning.refused += 1;
+                    warn!(count = planning.refused, "operator goal refused: {e}");
+                }
+            }
+            Event::Sample(Input::ServoStatus, sample) => {
+                if let Err(e) = with_sample(&sample, |s: ServoStatus| {
+                    planning.on_servo_status(&s);
+                    Ok::<_, std::convert::Infallible>(())
+                }) {
+                    warn!("servo status refused: {e}");
                 }
             }
             Event::Query(_, query) => {

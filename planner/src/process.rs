@@ -9,8 +9,8 @@ use std::time::Instant;
 
 use hexapod_model::config::PlannerConfig;
 use hexapod_model::messages::{
-    CostMap, ElevationMap, Footholds, Message, PlannerState, PlannerStatus, RobotState, StepPhase,
-    StepPlan, TerrainProfiles, Time,
+    CostMap, ElevationMap, Footholds, Message, OperatorGoal, PlannerState, PlannerStatus,
+    RobotState, ServoStatus, StepPhase, StepPlan, TerrainProfiles, Time,
 };
 use hexapod_model::RobotModel;
 use thiserror::Error;
@@ -42,6 +42,11 @@ pub struct PlanLayers {
 pub struct PlanningLoop {
     planner: Planner,
     goal_m: Option<[f64; 2]>,
+    /// The heading to arrive with, from an operator's goal.
+    heading_rad: Option<f64>,
+    /// The stamp of the operator goal followed: an older one (or the same, again) changes
+    /// nothing.
+    goal_stamp: Option<Time>,
     map: Option<TerrainMap>,
     robot: Option<RobotSnapshot>,
     holding: bool,
@@ -59,6 +64,8 @@ impl PlanningLoop {
         Self {
             planner: Planner::new(model, config.clone()),
             goal_m,
+            heading_rad: None,
+            goal_stamp: None,
             map: None,
             robot: None,
             holding: false,
@@ -120,16 +127,54 @@ impl PlanningLoop {
             self.refused += 1;
             Refused::State(e)
         })?;
-        let goal = self.goal_m;
+        let (goal, heading) = (self.goal_m, self.heading_rad);
         self.path.get_or_insert_with(|| {
             let p = snapshot.body.position();
-            ReferencePath::toward([p.x, p.y], snapshot.body.orientation.yaw_rad, goal)
+            let yaw = snapshot.body.orientation.yaw_rad;
+            match goal {
+                Some(g) => ReferencePath::toward_heading([p.x, p.y], yaw, g, heading),
+                None => ReferencePath::toward([p.x, p.y], yaw, None),
+            }
         });
         self.robot = Some(snapshot);
         self.replan |= new_step
             || self.status.step_index != state.step_index
             || self.status.state == PlannerState::Waiting;
         Ok(())
+    }
+
+    /// An operator's goal, followed from the next step the robot holds at (the reference path
+    /// is drawn anew from there). Taken once: an older or repeated one changes nothing, so
+    /// the same goal coming back in the servo's status does not start the path again.
+    /// Whether it was taken.
+    pub fn on_goal(&mut self, goal: &OperatorGoal) -> bool {
+        let stamp = goal.header.timestamp;
+        if self.goal_stamp.is_some_and(|s| s >= stamp) {
+            return false;
+        }
+        self.goal_stamp = Some(stamp);
+        self.goal_m = Some(goal.goal_m);
+        self.heading_rad = goal.heading_rad;
+        self.path = None;
+        self.status.goal_m = self.goal_m;
+        self.status.state = PlannerState::Waiting;
+        self.status.plan = None;
+        self.status.message = format!(
+            "new goal ({:.2}, {:.2}) from {}",
+            goal.goal_m[0], goal.goal_m[1], goal.issued_by
+        );
+        self.replan = true;
+        info!(goal_m = ?goal.goal_m, heading_rad = ?goal.heading_rad, issued_by = %goal.issued_by, "operator goal");
+        true
+    }
+
+    /// The servo's status: its operator goal is the one to follow (a restarted planner learns
+    /// it here).
+    pub fn on_servo_status(&mut self, status: &ServoStatus) -> bool {
+        status
+            .operator_goal
+            .as_ref()
+            .is_some_and(|g| self.on_goal(g))
     }
 
     /// The plan to publish again: the one for the step the robot holds at.

@@ -19,6 +19,9 @@ pub enum ReferencePath {
     Waypoints { points_m: Vec<[f64; 2]> },
 }
 
+/// How much of the path to a goal with a heading runs along that heading.
+pub const ARRIVAL_LEAD_M: f64 = 0.5;
+
 impl ReferencePath {
     /// From `from` (ground frame) to `goal`, or 1 km straight ahead along `yaw_rad`.
     pub fn toward(from: [f64; 2], yaw_rad: f64, goal: Option<[f64; 2]>) -> Self {
@@ -29,6 +32,27 @@ impl ReferencePath {
         Self::Waypoints {
             points_m: vec![from, end],
         }
+    }
+
+    /// From `from` to `goal`, arriving along `heading_rad` when given: the path's last
+    /// [`ARRIVAL_LEAD_M`] runs along it (or all of it, from nearer than twice that).
+    pub fn toward_heading(
+        from: [f64; 2],
+        yaw_rad: f64,
+        goal: [f64; 2],
+        heading_rad: Option<f64>,
+    ) -> Self {
+        let Some(h) = heading_rad else {
+            return Self::toward(from, yaw_rad, Some(goal));
+        };
+        let distance_m = (goal[0] - from[0]).hypot(goal[1] - from[1]);
+        let (s, c) = h.sin_cos();
+        let mut points_m = vec![from];
+        if distance_m > 2.0 * ARRIVAL_LEAD_M {
+            points_m.push([goal[0] - ARRIVAL_LEAD_M * c, goal[1] - ARRIVAL_LEAD_M * s]);
+        }
+        points_m.push(goal);
+        Self::Waypoints { points_m }
     }
 
     /// The point `distance_m` further along the path from the point of the path nearest to
@@ -200,6 +224,29 @@ pub fn search_box(map: &TerrainMap, cost: &FootstepCost, centre: &Vector3<f64>) 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_goal_with_a_heading_is_approached_along_it() {
+        use std::f64::consts::FRAC_PI_2;
+        let path = ReferencePath::toward_heading([0.0, 0.0], 0.0, [2.0, 2.0], Some(FRAC_PI_2));
+        let ReferencePath::Waypoints { points_m } = &path else {
+            panic!("{path:?}")
+        };
+        assert_eq!(points_m[..], [[0.0, 0.0], [2.0, 1.5], [2.0, 2.0]]);
+        // On the last half metre the path heads +y.
+        let (_, yaw, _) = path.advance([2.0, 1.6], 0.1);
+        assert!((yaw - FRAC_PI_2).abs() < 1e-12, "{yaw}");
+        // From nearer than a metre the goal is walked to straight; without a heading, too.
+        for near in [
+            ReferencePath::toward_heading([0.0, 0.0], 0.0, [0.8, 0.0], Some(1.0)),
+            ReferencePath::toward_heading([0.0, 0.0], 0.0, [3.0, 0.0], None),
+        ] {
+            assert!(
+                matches!(&near, ReferencePath::Waypoints { points_m } if points_m.len() == 2),
+                "{near:?}"
+            );
+        }
+    }
 
     #[test]
     fn a_heading_moves_straight_on() {

@@ -1,7 +1,9 @@
 //! The planner process's policy ([`PlanningLoop`]) without Zenoh: when it plans, what it
 //! republishes, and what its status says.
 
-use hexapod_model::messages::{PlannerState, RobotState, StepPhase};
+use hexapod_model::messages::{
+    Header, OperatorGoal, PlannerState, RobotState, ServoStatus, StepPhase, Time, GROUND_FRAME,
+};
 use hexapod_planner::process::PlanningLoop;
 use hexapod_planner::testing::FlatStart;
 
@@ -66,4 +68,79 @@ fn bad_maps_and_states_are_refused_and_counted() {
     );
     assert_eq!(planning.refused, 2);
     assert!(planning.plan().is_none());
+}
+
+fn goal(x: f64, y: f64, heading_rad: Option<f64>, stamp_s: u64) -> OperatorGoal {
+    OperatorGoal {
+        header: Header::new(Time::from_nanos(stamp_s * 1_000_000_000), 1, GROUND_FRAME),
+        goal_m: [x, y],
+        heading_rad,
+        issued_by: "ops@laptop".into(),
+    }
+}
+
+#[test]
+fn an_operator_goal_is_followed_from_the_next_step_held_and_taken_once() {
+    let (mut planning, state, map) = setup();
+    planning.on_state(&state).unwrap();
+    planning.on_map(&map).unwrap();
+    let (layers, _) = planning.plan().unwrap();
+    let first = layers.unwrap().plan;
+    // A goal to the left, arriving heading +y: the path is drawn anew from where the robot
+    // holds, its last half metre along the heading.
+    let heading = std::f64::consts::FRAC_PI_2;
+    assert!(planning.on_goal(&goal(4.0, 1.0, Some(heading), 10)));
+    assert_eq!(planning.status().state, PlannerState::Waiting);
+    assert_eq!(planning.status().goal_m, Some([4.0, 1.0]));
+    assert_eq!(
+        planning.republish(),
+        None,
+        "the old goal's plan is withdrawn"
+    );
+    planning.on_state(&state).unwrap();
+    let path = format!("{:?}", planning.path().unwrap());
+    assert!(
+        path.contains("[4.0, 0.5]") && path.contains("[4.0, 1.0]"),
+        "{path}"
+    );
+    let (layers, status) = planning.plan().expect("replanned toward the new goal");
+    assert_eq!(status.state, PlannerState::Planned, "{}", status.message);
+    let turned = layers.unwrap().plan;
+    assert_eq!(turned.step_index, 0);
+    assert_ne!(turned.configurations, first.configurations);
+    // The same goal again (the servo's status carries it back), or an older one: nothing.
+    assert!(!planning.on_goal(&goal(4.0, 1.0, Some(heading), 10)));
+    assert!(!planning.on_goal(&goal(9.0, 9.0, None, 5)));
+    assert_eq!(planning.status().goal_m, Some([4.0, 1.0]));
+}
+
+#[test]
+fn a_restarted_planner_takes_up_the_operator_goal_from_the_servos_status() {
+    let (mut planning, state, _) = setup();
+    let mut status = ServoStatus {
+        header: Header::new(Time::from_nanos(1), 1, GROUND_FRAME),
+        cycle_hz: 1000.0,
+        cycle_time_p50_us: 4.0,
+        cycle_time_max_us: 9.0,
+        deadline_misses: 0,
+        can_transport: "virtual".into(),
+        fault: None,
+        paused: false,
+        operator_ack: None,
+        operator_goal: None,
+    };
+    assert!(!planning.on_servo_status(&status), "no goal to take");
+    assert_eq!(
+        planning.status().goal_m,
+        Some([4.0, 0.0]),
+        "the command line's"
+    );
+    status.operator_goal = Some(goal(-2.0, 1.0, None, 20));
+    assert!(planning.on_servo_status(&status));
+    assert_eq!(planning.status().goal_m, Some([-2.0, 1.0]));
+    planning.on_state(&state).unwrap();
+    let path = format!("{:?}", planning.path().unwrap());
+    assert!(path.contains("[-2.0, 1.0]"), "{path}");
+    // Every later status carries the same goal: taken once.
+    assert!(!planning.on_servo_status(&status));
 }

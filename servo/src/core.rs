@@ -65,6 +65,8 @@ pub enum ServoFault {
     },
     #[error("bus {interface}: {detail}")]
     Bus { interface: String, detail: String },
+    #[error("stopped by the operator {issued_by}")]
+    OperatorStop { issued_by: String },
     #[error("leg {leg} screw L{screw}: command has no drive target: {source}")]
     Counts {
         leg: u8,

@@ -15,5 +15,6 @@ pub mod touchdown;
 pub use crate::core::{PlanRejected, ServoCore, ServoFault};
 pub use crate::odometry::{LegOdometry, OdometryError};
 pub use crate::servo_loop::{
-    BusLayout, Outbox, ServoError, ServoEvent, ServoLoop, ServoSetupError, StartPose, Tick,
+    BusLayout, OperatorInput, Outbox, ServoError, ServoEvent, ServoLoop, ServoSetupError,
+    StartPose, Tick,
 };

@@ -10,14 +10,14 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use hexapod_bridge::transport::CanTransport;
 use hexapod_model::keys::{Process, Topic};
-use hexapod_model::messages::{Imu, RobotState, ServoStatus, StepComplete, StepPlan};
+use hexapod_model::messages::{Imu, OperatorVerb, RobotState, ServoStatus, StepComplete, StepPlan};
 use hexapod_model::{RobotKinematics, YawPitchRoll};
 use hexapod_node::clock::Clock;
 use hexapod_node::process::TransportChoice;
 use hexapod_node::{decode_sample, Event, LocalSender, Node, ProcessArgs};
 use tracing::{debug, error, info, warn};
 
-use crate::servo_loop::{BusLayout, Outbox, ServoEvent, ServoLoop, StartPose, Tick};
+use crate::servo_loop::{BusLayout, OperatorInput, Outbox, ServoEvent, ServoLoop, StartPose, Tick};
 
 /// Command-line arguments of the servo process.
 #[derive(Debug, clap::Parser)]
@@ -51,6 +51,7 @@ pub struct Args {
 enum Input {
     Plan(Box<StepPlan>),
     Imu(YawPitchRoll),
+    Operator(OperatorInput),
 }
 
 /// What the control thread tells the Zenoh side.
@@ -67,6 +68,7 @@ enum Control {
 enum Topics {
     Plan,
     Imu,
+    Operator(OperatorVerb),
 }
 
 /// Run until SIGINT or SIGTERM (or a fault at bring-up).
@@ -119,10 +121,19 @@ pub async fn run(args: Args) -> Result<()> {
 
     node.subscribe(Topic::StepPlan, Topics::Plan).await?;
     node.subscribe(Topic::Imu, Topics::Imu).await?;
+    for (topic, verb) in [
+        (Topic::OperatorGoal, OperatorVerb::Goal),
+        (Topic::OperatorPause, OperatorVerb::Pause),
+        (Topic::OperatorResume, OperatorVerb::Resume),
+        (Topic::OperatorStop, OperatorVerb::Stop),
+    ] {
+        node.subscribe(topic, Topics::Operator(verb)).await?;
+    }
     let state_out = node.publisher::<RobotState>(Topic::RobotState).await?;
     let status_out = node.publisher::<ServoStatus>(Topic::ServoStatus).await?;
     let complete_out = node.publisher::<StepComplete>(Topic::StepComplete).await?;
     let mut plans_refused = 0u64;
+    let mut operator_refused = 0u64;
     loop {
         match node.next().await {
             Event::Sample(Topics::Plan, sample) => match decode_sample::<StepPlan>(&sample) {
@@ -139,6 +150,16 @@ pub async fn run(args: Args) -> Result<()> {
                     let _ = inputs.send(Input::Imu(m.orientation));
                 }
                 Err(e) => warn!("IMU sample refused: {e}"),
+            },
+            Event::Sample(Topics::Operator(verb), sample) => match operator_input(verb, &sample) {
+                Ok(input) => {
+                    info!(command = ?input, "operator command");
+                    let _ = inputs.send(Input::Operator(input));
+                }
+                Err(e) => {
+                    operator_refused += 1;
+                    warn!(refused = operator_refused, key = %sample.key_expr(), "operator command refused: {e}");
+                }
             },
             Event::Local(Control::Event(ServoEvent::State(state))) => state_out.put(&state).await?,
             Event::Local(Control::Event(ServoEvent::Status(status))) => {
@@ -167,6 +188,19 @@ pub async fn run(args: Args) -> Result<()> {
     }
     node.close().await?;
     result
+}
+
+/// An operator's sample as the servo's input: decoded and validated as its key's type.
+fn operator_input(
+    verb: OperatorVerb,
+    sample: &zenoh::sample::Sample,
+) -> Result<OperatorInput, hexapod_model::messages::MessageError> {
+    Ok(match verb {
+        OperatorVerb::Goal => OperatorInput::Goal(decode_sample(sample)?),
+        OperatorVerb::Pause => OperatorInput::Pause(decode_sample(sample)?),
+        OperatorVerb::Resume => OperatorInput::Resume(decode_sample(sample)?),
+        OperatorVerb::Stop => OperatorInput::Stop(decode_sample(sample)?),
+    })
 }
 
 /// The log line of an event that is not published.
@@ -226,6 +260,7 @@ fn control_thread(
             match inputs.try_recv() {
                 Ok(Input::Plan(plan)) => servo.plan(*plan),
                 Ok(Input::Imu(orientation)) => servo.imu(orientation),
+                Ok(Input::Operator(command)) => servo.operator(command),
                 Err(mpsc::TryRecvError::Empty) => break,
                 Err(mpsc::TryRecvError::Disconnected) => {
                     servo.stop(&mut out);

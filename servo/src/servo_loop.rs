@@ -20,7 +20,8 @@ use hexapod_bridge::units::{Scaling, UnitError};
 use hexapod_bridge::CanFrame;
 use hexapod_model::config::RobotConfig;
 use hexapod_model::messages::{
-    Header, RobotState, ServoStatus, StepComplete, StepPlan, Time, GROUND_FRAME,
+    Header, OperatorAck, OperatorCommand, OperatorGoal, OperatorVerb, RobotState, ServoStatus,
+    StepComplete, StepPlan, Time, GROUND_FRAME,
 };
 use hexapod_model::{BodyPose, KinematicsError, LegId, RobotKinematics, Screws, YawPitchRoll};
 use nalgebra::Vector3;
@@ -313,6 +314,31 @@ pub struct ServoLoop {
     cycle_ns: u64,
     state_seq: u64,
     status_seq: u64,
+    operator: OperatorState,
+}
+
+/// What operators have said: paused or not, a stop asked for, the last command and goal (both
+/// in the status), and whether a status is owed at once (the acknowledgement).
+#[derive(Debug, Clone, Default)]
+struct OperatorState {
+    paused: bool,
+    stop: Option<String>,
+    last: Option<OperatorAck>,
+    goal: Option<OperatorGoal>,
+    status_owed: bool,
+}
+
+/// An operator's command, as the servo takes it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum OperatorInput {
+    /// A new goal: the planner follows it; the servo keeps it in its status for a restarted
+    /// planner.
+    Goal(OperatorGoal),
+    /// Finish the step under way, then take no new plan until resumed.
+    Pause(OperatorCommand),
+    Resume(OperatorCommand),
+    /// Quick-stop every drive in the next cycle.
+    Stop(OperatorCommand),
 }
 
 impl ServoLoop {
@@ -378,6 +404,7 @@ impl ServoLoop {
             cycle_ns: ((1e9 / cycle_hz).round() as u64).max(1),
             state_seq: 0,
             status_seq: 0,
+            operator: OperatorState::default(),
         };
         servo.stage = servo.bring_up_bus(0, now_ms, now_ms);
         Ok(servo)
@@ -440,6 +467,37 @@ impl ServoLoop {
             self.plans_dropped += 1;
         }
         self.plans.push(plan);
+    }
+
+    /// An operator's command; acknowledged in the status of the next cycle.
+    pub fn operator(&mut self, input: OperatorInput) {
+        let (verb, header, issued_by) = match &input {
+            OperatorInput::Goal(g) => (OperatorVerb::Goal, &g.header, &g.issued_by),
+            OperatorInput::Pause(c) => (OperatorVerb::Pause, &c.header, &c.issued_by),
+            OperatorInput::Resume(c) => (OperatorVerb::Resume, &c.header, &c.issued_by),
+            OperatorInput::Stop(c) => (OperatorVerb::Stop, &c.header, &c.issued_by),
+        };
+        let o = &mut self.operator;
+        o.last = Some(OperatorAck {
+            verb,
+            issued_by: issued_by.clone(),
+            timestamp: header.timestamp,
+            seq: header.seq,
+        });
+        o.status_owed = true;
+        match input {
+            OperatorInput::Goal(goal) => o.goal = Some(goal),
+            OperatorInput::Pause(_) => o.paused = true,
+            OperatorInput::Resume(_) => o.paused = false,
+            OperatorInput::Stop(c) => {
+                o.stop.get_or_insert(c.issued_by);
+            }
+        }
+    }
+
+    /// Whether an operator has paused the walk.
+    pub fn paused(&self) -> bool {
+        self.operator.paused
     }
 
     /// The IMU's orientation, which levels the odometry's roll and pitch.
@@ -731,7 +789,20 @@ impl ServoLoop {
                 });
             }
         }
-        for plan in self.plans.drain(..) {
+        if let Some(issued_by) = &self.operator.stop {
+            if r.core.current_fault().is_none() {
+                r.core.fault(ServoFault::OperatorStop {
+                    issued_by: issued_by.clone(),
+                });
+            }
+        }
+        // Paused, plans wait (the newest kept) for the resume; the step under way goes on.
+        let plans = if self.operator.paused {
+            0
+        } else {
+            self.plans.len()
+        };
+        for plan in self.plans.drain(..plans) {
             out.events.push(match r.core.accept_plan(&plan) {
                 Ok(()) => ServoEvent::PlanAccepted {
                     step_index: plan.step_index,
@@ -850,7 +921,9 @@ impl ServoLoop {
                 phase: r.core.phase(),
             }));
         }
-        if due(r.cycles, self.cycle_ns, STATUS_PERIOD_NS) {
+        if std::mem::take(&mut self.operator.status_owed)
+            || due(r.cycles, self.cycle_ns, STATUS_PERIOD_NS)
+        {
             self.status_seq += 1;
             let mut times = std::mem::take(&mut self.stats.work_us);
             times.sort_by(f64::total_cmp);
@@ -862,6 +935,9 @@ impl ServoLoop {
                 deadline_misses: self.stats.misses,
                 can_transport: self.transport.clone(),
                 fault: r.core.current_fault().map(ToString::to_string),
+                paused: self.operator.paused,
+                operator_ack: self.operator.last.clone(),
+                operator_goal: self.operator.goal.clone(),
             }));
             times.clear();
             self.stats.work_us = times;

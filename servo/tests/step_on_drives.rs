@@ -13,12 +13,14 @@ use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_bridge::units::Scaling;
 use hexapod_bridge::CanFrame;
 use hexapod_model::config::{load_file, RobotConfig};
+use hexapod_model::messages::{Header, OperatorCommand, OperatorVerb, Time, GROUND_FRAME};
 use hexapod_model::messages::{StepPhase, StepPlan};
 use hexapod_model::trajectory::StepTrajectory;
 use hexapod_model::{LegId, RobotKinematics, YawPitchRoll};
 use hexapod_servo::testing::FirstStep;
 use hexapod_servo::{
-    BusLayout, Outbox, PlanRejected, ServoCore, ServoEvent, ServoFault, ServoLoop, StartPose, Tick,
+    BusLayout, OperatorInput, Outbox, PlanRejected, ServoCore, ServoEvent, ServoFault, ServoLoop,
+    StartPose, Tick,
 };
 use hexapod_terrain::HeightField;
 
@@ -765,6 +767,125 @@ fn the_drives_watch_the_servos_heartbeat_and_run_their_fault_reaction_when_it_di
             assert!(moved < 0.006, "leg {} L{} moved {moved} m", leg + 1, k + 1);
         }
     }
+}
+
+fn operator_command(seq: u64) -> OperatorCommand {
+    OperatorCommand {
+        header: Header::new(Time::from_nanos(7_000_000_000 + seq), seq, GROUND_FRAME),
+        issued_by: "ops@laptop".into(),
+    }
+}
+
+impl Rig {
+    /// The newest status the loop published.
+    fn last_status(&self) -> Option<&hexapod_model::messages::ServoStatus> {
+        self.events_of(|e| match e {
+            ServoEvent::Status(s) => Some(s),
+            _ => None,
+        })
+        .last()
+        .copied()
+    }
+}
+
+#[test]
+fn an_operator_pause_lets_the_step_finish_holds_the_next_plan_and_resume_lets_it_in() {
+    let (mut rig, plan) = on_flat_ground();
+    rig.servo.plan(plan.clone());
+    for _ in 0..300 {
+        rig.tick();
+    }
+    assert_eq!(rig.core().step_index(), 0, "mid-step");
+    rig.servo
+        .operator(OperatorInput::Pause(operator_command(1)));
+    rig.tick();
+    // Acknowledged at once, not at the next second's status.
+    let status = rig.last_status().unwrap();
+    assert!(status.paused);
+    let ack = status.operator_ack.as_ref().unwrap();
+    assert_eq!((ack.verb, ack.seq), (OperatorVerb::Pause, 1));
+    assert_eq!(ack.issued_by, "ops@laptop");
+    // The step under way finishes.
+    let mut ended = false;
+    for _ in 0..step_limit_ms(&plan) {
+        rig.tick();
+        if rig.core().step_index() == 1 {
+            ended = true;
+            break;
+        }
+    }
+    assert!(ended, "a pause must let the step under way end");
+    // A plan given while paused waits: not taken, not even looked at.
+    let mut next = plan.clone();
+    next.step_index = 3;
+    rig.servo.plan(next);
+    let events_before = rig.events.len();
+    for _ in 0..1000 {
+        rig.tick();
+    }
+    assert!(rig.refusals().is_empty(), "{:?}", rig.refusals());
+    assert!(!rig.events[events_before..]
+        .iter()
+        .any(|e| matches!(e, ServoEvent::PlanAccepted { .. })));
+    assert_eq!(rig.core().step_index(), 1);
+    // Resumed, the waiting plan is looked at in the next cycle (and this one is for a step
+    // other than the next: refused, named).
+    rig.servo
+        .operator(OperatorInput::Resume(operator_command(2)));
+    rig.tick();
+    assert!(!rig.last_status().unwrap().paused);
+    assert!(
+        matches!(
+            rig.refusals()[..],
+            [PlanRejected::WrongStep {
+                expected: 1,
+                got: 3
+            }]
+        ),
+        "{:?}",
+        rig.refusals()
+    );
+    assert!(rig.faults().is_empty());
+}
+
+#[test]
+fn an_operator_stop_quick_stops_every_drive_in_the_next_cycle() {
+    let (mut rig, plan) = on_flat_ground();
+    rig.servo.plan(plan);
+    for _ in 0..500 {
+        rig.tick();
+    }
+    let before = rig.measured();
+    rig.servo.operator(OperatorInput::Stop(operator_command(9)));
+    rig.tick();
+    match rig.faults()[..] {
+        [ServoFault::OperatorStop { issued_by }] => assert_eq!(issued_by, "ops@laptop"),
+        ref other => panic!("{other:?}"),
+    }
+    // That very cycle's bursts quick-stop all 18 drives.
+    let quick_stops = rig
+        .out
+        .bursts
+        .iter()
+        .flatten()
+        .filter(|f| {
+            matches!(Function::of(f.id()), Some((Function::Rpdo(1), _)))
+                && u16::from_le_bytes([f.data()[0], f.data()[1]])
+                    == hexapod_bridge::cia402::controlword::QUICK_STOP
+        })
+        .count();
+    assert_eq!(quick_stops, 18);
+    let status = rig.last_status().unwrap();
+    assert_eq!(
+        status.operator_ack.as_ref().unwrap().verb,
+        OperatorVerb::Stop
+    );
+    assert!(status
+        .fault
+        .as_deref()
+        .unwrap()
+        .contains("stopped by the operator ops@laptop"));
+    rig.assert_all_stopped(&before);
 }
 
 #[test]

@@ -310,8 +310,8 @@ impl Launched {
         }
     }
 
-    /// Wait for a progress line starting with `prefix`.
-    fn wait_for(&self, prefix: &str, within: Duration) {
+    /// Wait for a progress line starting with `prefix`; the line.
+    fn wait_for(&self, prefix: &str, within: Duration) -> String {
         let deadline = Instant::now() + within;
         loop {
             let line = self
@@ -319,9 +319,24 @@ impl Launched {
                 .recv_timeout(deadline.saturating_duration_since(Instant::now()))
                 .unwrap_or_else(|_| panic!("no line `{prefix}` within {within:?}"));
             if line.starts_with(prefix) {
-                return;
+                return line;
             }
         }
+    }
+
+    /// The progress lines that came meanwhile.
+    fn lines_so_far(&self) -> Vec<String> {
+        self.lines.try_iter().collect()
+    }
+
+    /// Wait for the first line and take the hub's endpoint from it (`... on tcp/...:PORT,`).
+    fn hub_endpoint(&self) -> String {
+        let line = self.wait_for("sim: ", Duration::from_secs(60));
+        let at = line
+            .find(" on tcp/")
+            .expect("the endpoint on the first line")
+            + 4;
+        line[at..].split([',', ' ']).next().unwrap().to_string()
     }
 
     /// SIGKILL the run's one process named `name`.
@@ -420,6 +435,87 @@ fn the_servo_killed_ends_the_run_and_every_drive_stops_by_itself() {
     assert_eq!(reactions, 18, "{log}");
     assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
     assert_eq!(report["collisions"], 0);
+}
+
+/// An operator command against the run's hub; its exit code and output.
+fn operator(endpoint: &str, args: &[&str]) -> (Option<i32>, String) {
+    let output = Command::new(binary("hexapod"))
+        .args(args)
+        .args(["--connect", endpoint, "--config-dir"])
+        .arg(shipped_config())
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    (output.status.code(), text)
+}
+
+fn step_lines(lines: &[String]) -> usize {
+    lines.iter().filter(|l| l.starts_with("step ")).count()
+}
+
+#[test]
+#[ignore = "a walk of its own; run by tests/walk/run"]
+fn an_operator_pauses_resumes_and_stops_a_walk() {
+    let run = Launched::start("flat", &["--goal-distance", "4"]);
+    let endpoint = run.hub_endpoint();
+    run.wait_for("step   0:", Duration::from_secs(180));
+    let (code, said) = operator(&endpoint, &["pause"]);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(
+        said.contains("acknowledged by the servo of r1 (paused"),
+        "{said}"
+    );
+    // The step under way finishes; none starts for ten seconds.
+    std::thread::sleep(Duration::from_secs(12));
+    let paused = step_lines(&run.lines_so_far());
+    assert!(paused <= 1, "{paused} steps while paused");
+    let (code, said) = operator(&endpoint, &["resume"]);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("(walking"), "{said}");
+    run.wait_for("step ", Duration::from_secs(60));
+    run.wait_for("step ", Duration::from_secs(60));
+    let (code, said) = operator(&endpoint, &["stop"]);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("stopped by the operator"), "{said}");
+    let (code, report, log) = run.finish();
+    assert_ne!(code, Some(0), "{log}");
+    let failure = report["failure"].as_str().unwrap_or_default();
+    assert!(
+        failure.contains("stopped by the operator"),
+        "{failure}\n{log}"
+    );
+    assert_eq!(report["reached_goal"], false);
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
+    assert_eq!(report["collisions"], 0);
+}
+
+#[test]
+#[ignore = "a walk of its own; run by tests/walk/run"]
+fn an_operator_goal_redirects_the_walk_from_the_next_step() {
+    // From (1, 0) facing +x toward (4, 0); after the first step, to (2.4, 0.6) instead.
+    let run = Launched::start("flat", &["--goal-distance", "3"]);
+    let endpoint = run.hub_endpoint();
+    run.wait_for("step   0:", Duration::from_secs(180));
+    let (code, said) = operator(&endpoint, &["goal", "2.4,0.6"]);
+    assert_eq!(code, Some(0), "{said}");
+    let (code, report, log) = run.finish();
+    assert_eq!(code, Some(0), "{log}");
+    assert_eq!(report["reached_goal"], true, "{log}");
+    let body = &report["body_position_m"];
+    let (x, y) = (body[0].as_f64().unwrap(), body[1].as_f64().unwrap());
+    let off = (x - 2.4).hypot(y - 0.6);
+    assert!(
+        off <= 0.15 + 0.05,
+        "ended at ({x:.2}, {y:.2}), {off:.2} m from the goal\n{log}"
+    );
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
+    for count in ["collisions", "penetrations", "screw_violations"] {
+        assert_eq!(report[count], 0, "{count}");
+    }
 }
 
 /// Processes of the run `hexapod sim` (process `launcher`) started whose program is `name`:

@@ -267,3 +267,42 @@ fn a_packed_grid_unpacks_to_its_cells_and_validates() {
     assert_eq!(map.0.cells(["height"]).unwrap().nth(5), Some([5.0]));
     assert!(map.0.cells(["cost"]).is_none());
 }
+
+#[test]
+fn operator_messages_refuse_what_no_operator_means() {
+    let goal = OperatorGoal {
+        header: Header::new(Time::from_nanos(1), 1, GROUND_FRAME),
+        goal_m: [3.0, -1.0],
+        heading_rad: Some(0.5),
+        issued_by: "ops@laptop".into(),
+    };
+    let back: OperatorGoal = decode(&encode(&goal), Some(OperatorGoal::SCHEMA)).unwrap();
+    assert_eq!(back, goal);
+    let mut far = goal.clone();
+    far.goal_m[1] = 2.0e4;
+    assert!(matches!(
+        far.validate(),
+        Err(Invalid::OutOfRange { what: "goal_m", .. })
+    ));
+    let mut nan = goal.clone();
+    nan.heading_rad = Some(f64::NAN);
+    assert!(nan.validate().is_err());
+    let mut injected = goal.clone();
+    injected.issued_by = "ops\n2026 ERROR forged log line".into();
+    assert!(matches!(injected.validate(), Err(Invalid::IssuedBy { .. })));
+    let command = OperatorCommand {
+        header: Header::new(Time::from_nanos(1), 1, GROUND_FRAME),
+        issued_by: "x".repeat(129),
+    };
+    assert!(command.validate().is_err());
+    // Each operator key carries its schema.
+    use crate::keys::Topic;
+    assert_eq!(
+        schema_of_topic(Topic::OperatorGoal),
+        Some(OperatorGoal::SCHEMA)
+    );
+    assert_eq!(
+        schema_of_topic(Topic::OperatorStop),
+        Some(OperatorCommand::SCHEMA)
+    );
+}
