@@ -9,8 +9,10 @@
 //! are added beside them: `/tf` (`foxglove.FrameTransform`, the estimated and the true body) and
 //! `/scene/robot`, `/scene/plan` (`foxglove.SceneUpdate`).
 //!
-//! Chunks are cut at least every [`CHUNK_PERIOD_S`], so a killed recorder loses at most the
-//! chunk it was writing.
+//! Chunks are cut at least every [`CHUNK_PERIOD_S`] (of the wall clock, whether samples come or
+//! not), and each cut is flushed to the disk (`fdatasync`), so a killed recorder or a power cut
+//! loses at most the last second: [`recover`] rewrites what a file holds up to its torn end as a
+//! whole MCAP file with its summary.
 
 use std::collections::HashMap;
 use std::fs::File;
@@ -63,12 +65,32 @@ pub struct Recorder<W: Write + Seek> {
     pub stats: RecordStats,
 }
 
-impl Recorder<BufWriter<File>> {
+/// A file whose flush reaches the disk: each chunk the recorder cuts survives a power cut.
+pub struct SyncedFile(File);
+
+impl Write for SyncedFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.write(buf)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.0.flush()?;
+        self.0.sync_data()
+    }
+}
+
+impl Seek for SyncedFile {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        self.0.seek(pos)
+    }
+}
+
+impl Recorder<BufWriter<SyncedFile>> {
     /// Create (or truncate) `path`. With `model`, the robot is drawn in `/scene/robot`.
     pub fn create(path: &Path, model: Option<RobotModel>) -> Result<Self> {
         let file =
             File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
-        Self::new(BufWriter::new(file), model)
+        Self::new(BufWriter::new(SyncedFile(file)), model)
             .with_context(|| format!("{}: cannot start the recording", path.display()))
     }
 }
@@ -203,8 +225,17 @@ impl<W: Write + Seek> Recorder<W> {
             }
             _ => {}
         }
-        let started = *self.chunk_started_ns.get_or_insert(log_time_ns);
-        if log_time_ns.saturating_sub(started) as f64 >= CHUNK_PERIOD_S * 1e9 {
+        self.chunk_started_ns.get_or_insert(log_time_ns);
+        self.cut_if_due(log_time_ns)
+    }
+
+    /// Cut the open chunk if it is [`CHUNK_PERIOD_S`] old at `now_ns` (the log times' clock),
+    /// though no sample has come since: a quiet key must not hold its last second back.
+    pub fn cut_if_due(&mut self, now_ns: u64) -> Result<()> {
+        if self
+            .chunk_started_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) as f64 >= CHUNK_PERIOD_S * 1e9)
+        {
             self.writer.flush()?;
             self.chunk_started_ns = None;
         }
@@ -265,6 +296,47 @@ pub fn read_samples<'a>(bytes: &'a [u8], path: &Path) -> Result<Vec<Recorded<'a>
         bail!("{}: no recorded samples", path.display());
     }
     Ok(out)
+}
+
+/// What [`recover`] saved.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Recovered {
+    pub messages: u64,
+    /// Where reading stopped, when it stopped at a damaged record rather than the end.
+    pub damaged: Option<String>,
+}
+
+/// Rewrite what `bytes` (a recording cut short: a recorder killed, a power cut) holds up to its
+/// first damaged record into `sink` as a whole MCAP file, summary and all: every message with
+/// its channel and schema, in the order written.
+pub fn recover<W: Write + Seek>(bytes: &[u8], sink: W) -> Result<Recovered> {
+    let mut writer = mcap::WriteOptions::new()
+        .profile("")
+        .library(concat!(
+            "hexapod ",
+            env!("CARGO_PKG_VERSION"),
+            " (recovered)"
+        ))
+        .create(sink)?;
+    let mut recovered = Recovered {
+        messages: 0,
+        damaged: None,
+    };
+    for message in mcap::MessageStream::new(bytes).context("not an MCAP file")? {
+        match message {
+            Ok(message) => {
+                writer.write(&message)?;
+                recovered.messages += 1;
+            }
+            Err(e) if recovered.messages == 0 => bail!("no message to recover: {e}"),
+            Err(e) => {
+                recovered.damaged = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    writer.finish()?;
+    Ok(recovered)
 }
 
 #[cfg(test)]
@@ -348,6 +420,57 @@ mod tests {
             "{}",
             summary.chunk_indexes.len()
         );
+    }
+
+    #[test]
+    fn a_recording_cut_short_is_recovered_up_to_its_last_cut_chunk() {
+        let key = "hexapod/r1/servo/state";
+        let encoding = format!("application/json;{}", RobotState::SCHEMA);
+        let mut sink = Cursor::new(Vec::new());
+        let mut recorder = Recorder::new(&mut sink, None).unwrap();
+        // Ten samples a second for 3.5 s (a chunk is cut with the sample a second after it
+        // began: 0-1.0 s, 1.1-2.1 s, 2.2-3.2 s); a second after the open chunk began (3.3 s),
+        // the clock cuts it though no sample came; then two more samples, in the open chunk
+        // when the recorder is killed.
+        let s = 1_000_000_000u64;
+        for k in 0..35u64 {
+            recorder
+                .record(key, &encoding, &encode(&state(k)), k * s / 10)
+                .unwrap();
+        }
+        recorder.cut_if_due(4 * s).unwrap();
+        recorder.cut_if_due(4 * s + s / 2).unwrap();
+        for k in 35..37u64 {
+            recorder
+                .record(key, &encoding, &encode(&state(k)), 4 * s + s / 2 + k)
+                .unwrap();
+        }
+        // Killed: no summary, no footer, the open chunk never written.
+        std::mem::forget(recorder);
+        let torn = sink.into_inner();
+        assert!(
+            mcap::Summary::read(&torn).is_err(),
+            "a torn file has no summary"
+        );
+        let mut fixed = Cursor::new(Vec::new());
+        let recovered = recover(&torn, &mut fixed).unwrap();
+        // Every state sample and its /tf view up to the clock's cut.
+        assert_eq!(recovered.messages, 2 * 35);
+        let bytes = fixed.into_inner();
+        let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+        assert_eq!(summary.stats.unwrap().message_count, 70);
+        let states: Vec<u64> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(Result::unwrap)
+            .filter(|m| m.channel.topic == key)
+            .map(|m| {
+                let st: RobotState = serde_json::from_slice(&m.data).unwrap();
+                st.header.seq
+            })
+            .collect();
+        assert_eq!(states, (0..35).collect::<Vec<_>>());
+        // Not MCAP at all: an error, not a panic.
+        assert!(recover(b"not a recording", Cursor::new(Vec::new())).is_err());
     }
 
     #[test]

@@ -17,8 +17,12 @@ use crate::record::{read_file, read_samples, RecordStats, Recorder};
 #[derive(Debug, Args)]
 pub struct RecordArgs {
     /// The MCAP file to write.
-    #[arg(short = 'o', long = "output")]
-    pub output: PathBuf,
+    #[arg(short = 'o', long = "output", required_unless_present = "recover")]
+    pub output: Option<PathBuf>,
+    /// Instead of recording: rewrite a recording cut short (a recorder killed, a power cut)
+    /// as a whole file, everything up to its last flushed chunk.
+    #[arg(long, num_args = 2, value_names = ["IN", "OUT"], conflicts_with = "output")]
+    pub recover: Option<Vec<PathBuf>>,
     /// Key expressions to record.
     #[arg(default_value = "hexapod/**")]
     pub keys: Vec<String>,
@@ -71,9 +75,12 @@ pub async fn record_until(
     }
     drop(tx);
     let mut report = tokio::time::interval(Duration::from_secs(5));
+    // Chunks are cut by the clock too, so that no second is held back when samples pause.
+    let mut cut = tokio::time::interval(Duration::from_millis(250));
     let started = Instant::now();
     loop {
         tokio::select! {
+            _ = cut.tick() => recorder.cut_if_due(wall_now_ns())?,
             sample = rx.recv() => {
                 let Some((key, encoding, payload, t)) = sample else { break };
                 recorder.record(&key, &encoding, &payload, t)?;
@@ -105,8 +112,35 @@ pub async fn record_until(
         .with_context(|| format!("{}: finishing the recording", path.display()))
 }
 
+/// `hexapod record --recover IN OUT`.
+fn recover(input: &Path, output: &Path) -> Result<()> {
+    let bytes = read_file(input)?;
+    let file = std::fs::File::create(output)
+        .with_context(|| format!("{}: cannot create", output.display()))?;
+    let recovered = crate::record::recover(&bytes, std::io::BufWriter::new(file))
+        .with_context(|| format!("recovering {}", input.display()))?;
+    eprintln!(
+        "record: recovered {} messages from {} into {}{}",
+        recovered.messages,
+        input.display(),
+        output.display(),
+        recovered
+            .damaged
+            .map(|d| format!(" (the rest is torn: {d})"))
+            .unwrap_or_default()
+    );
+    Ok(())
+}
+
 /// `hexapod record`: until SIGINT or SIGTERM.
 pub fn record(config_dir: &Path, model: Option<RobotModel>, args: &RecordArgs) -> Result<()> {
+    if let Some([input, output]) = args.recover.as_deref() {
+        return recover(input, output);
+    }
+    let output = args
+        .output
+        .as_deref()
+        .context("give --output FILE (or --recover IN OUT)")?;
     let runtime = crate::runtime()?;
     runtime.block_on(async {
         let session = args.session.open(config_dir).await?;
@@ -124,15 +158,15 @@ pub fn record(config_dir: &Path, model: Option<RobotModel>, args: &RecordArgs) -
         eprintln!(
             "record: {} into {} (SIGINT or SIGTERM finishes the file)",
             args.keys.join(" "),
-            args.output.display()
+            output.display()
         );
-        let stats = record_until(&session, &args.keys, &args.output, model, stop_rx, true).await?;
+        let stats = record_until(&session, &args.keys, output, model, stop_rx, true).await?;
         eprintln!(
             "record: wrote {} messages ({:.1} MB) on {} channels to {}",
             stats.messages,
             stats.bytes as f64 / 1e6,
             stats.channels,
-            args.output.display()
+            output.display()
         );
         session.close().await.map_err(anyhow::Error::msg)?;
         Ok(())

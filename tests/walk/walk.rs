@@ -518,6 +518,108 @@ fn an_operator_goal_redirects_the_walk_from_the_next_step() {
     }
 }
 
+/// `hexapod record` of a hub's robot states, ended by `signal` after 3 s; the recording.
+fn record_and_end_by(signal: nix::sys::signal::Signal, name: &str) -> PathBuf {
+    use hexapod_model::keys::{Keys, Topic};
+    use hexapod_model::messages::{Header, RobotState, StepPhase, Time, GROUND_FRAME};
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let hub = runtime
+        .block_on(hexapod_node::hub::HubArgs::loopback().open(&shipped_config()))
+        .unwrap();
+    let endpoint = hub.endpoint().to_string();
+    let keys = Keys::new("rec").unwrap();
+    let publisher = runtime
+        .block_on(hexapod_node::JsonPublisher::<RobotState>::declare(
+            &hub.session,
+            keys.topic(Topic::RobotState),
+        ))
+        .unwrap();
+    let path = scratch(name);
+    let mut recorder = Command::new(binary("hexapod"))
+        .args(["record", "hexapod/rec/**", "-o"])
+        .arg(&path)
+        .args(["--connect", &endpoint, "--config-dir"])
+        .arg(shipped_config())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // 50 Hz for 3 s, from when the recorder's session is there.
+    std::thread::sleep(Duration::from_secs(1));
+    for seq in 0..150u64 {
+        let state = RobotState {
+            header: Header::new(Time::from_nanos(seq * 20_000_000), seq, GROUND_FRAME),
+            screws_m: [[0.9; 3]; 6],
+            feet_body_m: [[0.6, 0.2, -0.7]; 6],
+            contacts: [true; 6],
+            body_pose: Default::default(),
+            step_index: 0,
+            phase: StepPhase::Holding,
+        };
+        runtime.block_on(publisher.put(&state)).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(recorder.id() as i32), signal).unwrap();
+    let status = recorder.wait().unwrap();
+    if signal == nix::sys::signal::Signal::SIGKILL {
+        assert!(!status.success());
+    } else {
+        assert!(status.success(), "{signal}: {status}");
+    }
+    path
+}
+
+/// How many robot states the Python reader finds in a recording.
+fn states_in(recording: &Path) -> u64 {
+    let read = read_recording(recording);
+    read["channels"]["hexapod/rec/servo/state"]["messages"]
+        .as_u64()
+        .unwrap_or(0)
+}
+
+#[test]
+#[ignore = "needs the Python reader; run by tests/walk/run"]
+fn recordings_are_finished_on_sigint_and_sigterm_and_recovered_after_sigkill() {
+    use nix::sys::signal::Signal;
+    // Stopped in good order: a whole file, read by the independent reader.
+    for signal in [Signal::SIGINT, Signal::SIGTERM] {
+        let path = record_and_end_by(signal, &format!("{signal}.mcap"));
+        let states = states_in(&path);
+        println!("recording ended by {signal}: {states} of 150 states, summary read");
+        assert!(states >= 140, "{signal}: {states} of 150 states");
+    }
+    // Killed: the file has no summary, which the reader refuses; recovered, it holds every
+    // state up to the last chunk cut, at most a second (50 states) before the kill.
+    let torn = record_and_end_by(Signal::SIGKILL, "killed.mcap");
+    let output = Command::new(python())
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("walk/read_mcap.py"))
+        .arg(&torn)
+        .output()
+        .unwrap();
+    assert!(
+        !output.status.success(),
+        "a killed recorder's file read whole"
+    );
+    let fixed = scratch("recovered.mcap");
+    let recovered = Command::new(binary("hexapod"))
+        .args(["record", "--recover"])
+        .arg(&torn)
+        .arg(&fixed)
+        .output()
+        .unwrap();
+    assert!(
+        recovered.status.success(),
+        "{}",
+        String::from_utf8_lossy(&recovered.stderr)
+    );
+    let states = states_in(&fixed);
+    println!("recording ended by SIGKILL: {states} of 150 states recovered");
+    // A second of chunk age and the cutting clock's quarter-second tick: at most 62 lost.
+    assert!(
+        (88..=150).contains(&states),
+        "{states} of 150 states recovered"
+    );
+}
+
 /// Processes of the run `hexapod sim` (process `launcher`) started whose program is `name`:
 /// the launcher sets HEXAPOD_LAUNCHER_PID in their environments (an orphan would no longer have
 /// the launcher as its parent).
