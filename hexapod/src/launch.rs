@@ -79,6 +79,35 @@ pub struct SimArgs {
     pub hub: HubArgs,
 }
 
+/// A walk that ended short of its goal, with the exit status that says how: 2 for a failure
+/// of the walk (a process lost, no headway, the step limit), 128 + the signal's number when a
+/// signal stopped it (130 for SIGINT, 143 for SIGTERM), as shells report.
+#[derive(Debug, thiserror::Error)]
+#[error("the goal was not reached: {reason}")]
+pub struct WalkEnded {
+    pub code: u8,
+    pub reason: String,
+}
+
+impl WalkEnded {
+    /// How the walk of `report` ended, unless it reached its goal.
+    pub fn of(report: &Value) -> Option<Self> {
+        if report["reached_goal"] == Value::Bool(true) {
+            return None;
+        }
+        let reason = report["failure"]
+            .as_str()
+            .unwrap_or("the step limit")
+            .to_string();
+        let code = match reason.as_str() {
+            "stopped by SIGINT" => 128 + 2,
+            "stopped by SIGTERM" => 128 + 15,
+            _ => 2,
+        };
+        Some(Self { code, reason })
+    }
+}
+
 /// How `hexapod sim` picks the CAN transport.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum CanChoice {
@@ -520,7 +549,12 @@ fn stack_members() -> Vec<MemberSpec> {
         ("hexapod-planner", Restart::TRANSIENT),
     ]
     .into_iter()
-    .map(|(name, restart)| MemberSpec { name, restart })
+    .map(|(name, restart)| MemberSpec {
+        name,
+        restart,
+        // The robot stops moving before anything else goes.
+        stops_first: name == "hexapod-servo",
+    })
     .collect()
 }
 
@@ -919,6 +953,7 @@ async fn stop(m: &mut Member) {
     if let Ok(Some(_)) = m.child.try_wait() {
         return;
     }
+    eprintln!("sim: stopping {}", m.name);
     let pid = nix::unistd::Pid::from_raw(m.child.id() as i32);
     let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
     for _ in 0..50 {
@@ -1027,6 +1062,20 @@ mod tests {
         assert_eq!(run.sim.time_origin_unix_ns, 1_234_567);
         assert!(run_config(&set, 125.0, 80, 0.0, 0).is_err());
         assert!(run_config(&set, 5.0, 80, 1.0, 0).is_err());
+    }
+
+    #[test]
+    fn the_exit_status_says_how_the_walk_ended() {
+        assert!(WalkEnded::of(&json!({"reached_goal": true, "failure": null})).is_none());
+        let code = |failure: Value| {
+            WalkEnded::of(&json!({"reached_goal": false, "failure": failure}))
+                .unwrap()
+                .code
+        };
+        assert_eq!(code(json!("stopped by SIGINT")), 130);
+        assert_eq!(code(json!("stopped by SIGTERM")), 143);
+        assert_eq!(code(json!("hexapod-servo exited (signal: 9)")), 2);
+        assert_eq!(code(Value::Null), 2);
     }
 
     #[test]

@@ -402,11 +402,8 @@ fn run(cli: Cli) -> Result<()> {
             let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
             let report = launch::run(&set, &args)?;
             println!("{}", serde_json::to_string_pretty(&report)?);
-            if report["reached_goal"] != serde_json::Value::Bool(true) {
-                anyhow::bail!(
-                    "the goal was not reached: {}",
-                    report["failure"].as_str().unwrap_or("max steps")
-                );
+            if let Some(ended) = launch::WalkEnded::of(&report) {
+                return Err(ended.into());
             }
         }
         Command::Record { config, args } => {
@@ -497,7 +494,10 @@ fn main() -> ExitCode {
             } else {
                 eprintln!("error: {e:#}");
             }
-            ExitCode::FAILURE
+            match e.downcast_ref::<launch::WalkEnded>() {
+                Some(ended) => ExitCode::from(ended.code),
+                None => ExitCode::FAILURE,
+            }
         }
     }
 }

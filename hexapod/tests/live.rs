@@ -167,3 +167,60 @@ async fn echo_prints_what_is_published_and_monitor_counts_rate_gaps_and_liveline
     assert_eq!(last[7], "1", "one number skipped:\n{text}");
     session.close().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn monitor_links_lists_the_hubs_sessions_with_who_they_are() {
+    let hub = HubArgs::loopback().open(&config_dir()).await.unwrap();
+    let endpoint = hub.endpoint().to_string();
+    let config = config_dir().display().to_string();
+    // A client that stays connected: an echo with nothing to print.
+    let echo = tool(&[
+        "echo",
+        "hexapod/links/**",
+        "--config-dir",
+        &config,
+        "--connect",
+        &endpoint,
+    ]);
+    let connected = Instant::now();
+    while hexapod_node::hub::routers(&hub.session).await.unwrap()[0]
+        .sessions
+        .is_empty()
+    {
+        assert!(
+            connected.elapsed() < Duration::from_secs(30),
+            "echo never connected"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let mut monitor = tool(&[
+        "monitor",
+        "--links",
+        "--interval",
+        "1",
+        "--duration",
+        "2.5",
+        "--config-dir",
+        &config,
+        "--connect",
+        &endpoint,
+    ]);
+    let text = tokio::task::spawn_blocking(move || {
+        let mut out = String::new();
+        std::io::Read::read_to_string(&mut monitor.0.stdout.take().unwrap(), &mut out).unwrap();
+        assert_eq!(monitor.0.wait().unwrap().code(), Some(0));
+        out
+    })
+    .await
+    .unwrap();
+    // The last table: both tools, by program and process id, as clients over TCP.
+    let table = text.rsplit("hub ").next().unwrap();
+    let echo_row = table
+        .lines()
+        .find(|l| l.contains("hexapod echo"))
+        .unwrap_or_else(|| panic!("no echo row:\n{text}"));
+    assert!(echo_row.contains("client"), "{echo_row}");
+    assert!(echo_row.contains(&echo.0.id().to_string()), "{echo_row}");
+    assert!(echo_row.contains("tcp/127.0.0.1:"), "{echo_row}");
+    assert!(table.contains("hexapod monitor"), "{text}");
+}

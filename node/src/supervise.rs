@@ -38,6 +38,9 @@ impl Restart {
 pub struct MemberSpec {
     pub name: &'static str,
     pub restart: Restart,
+    /// Stopped before every other (the servo: the robot stops moving before anything it
+    /// depends on goes).
+    pub stops_first: bool,
 }
 
 /// How a process ended.
@@ -211,10 +214,13 @@ impl Supervisor {
         vec![Action::EndRun { reason }]
     }
 
-    /// The stop's order: the reverse of the start's, so that no process loses what it needs
-    /// while it still runs (the servo quick-stops its drives before the hardware goes).
+    /// The stop's order: those that stop first (the servo, which quick-stops its drives),
+    /// then the rest in the reverse of the start's, so that no process loses what it needs
+    /// while it still runs (the hardware goes last).
     pub fn stop_order(&self) -> impl Iterator<Item = &'static str> + '_ {
-        self.specs.iter().rev().map(|s| s.name)
+        let first = self.specs.iter().filter(|s| s.stops_first);
+        let rest = self.specs.iter().rev().filter(|s| !s.stops_first);
+        first.chain(rest).map(|s| s.name)
     }
 
     pub fn state(&self, name: &str) -> Option<MemberState> {
@@ -248,10 +254,12 @@ mod tests {
             MemberSpec {
                 name: "sim",
                 restart: Restart::Never,
+                stops_first: false,
             },
             MemberSpec {
                 name: "perception",
                 restart,
+                stops_first: false,
             },
         ])
     }
@@ -273,6 +281,22 @@ mod tests {
             [Action::Start("sim"), Action::Start("perception")]
         );
         assert_eq!(s.stop_order().collect::<Vec<_>>(), ["perception", "sim"]);
+        // One that stops first goes before the reverse order of the rest.
+        let member = |name, stops_first| MemberSpec {
+            name,
+            restart: Restart::Never,
+            stops_first,
+        };
+        let s = Supervisor::new(vec![
+            member("sim", false),
+            member("servo", true),
+            member("perception", false),
+            member("planner", false),
+        ]);
+        assert_eq!(
+            s.stop_order().collect::<Vec<_>>(),
+            ["servo", "planner", "perception", "sim"]
+        );
     }
 
     #[test]

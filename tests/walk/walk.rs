@@ -437,6 +437,40 @@ fn the_servo_killed_ends_the_run_and_every_drive_stops_by_itself() {
     assert_eq!(report["collisions"], 0);
 }
 
+#[test]
+#[ignore = "a walk of its own; run by tests/walk/run"]
+fn sigterm_to_the_launcher_stops_the_servo_first_and_leaves_nothing_running() {
+    let run = Launched::start("flat", &[]);
+    run.wait_for("step   0:", Duration::from_secs(180));
+    std::thread::sleep(Duration::from_secs(2));
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(run.launcher.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
+    let (code, report, log) = run.finish();
+    // 128 + 15, as a shell reports a process ended by SIGTERM.
+    assert_eq!(code, Some(143), "{log}");
+    assert_eq!(report["failure"], "stopped by SIGTERM");
+    // The servo first, its drives quick-stopped, then the rest; the hardware last.
+    let stopping: Vec<&str> = log
+        .lines()
+        .filter_map(|l| l.strip_prefix("sim: stopping "))
+        .collect();
+    assert_eq!(
+        stopping,
+        [
+            "hexapod-servo",
+            "hexapod-planner",
+            "hexapod-perception",
+            "hexapod-sim"
+        ],
+        "{log}"
+    );
+    assert!(log.contains("drives quick-stopped: holding"), "{log}");
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
+}
+
 /// An operator command against the run's hub; its exit code and output.
 fn operator(endpoint: &str, args: &[&str]) -> (Option<i32>, String) {
     let output = Command::new(binary("hexapod"))
