@@ -16,6 +16,8 @@ use hexapod_model::messages::{
 use hexapod_node::clock::{wall_now_ns, Clock};
 use hexapod_node::decode_sample;
 use hexapod_node::hub::HubArgs;
+
+use crate::deploy::DeployConfig;
 use serde_json::{json, Value};
 use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
@@ -75,6 +77,11 @@ pub struct SimArgs {
     /// Robot id in the key expressions [default: robot.toml's id].
     #[arg(long)]
     pub robot_id: Option<String>,
+    /// Mutual TLS on every link: a throwaway authority and a certificate for each process in
+    /// the run's directory (printed on the first line), the hub on tls/127.0.0.1:7447 unless
+    /// --hub-listen names another tls/ endpoint.
+    #[arg(long)]
+    pub secure: bool,
     #[command(flatten)]
     pub hub: HubArgs,
 }
@@ -162,8 +169,47 @@ fn run_config(
 /// processes by it, orphans too.
 pub const LAUNCHER_ENV: &str = "HEXAPOD_LAUNCHER_PID";
 
+/// The processes `hexapod sim` runs beside the simulated hardware: those of deploy.toml's
+/// default role, which must run the hub (`hexapod sim` is `hexapod up` and the simulator, on
+/// one host).
+fn all_in_one(set: &ConfigSet) -> Result<Vec<&'static str>> {
+    let deploy = DeployConfig::load(&set.deploy_path)?;
+    let role = deploy.role(&deploy.default_role, &set.deploy_path)?;
+    if !role.hub {
+        bail!(
+            "{}: hexapod sim runs the default role `{}` on one host, and it runs no hub",
+            set.deploy_path.display(),
+            deploy.default_role
+        );
+    }
+    Ok(role.binaries())
+}
+
+/// The hub's arguments, and under `--secure` the run's throwaway certificates' directory.
+fn secure_hub(args: &SimArgs, robot_id: &str) -> Result<(HubArgs, Option<PathBuf>)> {
+    let mut hub = HubArgs {
+        robot_id: Some(robot_id.to_owned()),
+        ..args.hub.clone()
+    };
+    if !args.secure {
+        return Ok((hub, None));
+    }
+    if hub.listen.is_empty() {
+        hub.listen = vec!["tls/127.0.0.1:7447".into()];
+    }
+    if let Some(plain) = hub.listen.iter().find(|e| !e.starts_with("tls/")) {
+        bail!("--secure: the hub listens on tls/ endpoints only, not {plain}");
+    }
+    let dir = std::env::temp_dir().join(format!("hexapod-sim-certs-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    hexapod_node::certs::issue(robot_id, &["127.0.0.1".into(), "localhost".into()], 1)?
+        .write(&dir)?;
+    hub.certs = Some(dir.clone());
+    Ok((hub, Some(dir)))
+}
+
 /// A running child process of the stack.
-struct Member {
+pub(crate) struct Member {
     name: &'static str,
     child: Child,
     started: Instant,
@@ -535,13 +581,14 @@ fn start_recorder(
     }))
 }
 
-/// The stack's processes, as the supervisor starts them: the hardware first (the servo's
-/// bring-up needs the drives), the planner last. The perception and the planner are restarted
-/// when they exit: the servo holds the robot on six feet meanwhile, and both take up their
-/// state from the servo's. The servo is not: its drives have quick-stopped by themselves (the
-/// master's heartbeat is gone), and bringing them up again from wherever they stand is a
-/// decision for an operator, so its exit ends the run. The hardware's exit ends it too.
-fn stack_members() -> Vec<MemberSpec> {
+/// The stack's processes (`binaries`, the hardware's `hexapod-sim` among them where it is
+/// simulated), as the supervisor starts them: the hardware first (the servo's bring-up needs
+/// the drives), the planner last. The perception and the planner are restarted when they exit:
+/// the servo holds the robot on six feet meanwhile, and both take up their state from the
+/// servo's. The servo is not: its drives have quick-stopped by themselves (the master's
+/// heartbeat is gone), and bringing them up again from wherever they stand is a decision for an
+/// operator, so its exit ends the run. The hardware's exit ends it too.
+pub(crate) fn stack_members(binaries: &[&'static str]) -> Vec<MemberSpec> {
     [
         ("hexapod-sim", Restart::Never),
         ("hexapod-servo", Restart::Never),
@@ -549,6 +596,7 @@ fn stack_members() -> Vec<MemberSpec> {
         ("hexapod-planner", Restart::TRANSIENT),
     ]
     .into_iter()
+    .filter(|(name, _)| binaries.contains(name))
     .map(|(name, restart)| MemberSpec {
         name,
         restart,
@@ -559,19 +607,23 @@ fn stack_members() -> Vec<MemberSpec> {
 }
 
 /// The shell around the supervisor: spawns what it says, tells it of exits, stops in its order.
-struct Stack {
-    supervisor: Supervisor,
-    members: Vec<Member>,
+pub(crate) struct Stack {
+    /// The command whose lines these are (`sim`, `up`).
+    pub label: &'static str,
+    pub supervisor: Supervisor,
+    pub members: Vec<Member>,
     /// Each process's command line, by name.
-    commands: Vec<(&'static str, Vec<String>)>,
-    config_dir: String,
-    endpoint: String,
-    robot_id: String,
-    began: Instant,
+    pub commands: Vec<(&'static str, Vec<String>)>,
+    pub config_dir: String,
+    pub endpoint: String,
+    pub robot_id: String,
+    /// Under mutual TLS, the certificates' directory every process presents its own from.
+    pub certs_dir: Option<PathBuf>,
+    pub began: Instant,
 }
 
 impl Stack {
-    fn spawn(&mut self, name: &'static str) -> Result<()> {
+    pub fn spawn(&mut self, name: &'static str) -> Result<()> {
         let extra = self
             .commands
             .iter()
@@ -582,6 +634,11 @@ impl Stack {
             .args(["--config-dir", &self.config_dir])
             .args(["--connect", &self.endpoint])
             .args(["--robot-id", &self.robot_id])
+            .args(
+                self.certs_dir
+                    .iter()
+                    .flat_map(|d| [std::ffi::OsStr::new("--certs"), d.as_os_str()]),
+            )
             .args(&extra)
             .env(LAUNCHER_ENV, std::process::id().to_string())
             .env(
@@ -604,7 +661,7 @@ impl Stack {
     }
 
     /// Carry out the supervisor's actions; the reason the run ended, if it did.
-    fn act(&mut self, actions: Vec<Action>) -> Option<String> {
+    pub fn act(&mut self, actions: Vec<Action>) -> Option<String> {
         let mut ended = None;
         let mut queue = std::collections::VecDeque::from(actions);
         while let Some(action) = queue.pop_front() {
@@ -621,7 +678,8 @@ impl Stack {
                     after_s,
                     restarts,
                 } => eprintln!(
-                    "sim: {name} exited ({exit}): restarting in {after_s:.1} s (restart {restarts} within the window)"
+                    "{}: {name} exited ({exit}): restarting in {after_s:.1} s (restart {restarts} within the window)",
+                    self.label
                 ),
             }
         }
@@ -629,7 +687,7 @@ impl Stack {
     }
 
     /// Exits since the last call and restarts now due; the reason the run ended, if it did.
-    fn poll(&mut self) -> Option<String> {
+    pub fn poll(&mut self) -> Option<String> {
         let now_s = self.began.elapsed().as_secs_f64();
         let mut actions = Vec::new();
         let supervisor = &mut self.supervisor;
@@ -667,7 +725,7 @@ impl Stack {
     /// Stop every process in the supervisor's order. When the servo is already gone (it
     /// exited by itself), the simulated hardware runs on for `drives_react` first: its drives
     /// notice the master's heartbeat missing and react by themselves, as a robot's would.
-    async fn stop(&mut self, reason: &str, drives_react: Duration) {
+    pub async fn stop(&mut self, reason: &str, drives_react: Duration) {
         let servo_lost = matches!(
             self.supervisor.state("hexapod-servo"),
             Some(MemberState::Exited(_))
@@ -677,26 +735,27 @@ impl Stack {
         for name in order {
             if name == "hexapod-sim" && servo_lost {
                 eprintln!(
-                    "sim: the servo is gone: the drives' own reaction to its lost heartbeat within {:.1} s",
+                    "{}: the servo is gone: the drives' own reaction to its lost heartbeat within {:.1} s",
+                    self.label,
                     drives_react.as_secs_f64()
                 );
                 tokio::time::sleep(drives_react).await;
             }
             if let Some(m) = self.members.iter_mut().find(|m| m.name == name) {
-                stop(m).await;
+                stop(m, self.label).await;
             }
         }
     }
 }
 
 /// SIGINT or SIGTERM to the launcher, as an event of its loop.
-struct Signals {
+pub(crate) struct Signals {
     interrupt: tokio::signal::unix::Signal,
     terminate: tokio::signal::unix::Signal,
 }
 
 impl Signals {
-    fn new() -> Result<Self> {
+    pub fn new() -> Result<Self> {
         use tokio::signal::unix::{signal, SignalKind};
         Ok(Self {
             interrupt: signal(SignalKind::interrupt()).context("SIGINT handler")?,
@@ -704,7 +763,7 @@ impl Signals {
         })
     }
 
-    async fn recv(&mut self) -> &'static str {
+    pub async fn recv(&mut self) -> &'static str {
         tokio::select! {
             _ = self.interrupt.recv() => "SIGINT",
             _ = self.terminate.recv() => "SIGTERM",
@@ -738,9 +797,10 @@ async fn walk(
     if transport == "socketcan" && args.time_scale != 1.0 {
         bail!("--time-scale needs the virtual bus (--can virtual): SocketCAN drives run on the wall clock");
     }
-    let hub = args.hub.open(&set.dir).await?;
-    let endpoint = hub.endpoint().to_string();
     let robot_id = args.robot_id.clone().unwrap_or(set.robot.id.clone());
+    let (hub_args, certs_dir) = secure_hub(args, &robot_id)?;
+    let hub = hub_args.open(&set.dir).await?;
+    let endpoint = hub.endpoint().to_string();
     let session = hub.session;
     let keys = Keys::new(&robot_id)?;
     let subscriptions = Subscriptions::declare(&session, &keys).await?;
@@ -775,8 +835,11 @@ async fn walk(
     let start_arg = format!("{},{},{}", start.0, start.1, start.2.to_degrees());
     let goal_arg = format!("{},{}", goal.0, goal.1);
     let owned = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let mut binaries = vec!["hexapod-sim"];
+    binaries.extend(all_in_one(set)?);
     let mut stack = Stack {
-        supervisor: Supervisor::new(stack_members()),
+        label: "sim",
+        supervisor: Supervisor::new(stack_members(&binaries)),
         members: Vec::new(),
         commands: vec![
             (
@@ -799,6 +862,7 @@ async fn walk(
         config_dir: run.dir.to_str().context("config dir path")?.to_string(),
         endpoint: endpoint.clone(),
         robot_id: robot_id.clone(),
+        certs_dir: certs_dir.clone(),
         began: Instant::now(),
     };
     let mut tally = Tally {
@@ -811,12 +875,16 @@ async fn walk(
         tally.failure.get_or_insert(reason);
     }
     eprintln!(
-        "sim: {} from ({:.2}, {:.2}) heading {:.0} deg, goal {:.1} m ahead; robot {robot_id} on {endpoint}, {transport} CAN",
+        "sim: {} from ({:.2}, {:.2}) heading {:.0} deg, goal {:.1} m ahead; robot {robot_id} on {endpoint}, {transport} CAN{}",
         args.terrain,
         start.0,
         start.1,
         start.2.to_degrees(),
-        args.goal_distance
+        args.goal_distance,
+        certs_dir
+            .as_ref()
+            .map(|d| format!("; certificates in {}", d.display()))
+            .unwrap_or_default()
     );
 
     let limits = WalkLimits {
@@ -858,6 +926,9 @@ async fn walk(
     let wall_s = stack.began.elapsed().as_secs_f64();
     let duration_s = wall_s * clock.scale();
     let _ = std::fs::remove_dir_all(&run.dir);
+    if let Some(dir) = &certs_dir {
+        let _ = std::fs::remove_dir_all(dir);
+    }
     if let Some(task) = recorder {
         let _ = stop_recording.send(true);
         let stats = task.await??;
@@ -949,11 +1020,11 @@ fn report(
 }
 
 /// SIGTERM, then SIGKILL after 5 s.
-async fn stop(m: &mut Member) {
+async fn stop(m: &mut Member, label: &str) {
     if let Ok(Some(_)) = m.child.try_wait() {
         return;
     }
-    eprintln!("sim: stopping {}", m.name);
+    eprintln!("{label}: stopping {}", m.name);
     let pid = nix::unistd::Pid::from_raw(m.child.id() as i32);
     let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
     for _ in 0..50 {
@@ -962,7 +1033,7 @@ async fn stop(m: &mut Member) {
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    eprintln!("sim: {} ignored SIGTERM: killed", m.name);
+    eprintln!("{label}: {} ignored SIGTERM: killed", m.name);
     let _ = m.child.kill();
     let _ = m.child.wait();
 }

@@ -1,6 +1,7 @@
 //! The `hexapod` command: the launcher (`hexapod sim`) and the user tools: configuration checks,
 //! kinematics, terrain, offline mapping and planning, record, replay, monitor, echo and plots.
 
+mod deploy;
 mod foxglove;
 mod launch;
 mod live;
@@ -11,6 +12,7 @@ mod planning;
 mod plot;
 mod record;
 mod recording;
+mod up;
 
 use std::process::ExitCode;
 
@@ -128,6 +130,25 @@ enum Command {
         #[command(flatten)]
         args: live::EchoArgs,
     },
+    /// One host's part of a robot's stack, no simulator: the processes config/deploy.toml
+    /// gives its role (--role), supervised, and the robot's hub where the role runs it. Runs
+    /// until SIGINT or SIGTERM (exit 130 or 143), or 2 when the servo's exit ends it.
+    Up {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: up::UpArgs,
+    },
+    /// Installing a robot's hosts.
+    Deploy {
+        #[command(subcommand)]
+        command: DeployCommand,
+    },
+    /// Certificates for Zenoh's mutual TLS.
+    Certs {
+        #[command(subcommand)]
+        command: CertsCommand,
+    },
     /// Operator: walk to a new goal from the next step; waits for the servo's acknowledgement.
     Goal {
         #[command(flatten)]
@@ -155,6 +176,61 @@ enum Command {
         config: ConfigArgs,
         #[command(flatten)]
         args: operator::OperatorArgs,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum DeployCommand {
+    /// Write a systemd unit `hexapod-<role>.service` for each role of deploy.toml (or those
+    /// named) into DIR, each running `hexapod up --role ROLE` as installed; checked with
+    /// `systemd-analyze verify` where it exists.
+    Systemd {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// The directory to write.
+        #[arg(long)]
+        out: std::path::PathBuf,
+        /// Only these roles. Repeatable.
+        #[arg(long = "role")]
+        roles: Vec<String>,
+        /// The installed `hexapod` binary.
+        #[arg(long, default_value = "/usr/local/bin/hexapod")]
+        exe: std::path::PathBuf,
+        /// The installed configuration directory.
+        #[arg(long, default_value = "/etc/hexapod")]
+        installed_config_dir: std::path::PathBuf,
+        /// The installed certificates [default: none, plain TCP].
+        #[arg(long)]
+        certs: Option<std::path::PathBuf>,
+        /// The robot's hub, for the roles that run none (e.g. tls/10.0.0.1:7447).
+        #[arg(long)]
+        connect: Option<String>,
+        /// The hub's endpoints, for the roles that run it. Repeatable.
+        #[arg(long = "hub-listen")]
+        hub_listen: Vec<String>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum CertsCommand {
+    /// Make a robot's certificate authority and a certificate and key for each identity (hub,
+    /// planner, servo, perception, sim, operator, recorder) in DIR: `ca.pem`, `<identity>.pem`,
+    /// `<identity>.key` (mode 0600), and `ca.key`, which belongs off the robot. Overwrites
+    /// nothing.
+    Init {
+        /// The directory to write.
+        dir: std::path::PathBuf,
+        /// The robot's id (in the authority's name).
+        #[arg(long)]
+        robot: String,
+        /// An address or host name the hub is reached at from other hosts, named in its
+        /// certificate besides 127.0.0.1 and localhost (where the robot's own processes reach
+        /// it). Repeatable.
+        #[arg(long = "host")]
+        hosts: Vec<String>,
+        /// Days the certificates are valid.
+        #[arg(long, default_value_t = 365)]
+        days: u32,
     },
 }
 
@@ -406,6 +482,49 @@ fn run(cli: Cli) -> Result<()> {
                 return Err(ended.into());
             }
         }
+        Command::Deploy {
+            command:
+                DeployCommand::Systemd {
+                    config,
+                    out,
+                    roles,
+                    exe,
+                    installed_config_dir,
+                    certs,
+                    connect,
+                    hub_listen,
+                },
+        } => {
+            let path = config.config_dir.join(config::DEPLOY_FILE);
+            let deploy = deploy::DeployConfig::load(&path)?;
+            let install = deploy::Install {
+                exe,
+                config_dir: installed_config_dir,
+                certs,
+                connect,
+                hub_listen,
+            };
+            let names: Vec<String> = if roles.is_empty() {
+                deploy.roles.keys().cloned().collect()
+            } else {
+                roles
+            };
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("{}: cannot create", out.display()))?;
+            for name in names {
+                let role = deploy.role(&name, &path)?;
+                let unit = deploy::systemd_unit(&name, role, &install)
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                let file = out.join(format!("hexapod-{name}.service"));
+                std::fs::write(&file, unit)
+                    .with_context(|| format!("{}: cannot write", file.display()))?;
+                println!("{}", file.display());
+            }
+        }
+        Command::Up { config, args } => {
+            let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
+            up::run(&set, &args)?;
+        }
         Command::Record { config, args } => {
             // The robot drawn in the recording's scene, when the configuration loads.
             let model = load_model(&config).ok();
@@ -424,6 +543,32 @@ fn run(cli: Cli) -> Result<()> {
         Command::Replay { config, args } => recording::replay(&config.config_dir, &args)?,
         Command::Monitor { config, args } => live::monitor(&config.config_dir, &args)?,
         Command::Echo { config, args } => live::echo(&config.config_dir, &args)?,
+        Command::Certs {
+            command:
+                CertsCommand::Init {
+                    dir,
+                    robot,
+                    hosts,
+                    days,
+                },
+        } => {
+            hexapod_model::keys::Keys::new(&robot)?;
+            let mut hosts = hosts;
+            for local in ["localhost", "127.0.0.1"] {
+                if !hosts.iter().any(|h| h == local) {
+                    hosts.insert(0, local.to_string());
+                }
+            }
+            let set = hexapod_node::certs::issue(&robot, &hosts, days)?;
+            for path in set.write(&dir)? {
+                println!("{}", path.display());
+            }
+            eprintln!(
+                "certificates of robot {robot} in {} (the hub's for {}); keep ca.key off the robot",
+                dir.display(),
+                hosts.join(", ")
+            );
+        }
         Command::Goal { config, args } => operator::goal(&config.config_dir, &args)?,
         Command::Pause { config, args } => {
             operator::command(&config.config_dir, OperatorVerb::Pause, &args)?

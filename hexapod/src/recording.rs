@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use hexapod_model::keys::Process;
 use hexapod_model::RobotModel;
 use hexapod_node::clock::wall_now_ns;
 use hexapod_node::SessionArgs;
@@ -143,7 +144,10 @@ pub fn record(config_dir: &Path, model: Option<RobotModel>, args: &RecordArgs) -
         .context("give --output FILE (or --recover IN OUT)")?;
     let runtime = crate::runtime()?;
     runtime.block_on(async {
-        let session = args.session.open(config_dir).await?;
+        let session = args
+            .session
+            .open_as(config_dir, Process::Recorder.name())
+            .await?;
         let (stop_tx, stop_rx) = watch::channel(false);
         tokio::spawn(async move {
             let mut terminate =

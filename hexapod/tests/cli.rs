@@ -345,3 +345,73 @@ fn tempdir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+#[test]
+fn deploy_systemd_writes_a_unit_per_role_that_systemd_accepts() {
+    let out_dir = tempdir("units");
+    let exe = env!("CARGO_BIN_EXE_hexapod");
+    let certs = tempdir("units-certs");
+    let out = hexapod(&[
+        "deploy",
+        "systemd",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--exe",
+        exe,
+        "--installed-config-dir",
+        config_dir().to_str().unwrap(),
+        "--certs",
+        certs.to_str().unwrap(),
+        "--connect",
+        "tls/10.0.0.1:7447",
+    ]);
+    assert!(out.status.success(), "{out:?}");
+    let mut units: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(str::to_owned)
+        .collect();
+    units.sort();
+    let names: Vec<&str> = units
+        .iter()
+        .map(|u| Path::new(u).file_name().unwrap().to_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "hexapod-all.service",
+            "hexapod-compute.service",
+            "hexapod-robot.service"
+        ]
+    );
+    let compute = std::fs::read_to_string(&units[1]).unwrap();
+    assert!(
+        compute.contains(&format!("ExecStart={exe} up --role compute --config-dir ")),
+        "{compute}"
+    );
+    // systemd's own reading of them, where this machine has it.
+    match Command::new("systemd-analyze")
+        .arg("verify")
+        .args(&units)
+        .output()
+    {
+        Ok(verify) => assert!(
+            verify.status.success() && verify.stderr.is_empty(),
+            "systemd-analyze verify: {}",
+            String::from_utf8_lossy(&verify.stderr)
+        ),
+        Err(e) => eprintln!("systemd-analyze is not here ({e}): units not verified"),
+    }
+    // A role that runs no hub needs the hub's endpoint.
+    let out = hexapod(&[
+        "deploy",
+        "systemd",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--role",
+        "compute",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--connect"));
+    let _ = std::fs::remove_dir_all(out_dir);
+    let _ = std::fs::remove_dir_all(certs);
+}

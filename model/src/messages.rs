@@ -987,6 +987,10 @@ pub struct ServoStatus {
     pub operator_ack: Option<OperatorAck>,
     /// The last operator goal, which a restarted planner takes up.
     pub operator_goal: Option<OperatorGoal>,
+    /// Step plans taken so far, and of them those refused (another step's, one that does not
+    /// start where the robot stands, ...): what reaches the servo, whoever sent it.
+    pub plans_received: u64,
+    pub plans_refused: u64,
 }
 
 /// Which operator command.

@@ -109,7 +109,7 @@ impl<I: Copy + Send + Sync + 'static, L: Send + 'static> Node<I, L> {
     pub async fn init(args: &ProcessArgs, process: Process) -> Result<Self, InitError> {
         let set = ConfigSet::load(&args.config.config_dir)?;
         let keys = Keys::new(args.robot_id.as_deref().unwrap_or(&set.robot.id))?;
-        let session = args.session.open(&set.dir).await?;
+        let session = args.session.open_as(&set.dir, process.name()).await?;
         let alive = session
             .liveliness()
             .declare_token(keys.alive(process))

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use hexapod_model::config::HUB_FILE;
 use thiserror::Error;
 
-use crate::{json_list, set_metadata, NodeError, SessionMetadata};
+use crate::{json_list, set_metadata, set_tls, NodeError, SessionMetadata};
 
 /// The option that replaces the hub's endpoints, named in errors.
 pub const LISTEN_OPTION: &str = "--hub-listen";
@@ -44,6 +44,13 @@ pub struct HubArgs {
     /// takes a free one). Repeatable.
     #[arg(long = "hub-listen", value_name = "ENDPOINT")]
     pub listen: Vec<String>,
+    /// Mutual TLS with the certificates of this directory (`hexapod certs init`): the hub
+    /// presents `hub.pem` and takes only clients the robot's authority vouches for.
+    #[arg(long = "hub-certs", value_name = "DIR")]
+    pub certs: Option<PathBuf>,
+    /// The robot whose keys the access control (with `certs`) grants.
+    #[arg(skip)]
+    pub robot_id: Option<String>,
 }
 
 /// A running hub: its session (a full one: the launcher subscribes and records on it) and the
@@ -201,6 +208,21 @@ impl HubArgs {
             .insert_json5("listen/endpoints", &json_list(&endpoints))
             .map_err(|e| config_error(format!("{LISTEN_OPTION}: {e}")))?;
         set_metadata(&mut config).map_err(config_error)?;
+        if let Some(dir) = &self.certs {
+            set_tls(&mut config, dir, crate::certs::HUB).map_err(config_error)?;
+            // Certificates name who connects; access control says what each may do.
+            let robot_id = self.robot_id.as_deref().ok_or_else(|| {
+                config_error("mutual TLS without a robot id for the access control".into())
+            })?;
+            let keys = hexapod_model::keys::Keys::new(robot_id)
+                .map_err(|e| config_error(e.to_string()))?;
+            config
+                .insert_json5(
+                    "access_control",
+                    &crate::access::access_control(&keys).to_string(),
+                )
+                .map_err(|e| config_error(format!("access_control: {e}")))?;
+        }
         Ok((config, endpoints))
     }
 

@@ -4,6 +4,8 @@
 //!
 //! The pure logic of each process never sees this crate: its node module does.
 
+pub mod access;
+pub mod certs;
 pub mod clock;
 pub mod event_loop;
 pub mod hub;
@@ -54,6 +56,58 @@ pub struct SessionArgs {
     /// first that answers is taken.
     #[arg(long = "connect", value_name = "ENDPOINT")]
     pub connect: Vec<String>,
+    /// Mutual TLS with the certificates of this directory (`hexapod certs init`): `ca.pem`,
+    /// and this side's `<identity>.pem` and `.key`.
+    #[arg(long, env = "HEXAPOD_CERTS", value_name = "DIR")]
+    pub certs: Option<PathBuf>,
+    /// The identity whose certificate to present [default: the process's own, `operator` for
+    /// the tools].
+    #[arg(long)]
+    pub identity: Option<String>,
+}
+
+/// Zenoh's TLS settings (`transport/link/tls`) for `identity` of the certificate directory
+/// `dir`: its certificate and key presented, the robot's authority required of the other
+/// side (mutual TLS).
+pub fn tls_settings(dir: &Path, identity: &str) -> serde_json::Value {
+    let file = |name: String| dir.join(name).display().to_string();
+    let (cert, key) = (
+        file(format!("{identity}.pem")),
+        file(format!("{identity}.key")),
+    );
+    serde_json::json!({
+        "root_ca_certificate": file("ca.pem".into()),
+        "enable_mtls": true,
+        "listen_certificate": cert,
+        "listen_private_key": key,
+        "connect_certificate": cert,
+        "connect_private_key": key,
+    })
+}
+
+/// Mutual TLS for `identity` into a Zenoh configuration, its files checked first (Zenoh's own
+/// error for a missing file names none).
+pub(crate) fn set_tls(
+    config: &mut zenoh::Config,
+    dir: &Path,
+    identity: &str,
+) -> Result<(), String> {
+    let settings = tls_settings(dir, identity);
+    for key in [
+        "root_ca_certificate",
+        "listen_certificate",
+        "listen_private_key",
+    ] {
+        let path = settings[key].as_str().unwrap_or_default();
+        if let Err(e) = std::fs::metadata(path) {
+            return Err(format!(
+                "--certs: {path}: {e} (made by `hexapod certs init`)"
+            ));
+        }
+    }
+    config
+        .insert_json5("transport/link/tls", &settings.to_string())
+        .map_err(|e| format!("--certs: {e}"))
 }
 
 pub(crate) fn json_list(items: &[String]) -> String {
@@ -62,8 +116,19 @@ pub(crate) fn json_list(items: &[String]) -> String {
 }
 
 impl SessionArgs {
-    /// The Zenoh configuration: the file, then the endpoint overrides.
+    /// The Zenoh configuration: the file, then the endpoint overrides; mutual TLS as
+    /// `--identity` or else `operator` (the tools) when `--certs` is given.
     pub fn zenoh_config(&self, config_dir: &Path) -> Result<zenoh::Config, NodeError> {
+        self.zenoh_config_as(config_dir, "operator")
+    }
+
+    /// As [`Self::zenoh_config`], presenting `identity`'s certificate unless `--identity`
+    /// names another.
+    pub fn zenoh_config_as(
+        &self,
+        config_dir: &Path,
+        identity: &str,
+    ) -> Result<zenoh::Config, NodeError> {
         let path = self
             .zenoh_config
             .clone()
@@ -80,6 +145,10 @@ impl SessionArgs {
                 .map_err(|e| config_error(format!("--connect: {e}")))?;
         }
         set_metadata(&mut config).map_err(config_error)?;
+        if let Some(dir) = &self.certs {
+            let identity = self.identity.as_deref().unwrap_or(identity);
+            set_tls(&mut config, dir, identity).map_err(config_error)?;
+        }
         Ok(config)
     }
 
@@ -91,9 +160,18 @@ impl SessionArgs {
         }
     }
 
-    /// Open a session with this configuration.
+    /// Open a session with this configuration (a tool's: identity `operator` under TLS).
     pub async fn open(&self, config_dir: &Path) -> Result<zenoh::Session, NodeError> {
-        let config = self.zenoh_config(config_dir)?;
+        self.open_as(config_dir, "operator").await
+    }
+
+    /// Open a session as `identity` (under TLS, unless `--identity` names another).
+    pub async fn open_as(
+        &self,
+        config_dir: &Path,
+        identity: &str,
+    ) -> Result<zenoh::Session, NodeError> {
+        let config = self.zenoh_config_as(config_dir, identity)?;
         let endpoints = config.get_json("connect/endpoints").unwrap_or_default();
         zenoh::open(config).await.map_err(|e| {
             let detail = e.to_string();

@@ -28,6 +28,10 @@ pub struct Args {
     /// Walk to X,Y (ground frame, metres) [default: straight ahead from the first state].
     #[arg(long, value_parser = hexapod_node::process::parse_point)]
     pub goal: Option<[f64; 2]>,
+    /// Without --goal, stand until an operator's goal arrives (`hexapod goal`) instead of
+    /// walking straight ahead.
+    #[arg(long, conflicts_with = "goal")]
+    pub await_goal: bool,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -45,6 +49,9 @@ pub async fn run(args: Args) -> Result<()> {
     let mut node = Node::<Input>::init(&args.process, Process::Planner).await?;
     let model = RobotModel::from_config(&node.set.robot).context("robot model")?;
     let mut planning = PlanningLoop::new(model, node.set.planner.clone(), args.goal);
+    if args.await_goal {
+        planning = planning.awaiting_an_operator_goal();
+    }
     node.subscribe(Topic::ElevationMap, Input::Map).await?;
     node.subscribe(Topic::RobotState, Input::State).await?;
     node.answer(Topic::PlannerStatus, Input::Status).await?;

@@ -54,6 +54,8 @@ pub struct PlanningLoop {
     status: PlannerStatus,
     /// Whether the last input calls for a planning run.
     replan: bool,
+    /// Plan nothing before an operator's goal (no walking straight ahead).
+    await_goal: bool,
     /// Maps and states refused so far.
     pub refused: u64,
 }
@@ -83,8 +85,19 @@ impl PlanningLoop {
                 config,
             },
             replan: false,
+            await_goal: false,
             refused: 0,
         }
+    }
+
+    /// With no goal given, stand until an operator's: what a robot brought up (`hexapod up`)
+    /// does, where walking straight ahead would surprise whoever stands in front of it.
+    pub fn awaiting_an_operator_goal(mut self) -> Self {
+        if self.goal_m.is_none() {
+            self.await_goal = true;
+            self.status.message = "waiting for an operator's goal (hexapod goal X,Y)".into();
+        }
+        self
     }
 
     /// The status, as answered to queries.
@@ -128,14 +141,14 @@ impl PlanningLoop {
             Refused::State(e)
         })?;
         let (goal, heading) = (self.goal_m, self.heading_rad);
-        self.path.get_or_insert_with(|| {
+        if self.path.is_none() && (goal.is_some() || !self.await_goal) {
             let p = snapshot.body.position();
             let yaw = snapshot.body.orientation.yaw_rad;
-            match goal {
+            self.path = Some(match goal {
                 Some(g) => ReferencePath::toward_heading([p.x, p.y], yaw, g, heading),
                 None => ReferencePath::toward([p.x, p.y], yaw, None),
-            }
-        });
+            });
+        }
         self.robot = Some(snapshot);
         self.replan |= new_step
             || self.status.step_index != state.step_index

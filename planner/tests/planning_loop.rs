@@ -128,6 +128,8 @@ fn a_restarted_planner_takes_up_the_operator_goal_from_the_servos_status() {
         paused: false,
         operator_ack: None,
         operator_goal: None,
+        plans_received: 0,
+        plans_refused: 0,
     };
     assert!(!planning.on_servo_status(&status), "no goal to take");
     assert_eq!(
@@ -143,4 +145,27 @@ fn a_restarted_planner_takes_up_the_operator_goal_from_the_servos_status() {
     assert!(path.contains("[-2.0, 1.0]"), "{path}");
     // Every later status carries the same goal: taken once.
     assert!(!planning.on_servo_status(&status));
+}
+
+#[test]
+fn a_planner_awaiting_a_goal_stands_until_an_operator_gives_one() {
+    let start = FlatStart::shipped();
+    let state = start.state.to_state(&start.model).unwrap();
+    let map = start.map.to_message(1, 1);
+    let mut planning =
+        PlanningLoop::new(start.model, start.planner, None).awaiting_an_operator_goal();
+    planning.on_state(&state).unwrap();
+    planning.on_map(&map).unwrap();
+    assert!(planning.plan().is_none(), "walked off with no goal");
+    assert!(planning.path().is_none());
+    assert!(
+        planning.status().message.contains("hexapod goal"),
+        "{}",
+        planning.status().message
+    );
+    assert!(planning.on_goal(&goal(2.0, 0.0, None, 3)));
+    planning.on_state(&state).unwrap();
+    let (layers, status) = planning.plan().expect("planned once a goal came");
+    assert_eq!(status.state, PlannerState::Planned, "{}", status.message);
+    assert_eq!(layers.unwrap().plan.step_index, 0);
 }

@@ -309,6 +309,8 @@ pub struct ServoLoop {
     plans: Vec<StepPlan>,
     /// Plans dropped because the queue was full.
     plans_dropped: u64,
+    plans_received: u64,
+    plans_refused: u64,
     stats: CycleStats,
     /// The control period, nanoseconds of the drives' clock.
     cycle_ns: u64,
@@ -400,6 +402,8 @@ impl ServoLoop {
             imu: None,
             plans: Vec::new(),
             plans_dropped: 0,
+            plans_received: 0,
+            plans_refused: 0,
             stats: CycleStats::default(),
             cycle_ns: ((1e9 / cycle_hz).round() as u64).max(1),
             state_seq: 0,
@@ -462,6 +466,7 @@ impl ServoLoop {
 
     /// Plans queued for the next cycle.
     pub fn plan(&mut self, plan: StepPlan) {
+        self.plans_received += 1;
         if self.plans.len() >= PLAN_QUEUE {
             self.plans.remove(0);
             self.plans_dropped += 1;
@@ -807,7 +812,10 @@ impl ServoLoop {
                 Ok(()) => ServoEvent::PlanAccepted {
                     step_index: plan.step_index,
                 },
-                Err(e) => ServoEvent::PlanRefused(e),
+                Err(e) => {
+                    self.plans_refused += 1;
+                    ServoEvent::PlanRefused(e)
+                }
             });
         }
         let step_before = r.core.step_index();
@@ -938,6 +946,8 @@ impl ServoLoop {
                 paused: self.operator.paused,
                 operator_ack: self.operator.last.clone(),
                 operator_goal: self.operator.goal.clone(),
+                plans_received: self.plans_received,
+                plans_refused: self.plans_refused,
             }));
             times.clear();
             self.stats.work_us = times;

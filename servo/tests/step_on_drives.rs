@@ -409,6 +409,15 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
     }
     assert!(rig.emcy.is_empty(), "{:?}", rig.emcy);
     assert!(rig.faults().is_empty(), "{:?}", rig.faults());
+    // The status counts both plans taken, and the one refused.
+    let last = rig
+        .events_of(|e| match e {
+            ServoEvent::Status(s) => Some(s),
+            _ => None,
+        })
+        .last()
+        .map(|s| (s.plans_received, s.plans_refused));
+    assert_eq!(last, Some((2, 1)));
     // The swing feet stand on their footholds.
     let end = rig.core().planned_body();
     for leg in [1u8, 3, 5] {

@@ -44,6 +44,11 @@ fn walk(terrain: &str, extra: &[&str]) -> (Value, String, Option<i32>) {
 /// The paper's claims for a walk (section 5): the goal reached in at least six steps with the
 /// sim-measured margin at 0.10 m or more, nothing in the terrain, every screw in its bounds.
 fn assert_safe_walk(report: &Value, stderr: &str, code: Option<i32>) {
+    assert_safe_walk_of(report, stderr, code, 2.5);
+}
+
+/// As [`assert_safe_walk`], for a walk of more than `min_distance_m`.
+fn assert_safe_walk_of(report: &Value, stderr: &str, code: Option<i32>, min_distance_m: f64) {
     let context = format!("report {report:#}\nstderr:\n{stderr}");
     assert_eq!(code, Some(0), "{context}");
     assert_eq!(report["reached_goal"], true, "{context}");
@@ -73,7 +78,10 @@ fn assert_safe_walk(report: &Value, stderr: &str, code: Option<i32>) {
             );
         }
     }
-    assert!(report["distance_m"].as_f64().unwrap() > 2.5, "{context}");
+    assert!(
+        report["distance_m"].as_f64().unwrap() > min_distance_m,
+        "{context}"
+    );
     assert!(report["plan_ms"]["p50"].as_f64().unwrap() > 0.0);
     // The in-loop figures: every process's CPU share (of one core; two cores in all), the
     // perception latency of the maps (a cloud takes at least its render), the speed.
@@ -275,8 +283,14 @@ struct Launched {
 impl Launched {
     fn start(terrain: &str, extra: &[&str]) -> Self {
         let report = scratch(&format!("{terrain}-launched.json"));
+        // A free port of its own; under --secure a TLS one.
+        let listen = if extra.contains(&"--secure") {
+            "tls/127.0.0.1:0"
+        } else {
+            "tcp/127.0.0.1:0"
+        };
         let mut launcher = Command::new(binary("hexapod"))
-            .args(["sim", "--hub-listen", "tcp/127.0.0.1:0", "--config-dir"])
+            .args(["sim", "--hub-listen", listen, "--config-dir"])
             .arg(shipped_config())
             .args(["--terrain", terrain, "--report"])
             .arg(&report)
@@ -329,14 +343,16 @@ impl Launched {
         self.lines.try_iter().collect()
     }
 
-    /// Wait for the first line and take the hub's endpoint from it (`... on tcp/...:PORT,`).
-    fn hub_endpoint(&self) -> String {
+    /// Wait for the first line; the hub's endpoint from it (`... on tcp/...:PORT,`) and the
+    /// run's certificates (`; certificates in DIR`), if any.
+    fn hub_endpoint(&self) -> (String, Option<PathBuf>) {
         let line = self.wait_for("sim: ", Duration::from_secs(60));
-        let at = line
-            .find(" on tcp/")
-            .expect("the endpoint on the first line")
-            + 4;
-        line[at..].split([',', ' ']).next().unwrap().to_string()
+        let at = line.find(" on t").expect("the endpoint on the first line") + 4;
+        let endpoint = line[at..].split([',', ' ']).next().unwrap().to_string();
+        let certs = line
+            .split_once("; certificates in ")
+            .map(|(_, dir)| PathBuf::from(dir.trim()));
+        (endpoint, certs)
     }
 
     /// SIGKILL the run's one process named `name`.
@@ -471,6 +487,61 @@ fn sigterm_to_the_launcher_stops_the_servo_first_and_leaves_nothing_running() {
     assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
 }
 
+#[test]
+#[ignore = "a walk of its own; run by tests/walk/run"]
+fn the_stack_walks_behind_mutual_tls_and_a_client_without_a_certificate_gets_nothing() {
+    let run = Launched::start("flat", &["--secure", "--goal-distance", "1.6"]);
+    let (endpoint, certs) = run.hub_endpoint();
+    assert!(endpoint.starts_with("tls/127.0.0.1:"), "{endpoint}");
+    let certs = certs.expect("the first line names the certificates");
+    run.wait_for("step   0:", Duration::from_secs(180));
+    // With the operator's certificate the hub's sessions show: every process over TLS.
+    let links = |certs: Option<&Path>| {
+        let mut cmd = Command::new(binary("hexapod"));
+        cmd.args([
+            "monitor",
+            "--links",
+            "--duration",
+            "1.5",
+            "--connect",
+            &endpoint,
+        ]);
+        if let Some(dir) = certs {
+            cmd.arg("--certs").arg(dir);
+        }
+        cmd.arg("--config-dir")
+            .arg(shipped_config())
+            .output()
+            .unwrap()
+    };
+    let seen = links(Some(&certs));
+    let table = String::from_utf8_lossy(&seen.stdout).into_owned();
+    assert!(seen.status.success(), "{table}");
+    for name in [
+        "hexapod-servo",
+        "hexapod-planner",
+        "hexapod-perception",
+        "hexapod-sim",
+    ] {
+        let row = table
+            .lines()
+            .rev()
+            .find(|l| l.contains(name))
+            .unwrap_or_else(|| panic!("no {name}:\n{table}"));
+        assert!(row.contains("tls/127.0.0.1:"), "{row}");
+    }
+    // Without one: no session at all.
+    let refused = links(None);
+    assert!(!refused.status.success());
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("no hub answered"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
+    let (code, report, log) = run.finish();
+    assert_safe_walk_of(&report, &log, code, 1.4);
+}
+
 /// An operator command against the run's hub; its exit code and output.
 fn operator(endpoint: &str, args: &[&str]) -> (Option<i32>, String) {
     let output = Command::new(binary("hexapod"))
@@ -495,7 +566,7 @@ fn step_lines(lines: &[String]) -> usize {
 #[ignore = "a walk of its own; run by tests/walk/run"]
 fn an_operator_pauses_resumes_and_stops_a_walk() {
     let run = Launched::start("flat", &["--goal-distance", "4"]);
-    let endpoint = run.hub_endpoint();
+    let (endpoint, _) = run.hub_endpoint();
     run.wait_for("step   0:", Duration::from_secs(180));
     let (code, said) = operator(&endpoint, &["pause"]);
     assert_eq!(code, Some(0), "{said}");
@@ -532,7 +603,7 @@ fn an_operator_pauses_resumes_and_stops_a_walk() {
 fn an_operator_goal_redirects_the_walk_from_the_next_step() {
     // From (1, 0) facing +x toward (4, 0); after the first step, to (2.4, 0.6) instead.
     let run = Launched::start("flat", &["--goal-distance", "3"]);
-    let endpoint = run.hub_endpoint();
+    let (endpoint, _) = run.hub_endpoint();
     run.wait_for("step   0:", Duration::from_secs(180));
     let (code, said) = operator(&endpoint, &["goal", "2.4,0.6"]);
     assert_eq!(code, Some(0), "{said}");

@@ -29,6 +29,8 @@ pub const SIM_FILE: &str = "sim.toml";
 pub const ZENOH_FILE: &str = "zenoh.json5";
 /// The hub's (the Zenoh router's) configuration.
 pub const HUB_FILE: &str = "hub.json5";
+/// Which processes each host runs (`hexapod up --role`), read by the launcher.
+pub const DEPLOY_FILE: &str = "deploy.toml";
 
 /// Environment variable naming the configuration directory when `--config-dir` is not given.
 pub const CONFIG_DIR_ENV: &str = "HEXAPOD_CONFIG_DIR";
@@ -206,6 +208,8 @@ pub struct ConfigSet {
     pub zenoh_path: PathBuf,
     /// Path of the hub's Zenoh JSON5 configuration.
     pub hub_path: PathBuf,
+    /// Path of the hosts' roles (parsed by the launcher).
+    pub deploy_path: PathBuf,
 }
 
 impl ConfigSet {
@@ -227,7 +231,8 @@ impl ConfigSet {
         let sim = take(load_file::<SimConfig>(&dir.join(SIM_FILE)), &mut errors);
         let zenoh_path = dir.join(ZENOH_FILE);
         let hub_path = dir.join(HUB_FILE);
-        for path in [&zenoh_path, &hub_path] {
+        let deploy_path = dir.join(DEPLOY_FILE);
+        for path in [&zenoh_path, &hub_path, &deploy_path] {
             if let Err(e) = std::fs::metadata(path) {
                 errors.push(ConfigError {
                     file: path.clone(),
@@ -247,14 +252,15 @@ impl ConfigSet {
                     sim,
                     zenoh_path,
                     hub_path,
+                    deploy_path,
                 })
             }
             _ => Err(ConfigErrors(errors)),
         }
     }
 
-    /// Write this set into `dir` (the TOML files from the typed configurations, the Zenoh file
-    /// copied) and load it back from there: a run's own copy with some values changed, still a
+    /// Write this set into `dir` (the TOML files from the typed configurations, the Zenoh and
+    /// deployment files copied) and load it back from there: a run's own copy with some values changed, still a
     /// valid configuration, without editing any file as text. The TOML files lose their comments.
     pub fn write_to(&self, dir: &Path) -> Result<ConfigSet, WriteError> {
         fn write<T: serde::Serialize>(
@@ -277,7 +283,11 @@ impl ConfigSet {
         write(dir, PLANNER_FILE, &self.planner)?;
         write(dir, PERCEPTION_FILE, &self.perception)?;
         write(dir, SIM_FILE, &self.sim)?;
-        for (from, file) in [(&self.zenoh_path, ZENOH_FILE), (&self.hub_path, HUB_FILE)] {
+        for (from, file) in [
+            (&self.zenoh_path, ZENOH_FILE),
+            (&self.hub_path, HUB_FILE),
+            (&self.deploy_path, DEPLOY_FILE),
+        ] {
             let to = dir.join(file);
             std::fs::copy(from, &to).map_err(|source| WriteError::Io { path: to, source })?;
         }

@@ -136,6 +136,7 @@ fn a_missing_file_is_named() {
         SIM_FILE,
         ZENOH_FILE,
         HUB_FILE,
+        DEPLOY_FILE,
     ] {
         assert!(
             files.iter().any(|f| f == name),

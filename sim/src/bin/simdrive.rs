@@ -13,7 +13,7 @@ use clap::Parser;
 use hexapod_bridge::canopen::NodeId;
 use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
 use hexapod_model::config::{ConfigArgs, ConfigSet};
-use hexapod_model::keys::Keys;
+use hexapod_model::keys::{Keys, Process};
 use hexapod_model::{LegId, RobotModel};
 use hexapod_node::process::TransportChoice;
 use hexapod_node::SessionArgs;
@@ -120,7 +120,7 @@ fn run(args: Args) -> Result<()> {
                 .worker_threads(1)
                 .enable_all()
                 .build()?;
-            Some(runtime.block_on(args.session.open(&set.dir))?)
+            Some(runtime.block_on(args.session.open_as(&set.dir, Process::Sim.name()))?)
         }
     };
     let keys = Keys::new(args.robot_id.as_deref().unwrap_or(&set.robot.id))?;
