@@ -161,6 +161,9 @@ fn run_config(
     run.robot.drives.heartbeat_ms = heartbeat_ms;
     run.sim.time_scale = time_scale;
     run.sim.time_origin_unix_ns = time_origin_ns;
+    // A plan's age is planning and transport, which take wall-clock time: K times as many
+    // simulated seconds at time scale K.
+    run.robot.drives.plan_max_age_s *= time_scale.max(1.0);
     let dir = std::env::temp_dir().join(format!("hexapod-sim-config-{}", std::process::id()));
     Ok(run.write_to(&dir)?)
 }
@@ -281,6 +284,8 @@ struct Tally {
     last_map_stamp_ns: u64,
     planned_steps: std::collections::BTreeSet<u64>,
     deadline_misses: u64,
+    /// The furthest the servo's acceleration limit held a command off the plan.
+    peak_accel_lag_m: f64,
     can_transport: String,
     reached_goal: bool,
     failure: Option<String>,
@@ -421,6 +426,7 @@ impl Tally {
 
     fn servo(&mut self, st: &ServoStatus) {
         self.deadline_misses = st.deadline_misses;
+        self.peak_accel_lag_m = self.peak_accel_lag_m.max(st.peak_accel_lag_m);
         self.can_transport = st.can_transport.clone();
         if let Some(f) = &st.fault {
             self.failure.get_or_insert(format!("servo: {f}"));
@@ -1011,6 +1017,7 @@ fn report(
         "restarts": restarts,
         "speed_m_s": t.distance_m / duration_s,
         "servo_deadline_misses": t.deadline_misses,
+        "servo_accel_lag_m": t.peak_accel_lag_m,
         "can_transport": t.can_transport,
         "cycle_hz": args.cycle_hz,
         "time_scale": args.time_scale,

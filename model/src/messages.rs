@@ -991,6 +991,9 @@ pub struct ServoStatus {
     /// start where the robot stands, ...): what reaches the servo, whoever sent it.
     pub plans_received: u64,
     pub plans_refused: u64,
+    /// The furthest robot.toml's screw acceleration limit has held a command off the plan so
+    /// far, metres (the servo stops the robot past a millimetre).
+    pub peak_accel_lag_m: f64,
 }
 
 /// Which operator command.
@@ -1028,6 +1031,7 @@ impl Message for ServoStatus {
                 self.cycle_hz,
                 self.cycle_time_p50_us,
                 self.cycle_time_max_us,
+                self.peak_accel_lag_m,
             ],
         )?;
         if let Some(ack) = &self.operator_ack {

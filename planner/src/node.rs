@@ -11,6 +11,7 @@ use hexapod_model::messages::{
     self, ElevationMap, OperatorGoal, PlannerStatus, RobotState, ServoStatus,
 };
 use hexapod_model::RobotModel;
+use hexapod_node::clock::Clock;
 use hexapod_node::{encoding_of, with_sample, Event, Node, ProcessArgs};
 use tracing::{info, warn};
 
@@ -52,6 +53,9 @@ pub async fn run(args: Args) -> Result<()> {
     if args.await_goal {
         planning = planning.awaiting_an_operator_goal();
     }
+    planning = planning.refreshing_plans_older_than(node.set.robot.drives.plan_max_age_s);
+    // The stamps' clock (simulated time in a simulation), for the plans' ages.
+    let clock = Clock::of_sim(&node.set.sim);
     node.subscribe(Topic::ElevationMap, Input::Map).await?;
     node.subscribe(Topic::RobotState, Input::State).await?;
     node.answer(Topic::PlannerStatus, Input::Status).await?;
@@ -114,7 +118,7 @@ pub async fn run(args: Args) -> Result<()> {
                 }
             }
             Event::Tick(_) => {
-                if let Some(plan) = planning.republish() {
+                if let Some(plan) = planning.republish(clock.now_ns()) {
                     plan_out.put(plan).await?;
                 }
             }

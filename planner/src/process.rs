@@ -56,6 +56,9 @@ pub struct PlanningLoop {
     replan: bool,
     /// Plan nothing before an operator's goal (no walking straight ahead).
     await_goal: bool,
+    /// The servo refuses a plan older than this (robot.toml's `plan_max_age_s`): one held for
+    /// half of it is made again from the present state rather than republished.
+    plan_max_age_s: Option<f64>,
     /// Maps and states refused so far.
     pub refused: u64,
 }
@@ -86,6 +89,7 @@ impl PlanningLoop {
             },
             replan: false,
             await_goal: false,
+            plan_max_age_s: None,
             refused: 0,
         }
     }
@@ -97,6 +101,12 @@ impl PlanningLoop {
             self.await_goal = true;
             self.status.message = "waiting for an operator's goal (hexapod goal X,Y)".into();
         }
+        self
+    }
+
+    /// Plans held longer than half of `max_age_s` (the servo's limit) are made again.
+    pub fn refreshing_plans_older_than(mut self, max_age_s: f64) -> Self {
+        self.plan_max_age_s = Some(max_age_s);
         self
     }
 
@@ -190,13 +200,27 @@ impl PlanningLoop {
             .is_some_and(|g| self.on_goal(g))
     }
 
-    /// The plan to publish again: the one for the step the robot holds at.
-    pub fn republish(&self) -> Option<&StepPlan> {
+    /// The plan to publish again at `now_ns`: the one for the step the robot holds at, unless
+    /// it is half as old as the servo takes; then the step is planned again (by the next
+    /// [`PlanningLoop::plan`]) from the present state, and nothing is republished.
+    pub fn republish(&mut self, now_ns: u64) -> Option<&StepPlan> {
         let (plan, robot) = (self.status.plan.as_ref()?, self.robot.as_ref()?);
-        (self.holding
+        if !(self.holding
             && self.status.state == PlannerState::Planned
             && plan.step_index == robot.step_index)
-            .then_some(plan)
+        {
+            return None;
+        }
+        let age_s = now_ns.saturating_sub(plan.header.timestamp.as_nanos()) as f64 * 1e-9;
+        if self.plan_max_age_s.is_some_and(|max_s| age_s > max_s / 2.0) {
+            debug!(
+                step = plan.step_index,
+                age_s, "plan held long: planning it again"
+            );
+            self.replan = true;
+            return None;
+        }
+        self.status.plan.as_ref()
     }
 
     /// Plan if the inputs so far call for it: `None` when they do not, else the layers to

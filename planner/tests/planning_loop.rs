@@ -7,6 +7,11 @@ use hexapod_model::messages::{
 use hexapod_planner::process::PlanningLoop;
 use hexapod_planner::testing::FlatStart;
 
+/// The robot state's stamp: "now" for a plan made from it.
+fn now_ns(state: &RobotState) -> u64 {
+    state.header.timestamp.as_nanos()
+}
+
 fn setup() -> (
     PlanningLoop,
     RobotState,
@@ -37,12 +42,12 @@ fn it_plans_once_per_step_held_with_a_map_and_republishes_only_that_step() {
     planning.on_state(&state).unwrap();
     planning.on_map(&map).unwrap();
     assert!(planning.plan().is_none(), "planned the same step twice");
-    assert_eq!(planning.republish(), Some(&plan));
+    assert_eq!(planning.republish(now_ns(&state)), Some(&plan));
     // Moving: nothing to republish, nothing to plan.
     let mut moving = state.clone();
     moving.phase = StepPhase::Moving;
     planning.on_state(&moving).unwrap();
-    assert_eq!(planning.republish(), None);
+    assert_eq!(planning.republish(now_ns(&state)), None);
     assert!(planning.plan().is_none());
     // Holding at the next step: a new plan, for that step.
     let mut next = state.clone();
@@ -50,7 +55,9 @@ fn it_plans_once_per_step_held_with_a_map_and_republishes_only_that_step() {
     planning.on_state(&next).unwrap();
     let (layers, _) = planning.plan().expect("the next step is planned");
     assert_eq!(layers.unwrap().plan.step_index, 1);
-    assert!(planning.republish().is_some_and(|p| p.step_index == 1));
+    assert!(planning
+        .republish(now_ns(&state))
+        .is_some_and(|p| p.step_index == 1));
 }
 
 #[test]
@@ -93,7 +100,7 @@ fn an_operator_goal_is_followed_from_the_next_step_held_and_taken_once() {
     assert_eq!(planning.status().state, PlannerState::Waiting);
     assert_eq!(planning.status().goal_m, Some([4.0, 1.0]));
     assert_eq!(
-        planning.republish(),
+        planning.republish(now_ns(&state)),
         None,
         "the old goal's plan is withdrawn"
     );
@@ -130,6 +137,7 @@ fn a_restarted_planner_takes_up_the_operator_goal_from_the_servos_status() {
         operator_goal: None,
         plans_received: 0,
         plans_refused: 0,
+        peak_accel_lag_m: 0.0,
     };
     assert!(!planning.on_servo_status(&status), "no goal to take");
     assert_eq!(
@@ -168,4 +176,38 @@ fn a_planner_awaiting_a_goal_stands_until_an_operator_gives_one() {
     let (layers, status) = planning.plan().expect("planned once a goal came");
     assert_eq!(status.state, PlannerState::Planned, "{}", status.message);
     assert_eq!(layers.unwrap().plan.step_index, 0);
+}
+
+#[test]
+fn a_plan_held_half_as_long_as_the_servo_takes_is_made_again_from_the_present_state() {
+    let (planning, state, map) = setup();
+    let mut planning = planning.refreshing_plans_older_than(2.0);
+    planning.on_state(&state).unwrap();
+    planning.on_map(&map).unwrap();
+    let (layers, _) = planning.plan().unwrap();
+    let first = layers.unwrap().plan;
+    let made_ns = now_ns(&state);
+    // Republished while under a second old (half the servo's two)...
+    assert_eq!(planning.republish(made_ns + 900_000_000), Some(&first));
+    assert!(planning.plan().is_none());
+    // ...and planned again from the latest state once over it.
+    let mut later = state.clone();
+    later.header.timestamp = Time::from_nanos(made_ns + 1_100_000_000);
+    later.header.seq += 110;
+    planning.on_state(&later).unwrap();
+    assert_eq!(planning.republish(made_ns + 1_100_000_000), None);
+    let (layers, status) = planning.plan().expect("planned again");
+    assert_eq!(status.state, PlannerState::Planned);
+    let again = layers.unwrap().plan;
+    assert_eq!(again.step_index, first.step_index);
+    assert_eq!(again.header.timestamp, later.header.timestamp);
+    assert_eq!(
+        again.configurations, first.configurations,
+        "the same robot, the same plan"
+    );
+    assert_eq!(
+        planning.republish(made_ns + 1_200_000_000),
+        Some(&again),
+        "the new plan is young"
+    );
 }

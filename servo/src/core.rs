@@ -47,6 +47,16 @@ pub enum ServoFault {
         speed_m_s: f64,
         max_m_s: f64,
     },
+    #[error(
+        "leg {leg} screw L{screw}: the screw's {max_m_s2} m/s^2 acceleration holds its command {lag_m:.4} m off the plan, over the {max_lag_m} m allowed, refused"
+    )]
+    TooAbrupt {
+        leg: u8,
+        screw: usize,
+        lag_m: f64,
+        max_lag_m: f64,
+        max_m_s2: f64,
+    },
     #[error("leg {leg} found no ground within {max_extension_m} m below its foothold")]
     NoGround { leg: u8, max_extension_m: f64 },
     #[error("bus {interface} node {node}: EMCY 0x{error_code:04X}")]
@@ -97,6 +107,18 @@ pub enum PlanRejected {
         got: [u8; 3],
         expected: [u8; 3],
     },
+    #[error("plan for step {step} is {age_s:.2} s old, past the {max_age_s} s a plan may be")]
+    TooOld {
+        step: u64,
+        age_s: f64,
+        max_age_s: f64,
+    },
+    #[error("plan for step {step} is stamped {ahead_s:.2} s in the future (over {max_age_s} s): are the hosts' clocks synchronised?")]
+    FromTheFuture {
+        step: u64,
+        ahead_s: f64,
+        max_age_s: f64,
+    },
     #[error("plan does not start from the present configuration: leg {leg} screw L{screw} is off by {error_m:.4} m")]
     NotFromHere { leg: u8, screw: usize, error_m: f64 },
 }
@@ -121,6 +143,11 @@ struct Active {
     /// planned body they were measured under (newest last).
     fed_back: [Recent<(BodyPose, [f64; 3])>; 3],
     extension_m: [f64; 3],
+    /// Each swing foot's speed in its extension past the plan and its draw-back to where its
+    /// load began: ramped at the approach deceleration, up and down, so neither starts or
+    /// ends with a jump in the screws' speeds.
+    extension_m_s: [f64; 3],
+    draw_back_m_s: [f64; 3],
     /// When the swing feet had all settled, plan time: the drives get until
     /// [`SETTLE_TIMEOUT_S`] after it to reach their commands.
     settled_at_s: Option<f64>,
@@ -145,8 +172,9 @@ impl Active {
 
     /// The plan clock's rate that keeps every swing foot still in the air, at its present
     /// height `h` above its planned foothold, descending no faster than the braking curve
-    /// `v = approach + sqrt(2 a (h - band))` above the band and `approach` within it: the
-    /// foot meets ground anywhere in the band at the approach speed at most. The whole plan
+    /// `v = sqrt(approach^2 + 2 a (h - band))` above the band and `approach` within it: the
+    /// foot meets ground anywhere in the band at the approach speed at most, braked at `a`
+    /// exactly (a curve `approach + sqrt(2 a (h - band))` brakes without bound at the band). The whole plan
     /// slows together (body and stance legs too), so the configurations stay the plan's.
     /// Only in the descent, where touchdown counts, and only for feet still in the air: the
     /// extra sample stays off the rest of the cycle.
@@ -168,8 +196,9 @@ impl Active {
             }
             let foothold_z = self.trajectory.configurations[3].feet_m[i].z;
             let above_band_m = (z_m - foothold_z - td.approach_band_m).max(0.0);
-            let allowed_m_s =
-                td.extension_speed_m_s + (2.0 * td.approach_decel_m_s2 * above_band_m).sqrt();
+            let allowed_m_s = (td.extension_speed_m_s.powi(2)
+                + 2.0 * td.approach_decel_m_s2 * above_band_m)
+                .sqrt();
             rate = rate.min(allowed_m_s / descent_m_s);
         }
         rate
@@ -197,6 +226,8 @@ pub struct ServoCore {
     contacts: [bool; 6],
     body: BodyPose,
     fault: Option<ServoFault>,
+    /// The furthest the acceleration bound has held a command off the plan so far.
+    peak_accel_lag_m: f64,
 }
 
 /// A drive this close to its command stands at it.
@@ -214,6 +245,31 @@ fn debounce_cycles(debounce_s: f64, cycle_hz: f64) -> u32 {
 /// Swing-leg feedback kept for finding where a touchdown's load began: longer than any
 /// debounce.
 const FED_BACK_CYCLES: usize = 64;
+
+/// How far the screws' acceleration limit may hold a command off what was asked before the
+/// servo refuses the plan: a plan the screws can follow needs micrometres at most; one whose
+/// accelerations are beyond them runs past this within a few cycles.
+pub const MAX_ACCEL_LAG_M: f64 = 0.001;
+
+/// A foot this close to where its load began is there: the draw-back's braking curve reaches
+/// it only in the limit.
+const DRAWN_BACK_M: f64 = 1e-6;
+
+/// The next speed of a foot moving `remaining_m` at `speed_m_s` toward a point: up toward
+/// `cruise_m_s` at `accel_m_s2`, and down by the braking curve, so that it arrives at rest.
+fn ramped_speed_m_s(
+    speed_m_s: f64,
+    cruise_m_s: f64,
+    accel_m_s2: f64,
+    remaining_m: f64,
+    dt_s: f64,
+) -> f64 {
+    let braking_m_s = (2.0 * accel_m_s2 * remaining_m).sqrt();
+    (speed_m_s + accel_m_s2 * dt_s)
+        .min(cruise_m_s)
+        .min(braking_m_s)
+        .max(0.0)
+}
 
 /// How far a plan's Cf0 may be from the commanded screws.
 const START_TOLERANCE_M: f64 = 0.005;
@@ -241,6 +297,7 @@ impl ServoCore {
             contacts: [true; 6],
             body,
             fault: None,
+            peak_accel_lag_m: 0.0,
         }
     }
 
@@ -265,6 +322,12 @@ impl ServoCore {
     /// The body pose of the plan at the last cycle.
     pub fn planned_body(&self) -> BodyPose {
         self.body
+    }
+
+    /// The furthest the screws' acceleration limit has held a command off what the plan and
+    /// the touchdown handling asked, so far (at most [`MAX_ACCEL_LAG_M`]).
+    pub fn peak_accel_lag_m(&self) -> f64 {
+        self.peak_accel_lag_m
     }
 
     pub fn commands_m(&self) -> &Screws {
@@ -345,6 +408,8 @@ impl ServoCore {
             contact_m: [None; 3],
             fed_back: std::array::from_fn(|_| Recent::new(FED_BACK_CYCLES)),
             extension_m: [0.0; 3],
+            extension_m_s: [0.0; 3],
+            draw_back_m_s: [0.0; 3],
             settled_at_s: None,
             start_offset_m,
             // Over the lift, which ends before touchdown can count.
@@ -438,8 +503,16 @@ impl ServoCore {
                 // began at the approach speed.
                 if let Some(contact) = active.contact_m[k] {
                     let back = contact - active.planted_m[k];
-                    let step_m = td.extension_speed_m_s * dt;
-                    if back.norm() <= step_m {
+                    let speed_m_s = ramped_speed_m_s(
+                        active.draw_back_m_s[k],
+                        td.extension_speed_m_s,
+                        td.approach_decel_m_s2,
+                        back.norm(),
+                        dt,
+                    );
+                    active.draw_back_m_s[k] = speed_m_s;
+                    let step_m = speed_m_s * dt;
+                    if back.norm() <= step_m.max(DRAWN_BACK_M) {
                         active.planted_m[k] = contact;
                         active.contact_m[k] = None;
                     } else {
@@ -448,13 +521,25 @@ impl ServoCore {
                 }
                 next[i] = ik(leg, &active.planted_m[k])?;
             } else if active.touched[k] {
-                // Decelerate every screw at the maximum deceleration to a stop.
+                // Bring the foot to rest on the ground at the screws' maximum deceleration:
+                // each screw toward the speed that holds the commanded foot where it is while
+                // the body moves on (screws brought to rest instead would drag the foot along
+                // the ground, and jump in speed once it is planted).
+                let foot = self
+                    .model
+                    .foot_body_from_screws(leg, &self.command_m[i])
+                    .map_err(|e| ServoFault::Kinematics {
+                        leg: leg.number(),
+                        reason: e.to_string(),
+                    })?;
+                let hold = ik(leg, &self.body.body_to_ground(&foot))?;
                 let mut all_still = true;
                 for s in 0..3 {
                     let v = self.rate_m_s[i][s];
-                    let v_next = v - v.signum() * v.abs().min(a_max * dt);
-                    next[i][s] = self.command_m[i][s] + v_next * dt;
-                    all_still &= v_next == 0.0;
+                    let v_hold = (hold[s] - self.command_m[i][s]) / dt;
+                    let change = (v_hold - v).clamp(-a_max * dt, a_max * dt);
+                    next[i][s] = self.command_m[i][s] + (v + change) * dt;
+                    all_still &= (v_hold - v).abs() <= a_max * dt;
                 }
                 if all_still {
                     let foot = self
@@ -471,7 +556,9 @@ impl ServoCore {
                 next[i] = ik(leg, &sample.feet_m[i])?;
             } else {
                 // Past the plan without touchdown: extend straight down.
-                active.extension_m[k] += td.extension_speed_m_s * dt;
+                active.extension_m_s[k] = (active.extension_m_s[k] + td.approach_decel_m_s2 * dt)
+                    .min(td.extension_speed_m_s);
+                active.extension_m[k] += active.extension_m_s[k] * dt;
                 if active.extension_m[k] > td.max_extension_m {
                     let fault = ServoFault::NoGround {
                         leg: leg.number(),
@@ -483,6 +570,34 @@ impl ServoCore {
                 }
                 let foot = sample.feet_m[i] - Vector3::z() * active.extension_m[k];
                 next[i] = ik(leg, &foot)?;
+            }
+        }
+        // No command changes its speed faster than its screw can: each is held to the
+        // acceleration limit, following what was asked within MAX_ACCEL_LAG_M or stopping the
+        // robot. The planner checked the plan's accelerations every millisecond, but the plan's
+        // clock slows and speeds up again around touchdown (by up to about 80 % more at 250 Hz
+        // in the walks, micrometres of lag), and this holds for whatever plan reaches the servo.
+        for leg in LegId::all() {
+            let i = leg.index();
+            for s in 0..3 {
+                let wanted_m_s = (next[i][s] - self.command_m[i][s]) / dt;
+                let change_m_s = (wanted_m_s - self.rate_m_s[i][s]).clamp(-a_max * dt, a_max * dt);
+                let held_m = self.command_m[i][s] + (self.rate_m_s[i][s] + change_m_s) * dt;
+                let lag_m = (held_m - next[i][s]).abs();
+                self.peak_accel_lag_m = self.peak_accel_lag_m.max(lag_m);
+                if lag_m > MAX_ACCEL_LAG_M {
+                    let fault = ServoFault::TooAbrupt {
+                        leg: leg.number(),
+                        screw: s + 1,
+                        lag_m,
+                        max_lag_m: MAX_ACCEL_LAG_M,
+                        max_m_s2: a_max,
+                    };
+                    self.fault = Some(fault.clone());
+                    self.phase = StepPhase::Fault;
+                    return Err(fault);
+                }
+                next[i][s] = held_m;
             }
         }
         // Never command outside the bounds.
@@ -503,8 +618,7 @@ impl ServoCore {
                     self.phase = StepPhase::Fault;
                     return Err(fault);
                 }
-                // Nor faster than the screw goes: the planner checked the plan's speeds every
-                // millisecond, but this holds for whatever plan reaches the servo.
+                // Nor faster than the screw goes.
                 let max_m_s = self.model.screw_max_speed_m_s;
                 let speed_m_s = (length_m - self.command_m[i][s]).abs() / dt;
                 if speed_m_s > max_m_s {

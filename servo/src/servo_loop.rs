@@ -42,10 +42,30 @@ const ENABLE_TIMEOUT_MS: u64 = 2000;
 const INBOX_FRAMES: usize = 4096;
 /// Plans kept between cycles: more than the planner ever sends in one.
 const PLAN_QUEUE: usize = 8;
-/// The frame of the servo's messages.
 /// The robot state's period (100 Hz) and the status's (1 Hz), nanoseconds.
 const STATE_PERIOD_NS: u64 = 10_000_000;
 const STATUS_PERIOD_NS: u64 = 1_000_000_000;
+
+/// A plan is as old as the robot state it was made from, by the servo's clock at `now_ns`: no
+/// older than `max_age_s`, and no further ahead (the planner's host's clock is off).
+fn plan_age_check(plan: &StepPlan, now_ns: u64, max_age_s: f64) -> Result<(), PlanRejected> {
+    let age_s = (now_ns as f64 - plan.header.timestamp.as_nanos() as f64) * 1e-9;
+    if age_s > max_age_s {
+        Err(PlanRejected::TooOld {
+            step: plan.step_index,
+            age_s,
+            max_age_s,
+        })
+    } else if -age_s > max_age_s {
+        Err(PlanRejected::FromTheFuture {
+            step: plan.step_index,
+            ahead_s: -age_s,
+            max_age_s,
+        })
+    } else {
+        Ok(())
+    }
+}
 
 /// Whether cycle `cycles` (counted from 1) of `cycle_ns` each is the first to reach a new
 /// multiple of `period_ns`: a message of that period, on average at its rate whatever the cycle
@@ -807,8 +827,11 @@ impl ServoLoop {
         } else {
             self.plans.len()
         };
+        let max_age_s = self.config.drives.plan_max_age_s;
         for plan in self.plans.drain(..plans) {
-            out.events.push(match r.core.accept_plan(&plan) {
+            let taken = plan_age_check(&plan, tick.stamp_ns, max_age_s)
+                .and_then(|()| r.core.accept_plan(&plan));
+            out.events.push(match taken {
                 Ok(()) => ServoEvent::PlanAccepted {
                     step_index: plan.step_index,
                 },
@@ -948,6 +971,7 @@ impl ServoLoop {
                 operator_goal: self.operator.goal.clone(),
                 plans_received: self.plans_received,
                 plans_refused: self.plans_refused,
+                peak_accel_lag_m: r.core.peak_accel_lag_m(),
             }));
             times.clear();
             self.stats.work_us = times;

@@ -113,7 +113,10 @@ async fn a_plan_over_zenoh_is_executed_on_drives_in_other_processes() {
         };
         let state: RobotState = decode_sample(&sample).unwrap();
         if state.step_index == 0 && state.phase == StepPhase::Holding {
-            // Puts are best effort: offer the plan until the servo takes it.
+            // Puts are best effort: offer the plan until the servo takes it, stamped with the
+            // state as a planner stamps it (the servo takes no plan older than
+            // plan_max_age_s).
+            plan.header.timestamp = state.header.timestamp;
             plans.put(&plan).await.unwrap();
         }
         moved |= state.phase == StepPhase::Moving;

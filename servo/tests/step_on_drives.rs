@@ -122,6 +122,11 @@ impl Rig {
         }
     }
 
+    /// The stamp of the next tick: the rig's clock, from 1 s (the shipped plan's stamp).
+    fn stamp_ns(&self) -> u64 {
+        1_000_000_000 + self.now_ms * 1_000_000
+    }
+
     /// The leg and screw of drive `k` of bus `b`.
     fn drive_at(&self, b: usize, k: usize) -> (usize, usize) {
         let d = self.layout[b].drives[k];
@@ -134,7 +139,7 @@ impl Rig {
         self.contact();
         let tick = Tick {
             drive_ms: self.now_ms,
-            stamp_ns: 1_000_000_000 + self.now_ms * 1_000_000,
+            stamp_ns: self.stamp_ns(),
         };
         self.servo.step(tick, &mut self.out).unwrap();
         self.events.append(&mut self.out.events);
@@ -462,6 +467,48 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
     );
 }
 
+#[test]
+fn a_plan_older_than_the_configured_age_or_stamped_ahead_of_the_servos_clock_is_refused() {
+    let (mut rig, plan) = on_flat_ground();
+    let max_age_s = robot_config().drives.plan_max_age_s;
+    // Standing long enough for a plan to be older than the limit without going before 1970.
+    while rig.now_ms < 5_000 {
+        rig.tick();
+    }
+    let now_ns = rig.stamp_ns();
+    let stamped = |offset_s: f64| {
+        let mut p = plan.clone();
+        p.header.timestamp = Time::from_nanos((now_ns as f64 + offset_s * 1e9) as u64);
+        p
+    };
+    let old = stamped(-(max_age_s + 0.5));
+    let ahead = stamped(max_age_s + 0.5);
+    rig.servo.plan(old);
+    rig.servo.plan(ahead);
+    rig.tick();
+    match rig.refusals()[..] {
+        [PlanRejected::TooOld {
+            step: 0,
+            age_s,
+            max_age_s: limit,
+        }, PlanRejected::FromTheFuture {
+            step: 0, ahead_s, ..
+        }] => {
+            assert_eq!(*limit, max_age_s);
+            assert!((age_s - (max_age_s + 0.5)).abs() < 1e-3, "{age_s}");
+            assert!((ahead_s - (max_age_s + 0.5)).abs() < 1e-3, "{ahead_s}");
+        }
+        ref other => panic!("{other:?}"),
+    }
+    assert_eq!(rig.core().step_index(), 0);
+    assert_eq!(rig.core().phase(), StepPhase::Holding);
+    // The same plan a little inside the age is taken.
+    rig.servo.plan(stamped(-(max_age_s - 0.1)));
+    rig.tick();
+    assert_eq!(rig.core().phase(), StepPhase::Moving);
+    assert_eq!(rig.refusals().len(), 2);
+}
+
 /// The plan with stance leg 2's foot moved `dz_m` up in every configuration, as if the
 /// robot state it was made from had been a little off.
 fn with_leg2_shifted(plan: &StepPlan, dz_m: f64) -> StepPlan {
@@ -531,18 +578,7 @@ fn a_plan_a_little_off_the_commands_is_joined_without_a_jump_and_one_far_off_is_
 #[test]
 fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
     let (robot, plan) = planned_step();
-    let foothold = |leg: usize| nalgebra::Vector3::from(plan.configurations[3].feet_m[leg - 1]);
-    let (early, late) = (foothold(1), foothold(5));
-    // Around leg 1's foothold the ground is 3 cm higher; around leg 5's, 3 cm lower.
-    let uneven = flat(move |x, y| {
-        if (x - early.x).hypot(y - early.y) < 0.12 {
-            0.03
-        } else if (x - late.x).hypot(y - late.y) < 0.12 {
-            -0.03
-        } else {
-            0.0
-        }
-    });
+    let uneven = uneven_around(&plan);
     let mut rig = Rig::new(&robot, uneven);
     rig.bring_up();
     // Cycle by cycle: once leg 1 is on the raised ground, its commanded foot stops, is drawn
@@ -578,7 +614,7 @@ fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
         .iter()
         .rposition(|(f, _)| (f - last_foot).norm() > 1e-4)
         .map_or(0, |k| k + 1);
-    // Pressed on past the contact (debounce, deceleration), then drawn back within 0.3 s.
+    // Pressed on past the contact (debounce, deceleration), then drawn back.
     let deepest = after_contact
         .iter()
         .map(|(f, _)| f.z)
@@ -587,9 +623,27 @@ fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
         last_foot.z - deepest > 5e-4,
         "no press to draw back: {deepest} vs {last_foot}"
     );
+    // The time that takes: the debounce, the stop at the screws' deceleration from the speed
+    // the foot met the ground at, and the draw-back from where it stopped at the approach
+    // speed, ramped up and down at the approach deceleration; give or take 20 cycles.
+    let td = &robot_config().touchdown;
+    let cycle_hz = robot_config().drives.cycle_hz;
+    let contact_m_s = (after_contact[1].0 - after_contact[0].0).norm() * cycle_hz;
+    let stopped_at = after_contact
+        .iter()
+        .map(|(f, _)| *f)
+        .min_by(|a, b| a.z.total_cmp(&b.z))
+        .unwrap();
+    let drawn_back_m = (last_foot - stopped_at).norm();
+    let expected_s = td.debounce_s
+        + contact_m_s / model().screw_max_accel_m_s2
+        + drawn_back_m / td.extension_speed_m_s
+        + td.extension_speed_m_s / td.approach_decel_m_s2;
+    let expected_cycles = expected_s * cycle_hz;
     assert!(
-        settled_at < 300,
-        "settled {settled_at} cycles after the contact"
+        (settled_at as f64) < expected_cycles + 20.0,
+        "settled {settled_at} cycles after the contact, expected {expected_cycles:.0} \
+         (met at {contact_m_s:.3} m/s, drawn back {drawn_back_m:.4} m)"
     );
     // Held there while the body moved on.
     let moved_m = (last_body - after_contact[settled_at].1).norm();
@@ -827,6 +881,7 @@ fn an_operator_pause_lets_the_step_finish_holds_the_next_plan_and_resume_lets_it
     // A plan given while paused waits: not taken, not even looked at.
     let mut next = plan.clone();
     next.step_index = 3;
+    next.header.timestamp = Time::from_nanos(rig.stamp_ns());
     rig.servo.plan(next);
     let events_before = rig.events.len();
     for _ in 0..1000 {
@@ -937,15 +992,30 @@ fn a_plan_that_would_leave_the_screw_bounds_stops_the_robot_before_any_target_le
     rig.assert_all_stopped(&before);
 }
 
+/// The shipped plan for step 0 with its segments `factor` times as long.
+fn timed(plan: &StepPlan, factor: f64) -> StepPlan {
+    let mut timed = plan.clone();
+    for t in &mut timed.segment_durations_s {
+        *t *= factor;
+    }
+    timed
+}
+
+/// Each screw's targets as the drives got them, in order.
+fn targets_by_screw(rig: &Rig) -> std::collections::BTreeMap<(usize, usize), Vec<f64>> {
+    let mut by_screw: std::collections::BTreeMap<_, Vec<f64>> = Default::default();
+    for (leg, screw, m) in &rig.targets {
+        by_screw.entry((*leg, *screw)).or_default().push(*m);
+    }
+    by_screw
+}
+
 #[test]
 fn a_plan_faster_than_the_screws_stops_the_robot_before_any_target_outruns_them() {
     let (mut rig, plan) = on_flat_ground();
-    // The same step in a tenth of its time: well-formed, on the same footholds, but its screws
-    // would have to run several times their top speed.
-    let mut fast = plan.clone();
-    for t in &mut fast.segment_durations_s {
-        *t /= 10.0;
-    }
+    // The shipped plan peaks at 0.083 m/s and 0.15 m/s^2: in 0.6 of its time, 0.14 m/s (over
+    // the 0.1) at 0.41 m/s^2 (under the 1): well-formed, on the same footholds, too fast.
+    let fast = timed(&plan, 0.6);
     rig.servo.plan(fast.clone());
     let (before, _) = rig.run_until_fault(step_limit_ms(&fast));
     let max_m_s = model().screw_max_speed_m_s;
@@ -965,13 +1035,59 @@ fn a_plan_faster_than_the_screws_stops_the_robot_before_any_target_outruns_them(
     // two counts that rounding each target to a count can add.
     let cycle_s = 1.0 / robot_config().drives.cycle_hz;
     let rounding_m_s = 2.0 * robot_config().drives.metres_per_count / cycle_s;
-    let mut last: std::collections::HashMap<(usize, usize), f64> = Default::default();
-    for (leg, screw, m) in &rig.targets {
-        if let Some(previous) = last.insert((*leg, *screw), *m) {
-            let speed_m_s = (m - previous).abs() / cycle_s;
+    for ((leg, screw), targets) in targets_by_screw(&rig) {
+        for w in targets.windows(2) {
+            let speed_m_s = (w[1] - w[0]).abs() / cycle_s;
             assert!(
                 speed_m_s <= max_m_s + rounding_m_s,
                 "leg {} L{} target moved at {speed_m_s} m/s",
+                leg + 1,
+                screw + 1
+            );
+        }
+    }
+    rig.assert_all_stopped(&before);
+}
+
+#[test]
+fn a_plan_more_abrupt_than_the_screws_stops_the_robot_before_any_target_changes_speed_faster() {
+    let (mut rig, plan) = on_flat_ground();
+    // In a tenth of its time the plan's accelerations are a hundred times its own, 15 m/s^2:
+    // held to the screws' 1 m/s^2, the commands fall behind, a millimetre within a few cycles,
+    // and the plan is refused before its speed (ten times, rising from rest) can be too fast.
+    let abrupt = timed(&plan, 0.1);
+    rig.servo.plan(abrupt.clone());
+    let (before, _) = rig.run_until_fault(step_limit_ms(&abrupt));
+    let a_max = model().screw_max_accel_m_s2;
+    let bound_m_s2 = match rig.faults()[..] {
+        [ServoFault::TooAbrupt {
+            lag_m,
+            max_lag_m,
+            max_m_s2,
+            ..
+        }] => {
+            assert_eq!(*max_m_s2, a_max);
+            assert!(*lag_m > *max_lag_m);
+            assert!(*max_lag_m <= 0.001, "{max_lag_m} m");
+            a_max
+        }
+        ref other => panic!("no too-abrupt fault: {other:?}"),
+    };
+    // No target changed a screw's speed faster than the screw accelerates, give or take the
+    // four counts per cycle squared that rounding three targets to counts can add.
+    let cycle_s = 1.0 / robot_config().drives.cycle_hz;
+    let rounding_m_s2 = 4.0 * robot_config().drives.metres_per_count / cycle_s.powi(2);
+    let by_screw = targets_by_screw(&rig);
+    assert!(
+        by_screw.len() == 18 && by_screw.values().all(|t| t.len() > 2),
+        "targets before the fault: {by_screw:?}"
+    );
+    for ((leg, screw), targets) in by_screw {
+        for w in targets.windows(3) {
+            let accel_m_s2 = (w[2] - 2.0 * w[1] + w[0]).abs() / cycle_s.powi(2);
+            assert!(
+                accel_m_s2 <= bound_m_s2 + rounding_m_s2,
+                "leg {} L{} target accelerated at {accel_m_s2} m/s^2",
                 leg + 1,
                 screw + 1
             );
@@ -1153,4 +1269,66 @@ fn a_foot_meeting_the_ground_early_within_the_band_meets_it_at_the_approach_spee
         .fold(f64::INFINITY, |a, &b| a.min(b));
     let press_m = raised_m + 1e-3 - deepest;
     assert!(press_m < 1.5e-3, "pressed {press_m} m past the contact");
+}
+
+/// Ground 3 cm up around leg 1's foothold and 3 cm down around leg 5's: an early touchdown
+/// (above the approach band) and a late one (past the plan's end).
+fn uneven_around(plan: &StepPlan) -> HeightField {
+    let foothold = |leg: usize| nalgebra::Vector3::from(plan.configurations[3].feet_m[leg - 1]);
+    let (early, late) = (foothold(1), foothold(5));
+    flat(move |x, y| {
+        if (x - early.x).hypot(y - early.y) < 0.12 {
+            0.03
+        } else if (x - late.x).hypot(y - late.y) < 0.12 {
+            -0.03
+        } else {
+            0.0
+        }
+    })
+}
+
+#[test]
+fn no_command_changes_speed_faster_than_the_screws_accelerate_touchdowns_included() {
+    let (robot, plan) = planned_step();
+    let a_max = model().screw_max_accel_m_s2;
+    let dt = 1.0 / robot_config().drives.cycle_hz;
+    for (name, ground) in [("flat", flat(|_, _| 0.0)), ("uneven", uneven_around(&plan))] {
+        let mut rig = Rig::new(&robot, ground);
+        rig.bring_up();
+        rig.servo.plan(plan.clone());
+        let mut last = *rig.core().commands_m();
+        let mut rate_m_s = [[0.0f64; 3]; 6];
+        let mut worst = (0.0f64, String::new());
+        for cycle in 0..20_000 {
+            rig.tick();
+            let core = rig.core();
+            let commands = *core.commands_m();
+            for i in 0..6 {
+                for s in 0..3 {
+                    let v = (commands[i][s] - last[i][s]) / dt;
+                    let a = (v - rate_m_s[i][s]).abs() / dt;
+                    if a > worst.0 {
+                        worst = (a, format!("leg {} L{} cycle {cycle}", i + 1, s + 1));
+                    }
+                    rate_m_s[i][s] = v;
+                }
+            }
+            last = commands;
+            if core.step_index() == 1 {
+                break;
+            }
+        }
+        assert_eq!(rig.core().step_index(), 1, "{name}: the step did not end");
+        assert!(rig.faults().is_empty(), "{name}: {:?}", rig.faults());
+        // The plan's own accelerations (checked by the planner every millisecond) and the
+        // servo's stops, draw-backs and extensions, all at the limit at most, by themselves:
+        // the limit never had to hold a command back at this rate.
+        assert!(
+            worst.0 <= a_max * (1.0 + 1e-6),
+            "{name}: {} m/s^2 at {}",
+            worst.0,
+            worst.1
+        );
+        assert_eq!(rig.core().peak_accel_lag_m(), 0.0, "{name}");
+    }
 }

@@ -17,7 +17,7 @@ use hexapod_bridge::cia402::controlword;
 use hexapod_bridge::master::DriveSetup;
 use hexapod_model::config::{load_file, RobotConfig};
 use hexapod_model::keys::{Keys, Topic};
-use hexapod_model::messages::{RobotState, ServoStatus, StepPhase, StepPlan};
+use hexapod_model::messages::{RobotState, ServoStatus, StepPhase, StepPlan, Time};
 use hexapod_node::hub::HubArgs;
 use hexapod_node::{decode_sample, JsonPublisher};
 use hexapod_system_tests::{
@@ -189,7 +189,11 @@ impl Stack {
     async fn execute(&self, plan: &StepPlan) {
         let until = Instant::now() + Duration::from_secs(20);
         while Instant::now() < until {
-            self.plans.put(plan).await.unwrap();
+            // Stamped now, as a planner stamps a plan with the state it was made from: the
+            // servo takes no plan older than robot.toml's plan_max_age_s.
+            let mut plan = plan.clone();
+            plan.header.timestamp = Time::from_nanos(hexapod_node::clock::wall_now_ns());
+            self.plans.put(&plan).await.unwrap();
             tokio::time::sleep(Duration::from_millis(500)).await;
             let mut newest = None;
             while let Ok(Some(sample)) = self.states.try_recv() {

@@ -77,6 +77,10 @@ pub struct DrivesConfig {
     pub following_window_m: f64,
     /// Screw load force that draws the rated motor current (1000 per mille in 0x6078).
     pub rated_force_n: f64,
+    /// The oldest step plan the servo takes, by its stamp (the robot state it was planned
+    /// from): an older one, or one stamped this far in the future (the hosts' clocks apart),
+    /// is refused. The planner plans its step again when its plan is half this old.
+    pub plan_max_age_s: f64,
 }
 
 /// Touchdown detection by indirect force estimation from the drive current (paper, section 5).
@@ -264,6 +268,7 @@ impl DrivesConfig {
             );
         }
         p.within(at.key("cycle_hz"), self.cycle_hz, 1.0, 10_000.0);
+        p.positive(at.key("plan_max_age_s"), self.plan_max_age_s);
         if self.heartbeat_ms == 0 {
             p.push(at.key("heartbeat_ms"), "must be at least 1 ms");
         }
