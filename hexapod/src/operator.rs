@@ -64,19 +64,19 @@ pub fn goal(config_dir: &Path, args: &GoalArgs) -> Result<()> {
         Some(d) if !d.is_finite() => bail!("--heading {d}: give a finite number of degrees"),
         other => other.map(f64::to_radians),
     };
-    let message = OperatorGoal {
-        header: header(),
+    let goal = |header| OperatorGoal {
+        header,
         goal_m: args.goal,
         heading_rad,
         issued_by: issued_by(),
     };
-    message.validate().context("the goal")?;
+    goal(header()).validate().context("the goal")?;
     send(
         config_dir,
         &args.target,
         Topic::OperatorGoal,
         OperatorVerb::Goal,
-        message,
+        goal,
     )
 }
 
@@ -88,11 +88,11 @@ pub fn command(config_dir: &Path, verb: OperatorVerb, args: &OperatorArgs) -> Re
         OperatorVerb::Stop => Topic::OperatorStop,
         OperatorVerb::Goal => bail!("a goal needs its point: hexapod goal X,Y"),
     };
-    let message = OperatorCommand {
-        header: header(),
+    let command = |header| OperatorCommand {
+        header,
         issued_by: issued_by(),
     };
-    send(config_dir, args, topic, verb, message)
+    send(config_dir, args, topic, verb, command)
 }
 
 /// A command's header: the wall clock's time and this process's id, which together tell this
@@ -105,12 +105,14 @@ fn header() -> Header {
     )
 }
 
+/// Put the message `stamped` makes, stamped once the session is open (its stamp is when the
+/// command left, not when the tool started), until the servo acknowledges it.
 fn send<T: Message>(
     config_dir: &Path,
     args: &OperatorArgs,
     topic: Topic,
     verb: OperatorVerb,
-    message: T,
+    stamped: impl FnOnce(Header) -> T,
 ) -> Result<()> {
     if !(args.timeout.is_finite() && args.timeout > 0.0) {
         bail!("--timeout must be a positive number of seconds");
@@ -124,6 +126,7 @@ fn send<T: Message>(
             .await
             .map_err(anyhow::Error::msg)?;
         let publisher = JsonPublisher::<T>::declare(&session, keys.topic(topic)).await?;
+        let message = stamped(header());
         let header = message.header().clone();
         let until = Instant::now() + Duration::from_secs_f64(args.timeout);
         let mut last_put: Option<Instant> = None;

@@ -547,3 +547,261 @@ fn plans_replayed_with_the_operators_certificate_never_reach_the_servo() {
     drop(hosts);
     assert_nothing_left(&tag);
 }
+
+/// Give the robot a goal `ahead_m` in front of its start and wait until the planner has
+/// planned step `step` toward it: the robot is walking.
+fn walking(hosts: &mut Hosts, start: (f64, f64), ahead_m: f64, step: u64) -> Receiver<Value> {
+    let statuses = hosts.echo("operator", &format!("hexapod/{ROBOT_ID}/planner/status"));
+    let goal = format!("{},{}", start.0 + ahead_m, start.1);
+    let out = hosts.run("operator", &["goal", &goal]);
+    assert!(
+        out.status.success(),
+        "hexapod goal: {out:?}\n{}",
+        hosts.logs()
+    );
+    let planned = wait_for(&statuses, Duration::from_secs(240), |v| {
+        (v["message"]["state"] == "planned"
+            && v["message"]["step_index"]
+                .as_u64()
+                .is_some_and(|s| s >= step))
+        .then_some(())
+    });
+    assert!(planned.is_some(), "no step {step}\n{}", hosts.logs());
+    statuses
+}
+
+/// Wait for the planner's `goal_reached`: the step it was reached at.
+fn goal_reached(hosts: &Hosts, statuses: &Receiver<Value>) -> u64 {
+    let reached = wait_for(statuses, Duration::from_secs(300), |v| {
+        (v["message"]["state"] == "goal_reached").then(|| v["message"]["step_index"].as_u64())
+    });
+    reached
+        .flatten()
+        .unwrap_or_else(|| panic!("the goal was not reached\n{}", hosts.logs()))
+}
+
+/// One servo burst on a virtual bus, as `hexapod echo` shows it: when it arrived, whether it
+/// carries the SYNC, and the controlword of each RPDO1 in it.
+struct Burst {
+    received_ns: u64,
+    sync: bool,
+    controlwords: Vec<u16>,
+}
+
+fn bursts_by_bus(lines: &[Value]) -> std::collections::BTreeMap<String, Vec<Burst>> {
+    let mut by_bus: std::collections::BTreeMap<String, Vec<Burst>> = Default::default();
+    for line in lines {
+        let (Some(key), Some(frames)) = (line["key"].as_str(), line["can"].as_array()) else {
+            continue;
+        };
+        let mut burst = Burst {
+            received_ns: line["received_ns"].as_u64().unwrap_or(0),
+            sync: false,
+            controlwords: Vec::new(),
+        };
+        for frame in frames {
+            let id =
+                u16::from_str_radix(frame["id"].as_str().unwrap().trim_start_matches("0x"), 16)
+                    .unwrap();
+            let data = frame["data"].as_str().unwrap();
+            burst.sync |= id == 0x080;
+            // RPDO1 (0x200 + node): the controlword first, little-endian.
+            if (0x201..=0x27F).contains(&id) && data.len() >= 4 {
+                let word = u16::from_str_radix(&data[..4], 16).unwrap();
+                burst.controlwords.push(word.swap_bytes());
+            }
+        }
+        // The drives' answers share the key: only the servo's bursts carry RPDOs.
+        if !burst.controlwords.is_empty() {
+            by_bus.entry(key.to_owned()).or_default().push(burst);
+        }
+    }
+    by_bus
+}
+
+const QUICK_STOP: u16 = 0x0002;
+const ENABLE_OPERATION: u16 = 0x000F;
+
+#[test]
+#[ignore = "root and network namespaces; run by tests/deploy/run"]
+fn an_operators_stop_quick_stops_every_drive_within_a_cycle_of_reaching_the_servo() {
+    let mut hosts = Hosts::new("stop");
+    let tag = hosts.tag.clone();
+    let start = hosts.bring_up();
+    let servo_status = wait_for_the_servo(&mut hosts);
+    walking(&mut hosts, start, 2.0, 1);
+    // The six buses as the robot's computer carries them, and the truth of the drives.
+    let can = hosts.echo("robot", &format!("hexapod/{ROBOT_ID}/can/*"));
+    let truth = hosts.echo("robot", &format!("hexapod/{ROBOT_ID}/sim/truth"));
+    std::thread::sleep(Duration::from_secs(1));
+    let out = hosts.run("operator", &["stop"]);
+    assert!(
+        out.status.success(),
+        "hexapod stop: {out:?}\n{}",
+        hosts.logs()
+    );
+    let stopped = wait_for(&servo_status, Duration::from_secs(10), |v| {
+        let m = &v["message"];
+        (m["operator_ack"]["verb"] == "stop").then(|| {
+            (
+                m["operator_ack"]["timestamp"]["sec"].as_u64().unwrap() * 1_000_000_000
+                    + m["operator_ack"]["timestamp"]["nsec"].as_u64().unwrap(),
+                m["fault"].as_str().unwrap_or_default().to_owned(),
+            )
+        })
+    });
+    let (sent_ns, fault) = stopped.expect("the stop acknowledged");
+    assert!(fault.contains("stopped by the operator"), "{fault}");
+    std::thread::sleep(Duration::from_secs(2));
+    let lines: Vec<Value> = can.try_iter().collect();
+    let buses = bursts_by_bus(&lines);
+    assert_eq!(buses.len(), 6, "buses seen: {:?}", buses.keys());
+    let cycle_ns = 1_000_000_000 / 250;
+    let mut first_stops = Vec::new();
+    for (bus, bursts) in &buses {
+        let at = bursts
+            .iter()
+            .position(|b| b.controlwords.contains(&QUICK_STOP))
+            .unwrap_or_else(|| panic!("{bus}: no quick stop"));
+        let stop = &bursts[at];
+        // Every drive of the bus in the same burst, with the SYNC that makes it take effect,
+        // and nothing enabled after it.
+        assert!(
+            stop.sync && stop.controlwords.iter().all(|w| *w == QUICK_STOP),
+            "{bus}: {:?}",
+            stop.controlwords
+        );
+        assert_eq!(stop.controlwords.len(), 3, "{bus}");
+        assert!(
+            bursts[at..]
+                .iter()
+                .all(|b| !b.controlwords.contains(&ENABLE_OPERATION)),
+            "{bus}: a drive enabled again after the quick stop"
+        );
+        // The cycles that went out after the command left the operator's laptop, before the
+        // quick stop: the servo's one, and what the command's trip (two veth links and the
+        // hub, a millisecond or two) and the echo's own (as much) can add at 4 ms a cycle.
+        let cycles_after = bursts[..at]
+            .iter()
+            .filter(|b| b.sync && b.received_ns > sent_ns)
+            .count();
+        assert!(
+            cycles_after <= 2,
+            "{bus}: {cycles_after} cycles between the command and the quick stop"
+        );
+        first_stops.push(stop.received_ns);
+    }
+    // The same cycle on every bus.
+    let spread_ns = first_stops.iter().max().unwrap() - first_stops.iter().min().unwrap();
+    assert!(
+        spread_ns < cycle_ns,
+        "the quick stops spread over {spread_ns} ns"
+    );
+    eprintln!(
+        "deploy: quick stop on the wire {:.1} ms after the operator sent it",
+        (*first_stops.iter().min().unwrap() as f64 - sent_ns as f64) / 1e6
+    );
+    // The drives stand still: their screws no longer move a second after.
+    let screws: Vec<Vec<f64>> = truth
+        .try_iter()
+        .filter_map(|v| {
+            let received = v["received_ns"].as_u64()?;
+            (received > first_stops[0] + 1_000_000_000).then(|| {
+                v["message"]["screws_m"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .flat_map(|leg| leg.as_array().cloned().unwrap_or_default())
+                    .filter_map(|s| s.as_f64())
+                    .collect()
+            })
+        })
+        .collect();
+    assert!(screws.len() >= 2, "{} truths after the stop", screws.len());
+    let (first, last) = (&screws[0], &screws[screws.len() - 1]);
+    assert_eq!(first.len(), 18);
+    for (k, (a, b)) in first.iter().zip(last).enumerate() {
+        assert!(
+            (a - b).abs() < 1e-4,
+            "screw {k} moved {} m after the stop",
+            (a - b).abs()
+        );
+    }
+    drop(hosts);
+    assert_nothing_left(&tag);
+}
+
+/// The process ids in `host` of `program`.
+fn pids_of(hosts: &Hosts, host: &str, program: &str) -> Vec<i32> {
+    let out = Command::new("ip")
+        .args(["netns", "pids", &hosts.ns(host)])
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout)
+        .split_whitespace()
+        .filter_map(|p| p.parse::<i32>().ok())
+        .filter(|p| {
+            std::fs::read_to_string(format!("/proc/{p}/comm"))
+                .is_ok_and(|c| c.trim() == program.chars().take(15).collect::<String>())
+        })
+        .collect()
+}
+
+#[test]
+#[ignore = "root and network namespaces; run by tests/deploy/run"]
+fn the_planner_killed_on_the_compute_host_is_restarted_and_the_walk_reaches_its_goal() {
+    let mut hosts = Hosts::new("kill");
+    let tag = hosts.tag.clone();
+    let start = hosts.bring_up();
+    wait_for_the_servo(&mut hosts);
+    let statuses = walking(&mut hosts, start, 1.2, 1);
+    let planners = pids_of(&hosts, "compute", "hexapod-planner");
+    assert_eq!(planners.len(), 1, "{planners:?}");
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(planners[0]),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    let steps = goal_reached(&hosts, &statuses);
+    assert!(steps >= 3, "reached at step {steps}");
+    let again = pids_of(&hosts, "compute", "hexapod-planner");
+    assert!(
+        again.len() == 1 && again[0] != planners[0],
+        "planner {planners:?}, now {again:?}"
+    );
+    let log = std::fs::read_to_string(hosts.dir.join("compute-hexapod.log")).unwrap();
+    assert!(
+        log.contains("hexapod-planner exited") && log.contains("restarting"),
+        "{log}"
+    );
+    drop(hosts);
+    assert_nothing_left(&tag);
+}
+
+#[test]
+#[ignore = "root and network namespaces; run by tests/deploy/run"]
+fn the_robot_compute_link_down_for_two_seconds_and_up_again_the_walk_goes_on() {
+    let mut hosts = Hosts::new("link");
+    let tag = hosts.tag.clone();
+    let start = hosts.bring_up();
+    wait_for_the_servo(&mut hosts);
+    let statuses = walking(&mut hosts, start, 1.5, 1);
+    let planner = pids_of(&hosts, "compute", "hexapod-planner");
+    let dev = hosts.veth(1, 'r');
+    let robot = hosts.ns("robot");
+    ip(&["-n", &robot, "link", "set", &dev, "down"]);
+    std::thread::sleep(Duration::from_secs(2));
+    ip(&["-n", &robot, "link", "set", &dev, "up"]);
+    let steps = goal_reached(&hosts, &statuses);
+    assert!(steps >= 3, "reached at step {steps}");
+    // The planner is the one it was (no restart needed), still linked over TLS.
+    assert_eq!(pids_of(&hosts, "compute", "hexapod-planner"), planner);
+    let links = hosts.run("operator", &["monitor", "--links", "--duration", "1.5"]);
+    let text = String::from_utf8_lossy(&links.stdout);
+    assert!(
+        text.contains("hexapod-planner") && text.contains("10.203.1.2"),
+        "{text}"
+    );
+    drop(hosts);
+    assert_nothing_left(&tag);
+}
