@@ -994,6 +994,11 @@ pub struct ServoStatus {
     /// The furthest robot.toml's screw acceleration limit has held a command off the plan so
     /// far, metres (the servo stops the robot past a millimetre).
     pub peak_accel_lag_m: f64,
+    /// From a plan's put by the planner (its Zenoh timestamp, the planner's clock) to its
+    /// arrival at the servo, over the last plans received (`plan_latencies` of them).
+    pub plan_latency_p50_ms: f64,
+    pub plan_latency_p99_ms: f64,
+    pub plan_latencies: u64,
 }
 
 /// Which operator command.
@@ -1032,6 +1037,8 @@ impl Message for ServoStatus {
                 self.cycle_time_p50_us,
                 self.cycle_time_max_us,
                 self.peak_accel_lag_m,
+                self.plan_latency_p50_ms,
+                self.plan_latency_p99_ms,
             ],
         )?;
         if let Some(ack) = &self.operator_ack {

@@ -138,6 +138,9 @@ fn a_restarted_planner_takes_up_the_operator_goal_from_the_servos_status() {
         plans_received: 0,
         plans_refused: 0,
         peak_accel_lag_m: 0.0,
+        plan_latency_p50_ms: 0.0,
+        plan_latency_p99_ms: 0.0,
+        plan_latencies: 0,
     };
     assert!(!planning.on_servo_status(&status), "no goal to take");
     assert_eq!(

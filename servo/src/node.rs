@@ -49,7 +49,8 @@ pub struct Args {
 
 /// What the Zenoh side gives the control thread.
 enum Input {
-    Plan(Box<StepPlan>),
+    /// A plan, and how long it took from its publisher (the Zenoh timestamp it was put with).
+    Plan(Box<StepPlan>, Option<f64>),
     Imu(YawPitchRoll),
     Operator(OperatorInput),
 }
@@ -138,7 +139,11 @@ pub async fn run(args: Args) -> Result<()> {
         match node.next().await {
             Event::Sample(Topics::Plan, sample) => match decode_sample::<StepPlan>(&sample) {
                 Ok(plan) => {
-                    let _ = inputs.send(Input::Plan(Box::new(plan)));
+                    let latency_ms = sample.timestamp().map(|t| {
+                        let sent_ns = t.get_time().to_duration().as_nanos() as f64;
+                        (hexapod_node::clock::wall_now_ns() as f64 - sent_ns) / 1e6
+                    });
+                    let _ = inputs.send(Input::Plan(Box::new(plan), latency_ms));
                 }
                 Err(e) => {
                     plans_refused += 1;
@@ -258,7 +263,12 @@ fn control_thread(
     loop {
         loop {
             match inputs.try_recv() {
-                Ok(Input::Plan(plan)) => servo.plan(*plan),
+                Ok(Input::Plan(plan, latency_ms)) => {
+                    if let Some(ms) = latency_ms {
+                        servo.plan_latency(ms);
+                    }
+                    servo.plan(*plan)
+                }
                 Ok(Input::Imu(orientation)) => servo.imu(orientation),
                 Ok(Input::Operator(command)) => servo.operator(command),
                 Err(mpsc::TryRecvError::Empty) => break,

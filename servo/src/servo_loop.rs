@@ -309,7 +309,12 @@ enum Stage {
 struct CycleStats {
     work_us: Vec<f64>,
     misses: u64,
+    /// From each plan's put to its arrival here, the last [`PLAN_LATENCIES`].
+    plan_latency_ms: std::collections::VecDeque<f64>,
 }
+
+/// Plan latencies kept for the status's percentiles: a long walk's worth.
+const PLAN_LATENCIES: usize = 4096;
 
 /// The servo process's logic.
 #[derive(Debug, Clone)]
@@ -589,6 +594,19 @@ impl ServoLoop {
         if let Stage::Running(r) = &mut self.stage {
             r.core.fault(fault);
         }
+    }
+
+    /// How long a plan took from its publisher to this process (the shell's measurement, by
+    /// the Zenoh timestamp it was put with), for the status.
+    pub fn plan_latency(&mut self, latency_ms: f64) {
+        if !latency_ms.is_finite() {
+            return;
+        }
+        let kept = &mut self.stats.plan_latency_ms;
+        if kept.len() >= PLAN_LATENCIES {
+            kept.pop_front();
+        }
+        kept.push_back(latency_ms);
     }
 
     /// How long the last cycle's work took and whether it missed its deadline (the shell's
@@ -958,6 +976,14 @@ impl ServoLoop {
             self.status_seq += 1;
             let mut times = std::mem::take(&mut self.stats.work_us);
             times.sort_by(f64::total_cmp);
+            let mut latencies: Vec<f64> = self.stats.plan_latency_ms.iter().copied().collect();
+            latencies.sort_by(f64::total_cmp);
+            let at = |q: f64| {
+                latencies
+                    .get(((latencies.len() as f64 * q) as usize).min(latencies.len().max(1) - 1))
+                    .copied()
+                    .unwrap_or(0.0)
+            };
             out.events.push(ServoEvent::Status(ServoStatus {
                 header: Header::new(timestamp, self.status_seq, GROUND_FRAME),
                 cycle_hz: self.config.drives.cycle_hz,
@@ -972,6 +998,9 @@ impl ServoLoop {
                 plans_received: self.plans_received,
                 plans_refused: self.plans_refused,
                 peak_accel_lag_m: r.core.peak_accel_lag_m(),
+                plan_latency_p50_ms: at(0.5),
+                plan_latency_p99_ms: at(0.99),
+                plan_latencies: latencies.len() as u64,
             }));
             times.clear();
             self.stats.work_us = times;

@@ -22,6 +22,8 @@ const HUB_PORT: u16 = 7447;
 /// namespaces deleted (and checked gone).
 struct Hosts {
     tag: String,
+    /// `tls` (mutual TLS under access control, as deployed) or `tcp` (the benchmarks' baseline).
+    scheme: &'static str,
     dir: PathBuf,
     config: PathBuf,
     children: Vec<(String, Child)>,
@@ -39,8 +41,13 @@ fn ip(args: &[&str]) {
 
 impl Hosts {
     fn new(tag: &str) -> Self {
+        Self::over(tag, "tls")
+    }
+
+    fn over(tag: &str, scheme: &'static str) -> Self {
         let tag = format!("hx{}{tag}", std::process::id() % 10_000);
         let hosts = Self {
+            scheme,
             dir: std::env::temp_dir().join(format!("hexapod-deploy-{tag}")),
             config: patched_config(
                 &format!("deploy-{tag}"),
@@ -116,7 +123,7 @@ impl Hosts {
     /// The hub as another host dials it: over link 1 from compute, 2 from the operator.
     fn hub_from(&self, host: &str) -> String {
         let link = if host == "compute" { 1 } else { 2 };
-        format!("tls/{}:{HUB_PORT}", robot_address(link))
+        format!("{}/{}:{HUB_PORT}", self.scheme, robot_address(link))
     }
 
     fn command(&self, host: &str, program: &str) -> Command {
@@ -146,18 +153,27 @@ impl Hosts {
     /// The tool arguments every process and tool of `host` connects with.
     fn session_args(&self, host: &str) -> Vec<String> {
         let endpoint = if host == "robot" {
-            format!("tls/127.0.0.1:{HUB_PORT}")
+            format!("{}/127.0.0.1:{HUB_PORT}", self.scheme)
         } else {
             self.hub_from(host)
         };
-        vec![
+        let mut args = vec![
             "--config-dir".into(),
             self.config.display().to_string(),
             "--connect".into(),
             endpoint,
-            "--certs".into(),
-            self.certs().display().to_string(),
-        ]
+        ];
+        args.extend(self.certs_args());
+        args
+    }
+
+    /// `--certs DIR` under TLS, nothing over plain TCP.
+    fn certs_args(&self) -> Vec<String> {
+        if self.scheme == "tls" {
+            vec!["--certs".into(), self.certs().display().to_string()]
+        } else {
+            Vec::new()
+        }
     }
 
     /// The robot (hub, servo, perception and the simulated hardware on flat ground) and the
@@ -168,27 +184,22 @@ impl Hosts {
         let start = (x0 + 1.0, (y0 + y1) / 2.0);
         let start_arg = format!("{},{},0", start.0, start.1);
         let config = self.config.display().to_string();
-        let certs = self.certs().display().to_string();
         let owned = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
-        self.spawn(
+        let mut robot = owned(&[
+            "up",
+            "--config-dir",
+            &config,
+            "--role",
             "robot",
-            "hexapod",
-            &owned(&[
-                "up",
-                "--config-dir",
-                &config,
-                "--role",
-                "robot",
-                "--can",
-                "virtual",
-                "--start",
-                &start_arg,
-                "--certs",
-                &certs,
-                "--hub-listen",
-                &format!("tls/0.0.0.0:{HUB_PORT}"),
-            ]),
-        );
+            "--can",
+            "virtual",
+            "--start",
+            &start_arg,
+            "--hub-listen",
+            &format!("{}/0.0.0.0:{HUB_PORT}", self.scheme),
+        ]);
+        robot.extend(self.certs_args());
+        self.spawn("robot", "hexapod", &robot);
         let mut sim = owned(&[
             "--terrain",
             "flat",
@@ -199,21 +210,17 @@ impl Hosts {
         ]);
         sim.extend(self.session_args("robot"));
         self.spawn("robot", "hexapod-sim", &sim);
-        self.spawn(
+        let mut compute = owned(&[
+            "up",
+            "--config-dir",
+            &config,
+            "--role",
             "compute",
-            "hexapod",
-            &owned(&[
-                "up",
-                "--config-dir",
-                &config,
-                "--role",
-                "compute",
-                "--connect",
-                &self.hub_from("compute"),
-                "--certs",
-                &certs,
-            ]),
-        );
+            "--connect",
+            &self.hub_from("compute"),
+        ]);
+        compute.extend(self.certs_args());
+        self.spawn("compute", "hexapod", &compute);
         start
     }
 
@@ -640,17 +647,21 @@ fn an_operators_stop_quick_stops_every_drive_within_a_cycle_of_reaching_the_serv
         "hexapod stop: {out:?}\n{}",
         hosts.logs()
     );
+    let ns = |t: &Value| t["sec"].as_u64().unwrap() * 1_000_000_000 + t["nsec"].as_u64().unwrap();
+    // The acknowledgement: the command's stamp (when it left the laptop), and the status's own,
+    // the stamp of the servo's cycle that took it, the first after it arrived (the servo's
+    // core tests hold it to that).
     let stopped = wait_for(&servo_status, Duration::from_secs(10), |v| {
         let m = &v["message"];
         (m["operator_ack"]["verb"] == "stop").then(|| {
             (
-                m["operator_ack"]["timestamp"]["sec"].as_u64().unwrap() * 1_000_000_000
-                    + m["operator_ack"]["timestamp"]["nsec"].as_u64().unwrap(),
+                ns(&m["operator_ack"]["timestamp"]),
+                ns(&m["header"]["timestamp"]),
                 m["fault"].as_str().unwrap_or_default().to_owned(),
             )
         })
     });
-    let (sent_ns, fault) = stopped.expect("the stop acknowledged");
+    let (sent_ns, acted_ns, fault) = stopped.expect("the stop acknowledged");
     assert!(fault.contains("stopped by the operator"), "{fault}");
     std::thread::sleep(Duration::from_secs(2));
     let lines: Vec<Value> = can.try_iter().collect();
@@ -678,16 +689,20 @@ fn an_operators_stop_quick_stops_every_drive_within_a_cycle_of_reaching_the_serv
                 .all(|b| !b.controlwords.contains(&ENABLE_OPERATION)),
             "{bus}: a drive enabled again after the quick stop"
         );
-        // The cycles that went out after the command left the operator's laptop, before the
-        // quick stop: the servo's one, and what the command's trip (two veth links and the
-        // hub, a millisecond or two) and the echo's own (as much) can add at 4 ms a cycle.
-        let cycles_after = bursts[..at]
+        // On the wire in the cycle that took the command: no cycle of the servo's went out
+        // between that cycle and the quick stop (the echo's own latency given a cycle: the
+        // cycle before it may reach the echo after its stamp).
+        let cycles_between = bursts[..at]
             .iter()
-            .filter(|b| b.sync && b.received_ns > sent_ns)
+            .filter(|b| b.sync && b.received_ns > acted_ns + cycle_ns)
             .count();
+        assert_eq!(
+            cycles_between, 0,
+            "{bus}: {cycles_between} cycles between the servo's taking the stop and the quick stop"
+        );
         assert!(
-            cycles_after <= 2,
-            "{bus}: {cycles_after} cycles between the command and the quick stop"
+            stop.received_ns >= acted_ns,
+            "{bus}: a quick stop before the stop"
         );
         first_stops.push(stop.received_ns);
     }
@@ -697,10 +712,11 @@ fn an_operators_stop_quick_stops_every_drive_within_a_cycle_of_reaching_the_serv
         spread_ns < cycle_ns,
         "the quick stops spread over {spread_ns} ns"
     );
-    eprintln!(
-        "deploy: quick stop on the wire {:.1} ms after the operator sent it",
-        (*first_stops.iter().min().unwrap() as f64 - sent_ns as f64) / 1e6
-    );
+    // From the laptop to the wire: the trip through two veth links and the hub, and the
+    // servo's cycle. A figure, bounded loosely (a loaded machine).
+    let trip_ms = (*first_stops.iter().min().unwrap() as f64 - sent_ns as f64) / 1e6;
+    eprintln!("deploy: quick stop on the wire {trip_ms:.1} ms after the operator sent it");
+    assert!(trip_ms < 100.0, "the stop took {trip_ms} ms to the wire");
     // The drives stand still: their screws no longer move a second after.
     let screws: Vec<Vec<f64>> = truth
         .try_iter()
@@ -804,4 +820,94 @@ fn the_robot_compute_link_down_for_two_seconds_and_up_again_the_walk_goes_on() {
     );
     drop(hosts);
     assert_nothing_left(&tag);
+}
+
+/// CPU seconds (user and system) of each program running in `host`, by name.
+fn cpu_s_by_program(hosts: &Hosts, host: &str) -> std::collections::BTreeMap<String, f64> {
+    let ticks_per_s = 100.0; // USER_HZ, what /proc/<pid>/stat counts in on Linux
+    let out = Command::new("ip")
+        .args(["netns", "pids", &hosts.ns(host)])
+        .output()
+        .unwrap();
+    let mut by_program = std::collections::BTreeMap::new();
+    for pid in String::from_utf8_lossy(&out.stdout).split_whitespace() {
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        // `pid (comm) state ...`: the fields after the command's closing parenthesis.
+        let Some((head, rest)) = stat.rsplit_once(") ") else {
+            continue;
+        };
+        let program = head.split_once(" (").map_or("?", |(_, c)| c).to_owned();
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        let (utime, stime) = (fields[11].parse::<f64>(), fields[12].parse::<f64>());
+        if let (Ok(u), Ok(s)) = (utime, stime) {
+            *by_program.entry(program).or_insert(0.0) += (u + s) / ticks_per_s;
+        }
+    }
+    by_program
+}
+
+/// One walk of the three hosts over `scheme` to a goal 3 m ahead: the servo's plan latency
+/// percentiles (p50, p99, count) and each program's CPU share (CPU seconds per wall second).
+fn bench_walk(scheme: &'static str) -> ((f64, f64, u64), Vec<(String, f64)>) {
+    let mut hosts = Hosts::over(&format!("b{scheme}"), scheme);
+    let tag = hosts.tag.clone();
+    let began = Instant::now();
+    let start = hosts.bring_up();
+    let servo_status = wait_for_the_servo(&mut hosts);
+    let statuses = walking(&mut hosts, start, 3.0, 0);
+    goal_reached(&hosts, &statuses);
+    let wall_s = began.elapsed().as_secs_f64();
+    let mut shares: Vec<(String, f64)> = Vec::new();
+    for host in ["robot", "compute"] {
+        for (program, cpu_s) in cpu_s_by_program(&hosts, host) {
+            shares.push((format!("{host}/{program}"), cpu_s / wall_s));
+        }
+    }
+    // The newest status: a second's wait for one more, then the last of those queued.
+    std::thread::sleep(Duration::from_millis(1500));
+    let newest = servo_status.try_iter().last().expect("a servo status");
+    let m = &newest["message"];
+    let latency = (
+        m["plan_latency_p50_ms"].as_f64().unwrap(),
+        m["plan_latency_p99_ms"].as_f64().unwrap(),
+        m["plan_latencies"].as_u64().unwrap(),
+    );
+    drop(hosts);
+    assert_nothing_left(&tag);
+    (latency, shares)
+}
+
+/// Benchmark (tests/deploy/run --bench): the same walk over mutual TLS and over plain TCP, one
+/// after the other in the same run. Prints the plan latency from the planner on the compute
+/// host to the servo on the robot's, and each process's CPU share; asserts only that both
+/// walks got there and measured something.
+#[test]
+#[ignore = "a benchmark; run by tests/deploy/run --bench"]
+fn bench_plan_latency_and_cpu_over_tls_beside_tcp() {
+    let (tcp_latency, tcp_cpu) = bench_walk("tcp");
+    let (tls_latency, tls_cpu) = bench_walk("tls");
+    assert!(tcp_latency.2 > 0 && tls_latency.2 > 0, "no plan latencies");
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("bench: plan latency, planner (compute) to servo (robot), over the veth link");
+    for (name, (p50, p99, n)) in [("tcp", tcp_latency), ("tls", tls_latency)] {
+        println!("bench:   {name}: p50 {p50:.2} ms, p99 {p99:.2} ms over {n} plans");
+    }
+    println!("bench: CPU share (CPU s per wall s) by process, tcp beside tls");
+    for (name, tcp_share) in &tcp_cpu {
+        let tls_share = tls_cpu
+            .iter()
+            .find(|(n, _)| n == name)
+            .map_or(f64::NAN, |(_, s)| *s);
+        println!("bench:   {name:32} tcp {tcp_share:.3}  tls {tls_share:.3}");
+    }
+    let total = |c: &[(String, f64)]| c.iter().map(|(_, s)| s).sum::<f64>();
+    println!(
+        "bench:   {:32} tcp {:.3}  tls {:.3}",
+        "all",
+        total(&tcp_cpu),
+        total(&tls_cpu)
+    );
+    println!("bench: load average at the end: {}", load.trim());
 }
