@@ -15,6 +15,8 @@ use hexapod_bridge::busload::{bus_loads, frame_bits, DriveTraffic};
 use hexapod_bridge::canopen::NodeId;
 use hexapod_bridge::cia402::controlword;
 use hexapod_bridge::master::DriveSetup;
+use hexapod_bridge::socketcan_transport::SocketCanTransport;
+use hexapod_bridge::transport::CanTransport;
 use hexapod_model::config::{load_file, RobotConfig};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{RobotState, ServoStatus, StepPhase, StepPlan, Time};
@@ -29,6 +31,55 @@ use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 
 const INTERFACES: [&str; 6] = ["vcan0", "vcan1", "vcan2", "vcan3", "vcan4", "vcan5"];
+
+/// Every drive's boot-up (NMT 0x700 + node id, one byte 0x00) on its leg's bus. The drives
+/// are powered before the master, as on the robot: the servo starts once all have booted.
+/// (Starting the six debug `simdrive`s through User-Mode Linux's hostfs on a cold page cache
+/// took 3-6 s, at times past the servo's 10 s boot wait, which belongs to real drives.)
+struct BootUps {
+    buses: Vec<(SocketCanTransport, Vec<u8>)>,
+}
+
+impl BootUps {
+    /// Listening on every leg's bus, before the drives start.
+    fn listen(robot: &RobotConfig) -> Self {
+        let buses = robot
+            .legs
+            .iter()
+            .map(|leg| {
+                let bus = SocketCanTransport::open(&leg.can_interface)
+                    .unwrap_or_else(|e| panic!("listening for boot-ups: {e}"));
+                (bus, leg.node_ids.to_vec())
+            })
+            .collect();
+        Self { buses }
+    }
+
+    /// Until every drive has booted, or panic naming those that have not.
+    fn wait(mut self, timeout: Duration) {
+        let until = Instant::now() + timeout;
+        while Instant::now() < until {
+            for (bus, waiting) in &mut self.buses {
+                while let Ok(Some(r)) = bus.recv(Duration::from_millis(5)) {
+                    let (id, data) = (r.frame.id(), r.frame.data());
+                    if (0x701..=0x77F).contains(&id) && data == [0x00] {
+                        waiting.retain(|n| u16::from(*n) != id - 0x700);
+                    }
+                }
+            }
+            if self.buses.iter().all(|(_, waiting)| waiting.is_empty()) {
+                return;
+            }
+        }
+        let missing: Vec<String> = self
+            .buses
+            .iter()
+            .filter(|(_, waiting)| !waiting.is_empty())
+            .map(|(bus, waiting)| format!("{}: nodes {waiting:?}", bus.interface()))
+            .collect();
+        panic!("no boot-up within {timeout:?} from {}", missing.join(", "));
+    }
+}
 
 /// The stack on vcan: drives per leg, the servo, and a Zenoh session watching it.
 struct Stack {
@@ -83,6 +134,7 @@ impl Stack {
             .await
             .unwrap();
         let dir = config_dir.to_str().unwrap().to_string();
+        let boot_ups = BootUps::listen(&robot);
         let drives = (1..=6)
             .map(|leg| {
                 let mut cmd = Command::new(binary("simdrive"));
@@ -94,6 +146,7 @@ impl Stack {
                 Process::spawn(&format!("simdrive leg {leg}"), &mut cmd)
             })
             .collect();
+        boot_ups.wait(Duration::from_secs(60));
         let mut cmd = Command::new(binary("hexapod-servo"));
         // Real-time loops, as on the robot: the drives and the control thread are not
         // descheduled by this test or the Zenoh threads (refused where not permitted).
