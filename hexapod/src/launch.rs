@@ -115,6 +115,25 @@ impl WalkEnded {
     }
 }
 
+/// A stack of `hexapod up` that stopped, with the exit status that says how: 2 when it ended of
+/// itself (a process lost), 128 + the signal's number when a signal stopped it. A robot brought
+/// up has no goal of its own, so this is not a [`WalkEnded`].
+#[derive(Debug, thiserror::Error)]
+#[error("the stack stopped: {reason}")]
+pub struct StackStopped {
+    pub code: u8,
+    pub reason: String,
+}
+
+/// The exit status an error of `hexapod sim` or `hexapod up` asks for, where it says how the
+/// walk or the stack ended.
+pub fn exit_code_of(error: &anyhow::Error) -> Option<u8> {
+    error
+        .downcast_ref::<WalkEnded>()
+        .map(|e| e.code)
+        .or_else(|| error.downcast_ref::<StackStopped>().map(|e| e.code))
+}
+
 /// How `hexapod sim` picks the CAN transport.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum CanChoice {
@@ -612,6 +631,29 @@ pub(crate) fn stack_members(binaries: &[&'static str]) -> Vec<MemberSpec> {
     .collect()
 }
 
+/// A process of the stack gets SIGTERM when the launcher dies, however it dies (SIGKILL, a
+/// crash, the OOM killer), and so stops as it does on the launcher's own SIGTERM (the servo
+/// quick-stops its drives): none is left running as an orphan, the robot walking on. The
+/// kernel ties the signal to the thread that forked: the launchers spawn from the future their
+/// main thread blocks on, which lives as long as they do (a runtime's worker could end first).
+fn ends_with_the_launcher(command: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    let launcher = nix::unistd::getpid();
+    // SAFETY: between fork and exec only prctl(2) and getppid(2), async-signal-safe system
+    // calls, and no allocation (the error is a raw OS error).
+    unsafe {
+        command.pre_exec(move || {
+            nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
+                .map_err(std::io::Error::from)?;
+            // The launcher died before the signal was asked for: it will never come.
+            if nix::unistd::getppid() != launcher {
+                return Err(std::io::Error::from(nix::errno::Errno::ESRCH));
+            }
+            Ok(())
+        });
+    }
+}
+
 /// The shell around the supervisor: spawns what it says, tells it of exits, stops in its order.
 pub(crate) struct Stack {
     /// The command whose lines these are (`sim`, `up`).
@@ -636,7 +678,9 @@ impl Stack {
             .find(|(n, _)| *n == name)
             .map(|(_, a)| a.clone())
             .unwrap_or_default();
-        let child = Command::new(binary(name)?)
+        let mut command = Command::new(binary(name)?);
+        ends_with_the_launcher(&mut command);
+        let child = command
             .args(["--config-dir", &self.config_dir])
             .args(["--connect", &self.endpoint])
             .args(["--robot-id", &self.robot_id])
@@ -1140,6 +1184,25 @@ mod tests {
         assert_eq!(run.sim.time_origin_unix_ns, 1_234_567);
         assert!(run_config(&set, 125.0, 80, 0.0, 0).is_err());
         assert!(run_config(&set, 5.0, 80, 1.0, 0).is_err());
+    }
+
+    #[test]
+    fn a_stopped_stack_says_so_and_keeps_its_exit_status_through_context() {
+        let up = anyhow::Error::new(StackStopped {
+            code: 143,
+            reason: "stopped by SIGTERM".into(),
+        });
+        assert_eq!(up.to_string(), "the stack stopped: stopped by SIGTERM");
+        assert_eq!(exit_code_of(&up.context("hexapod up")), Some(143));
+        let walk = anyhow::Error::new(WalkEnded {
+            code: 2,
+            reason: "no headway".into(),
+        });
+        assert_eq!(exit_code_of(&walk), Some(2));
+        assert_eq!(
+            exit_code_of(&anyhow::anyhow!("a configuration error")),
+            None
+        );
     }
 
     #[test]

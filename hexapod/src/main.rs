@@ -639,8 +639,8 @@ fn main() -> ExitCode {
             } else {
                 eprintln!("error: {e:#}");
             }
-            match e.downcast_ref::<launch::WalkEnded>() {
-                Some(ended) => ExitCode::from(ended.code),
+            match launch::exit_code_of(&e) {
+                Some(code) => ExitCode::from(code),
                 None => ExitCode::FAILURE,
             }
         }

@@ -14,7 +14,7 @@ use hexapod_node::process::TransportChoice;
 use hexapod_node::supervise::Supervisor;
 
 use crate::deploy::DeployConfig;
-use crate::launch::{stack_members, Signals, Stack, WalkEnded};
+use crate::launch::{stack_members, Signals, Stack, StackStopped};
 
 #[derive(Debug, Args)]
 pub struct UpArgs {
@@ -144,7 +144,7 @@ pub fn run(set: &ConfigSet, args: &UpArgs) -> Result<()> {
             Some(_) => 143,
             None => 2,
         };
-        Err(WalkEnded { code, reason }.into())
+        Err(StackStopped { code, reason }.into())
     })
 }
 

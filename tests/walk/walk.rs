@@ -489,6 +489,60 @@ fn sigterm_to_the_launcher_stops_the_servo_first_and_leaves_nothing_running() {
 
 #[test]
 #[ignore = "a walk of its own; run by tests/walk/run"]
+fn sigkill_to_the_launcher_still_leaves_nothing_running() {
+    let mut run = Launched::start("flat", &[]);
+    run.wait_for("step   0:", Duration::from_secs(180));
+    let launcher = run.launcher.id();
+    let names = [
+        "hexapod-sim",
+        "hexapod-servo",
+        "hexapod-perception",
+        "hexapod-planner",
+    ];
+    for name in names {
+        assert_eq!(children_named(launcher, name).len(), 1, "{name} running");
+    }
+    // A SIGKILL is not handled: each process hears of it from the kernel (SIGTERM at its
+    // parent's death) and stops as on the launcher's SIGTERM.
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(launcher as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    let _ = run.launcher.wait();
+    let killed = Instant::now();
+    let deadline = killed + Duration::from_secs(20);
+    let left = || -> Vec<&str> {
+        names
+            .into_iter()
+            .filter(|name| !children_named(launcher, name).is_empty())
+            .collect()
+    };
+    while Instant::now() < deadline && !left().is_empty() {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let orphans = left();
+    // Not left behind by the test either.
+    for name in &orphans {
+        for pid in children_named(launcher, name) {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(pid as i32),
+                nix::sys::signal::Signal::SIGKILL,
+            );
+        }
+    }
+    assert!(
+        orphans.is_empty(),
+        "outlived the launcher's SIGKILL by 20 s: {orphans:?}"
+    );
+    eprintln!(
+        "launcher SIGKILLed: its last process gone {:.2} s after",
+        killed.elapsed().as_secs_f64()
+    );
+}
+
+#[test]
+#[ignore = "a walk of its own; run by tests/walk/run"]
 fn the_stack_walks_behind_mutual_tls_and_a_client_without_a_certificate_gets_nothing() {
     let run = Launched::start("flat", &["--secure", "--goal-distance", "1.6"]);
     let (endpoint, certs) = run.hub_endpoint();
