@@ -162,6 +162,11 @@ impl SimDrive {
         self.position_m
     }
 
+    /// The screw's speed, m/s (extending positive).
+    pub fn velocity_m_s(&self) -> f64 {
+        self.velocity_m_s
+    }
+
     pub fn set_load_force(&mut self, force_n: f64) {
         self.load_force_n = force_n;
     }

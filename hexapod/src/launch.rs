@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use hexapod_model::config::ConfigSet;
+use hexapod_model::config::{ConfigSet, TruthConfig, TRUTH_PRESETS};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{
     PlannerState, PlannerStatus, RobotState, ServoStatus, SimTruth, StepComplete,
@@ -74,6 +74,11 @@ pub struct SimArgs {
     /// too: on two cores, lower --cycle-hz with it (e.g. `--time-scale 2 --cycle-hz 125`).
     #[arg(long, default_value_t = 1.0)]
     pub time_scale: f64,
+    /// The true robot the simulator moves, which the planner and the servo never see:
+    /// `exact` is robot.toml's model, `paper` the paper's error levels (sim.toml's `[truth]`
+    /// says which) [default: sim.toml's `[truth]`]. The report's `truth` gives what was drawn.
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(TRUTH_PRESETS))]
+    pub truth: Option<String>,
     /// Robot id in the key expressions [default: robot.toml's id].
     #[arg(long)]
     pub robot_id: Option<String>,
@@ -159,15 +164,17 @@ fn choose_transport(
     }
 }
 
-/// This run's copy of the configuration: the cycle rate, heartbeat period and clock (time scale
-/// and its origin, shared by every process) changed on the typed configuration and written by
-/// serde into a directory of its own, loaded back to prove it valid.
+/// This run's copy of the configuration: the cycle rate, heartbeat period, clock (time scale
+/// and its origin, shared by every process) and the true robot's preset, if named, changed on
+/// the typed configuration and written by serde into a directory of its own, loaded back to
+/// prove it valid.
 fn run_config(
     set: &ConfigSet,
     cycle_hz: f64,
     heartbeat_ms: u16,
     time_scale: f64,
     time_origin_ns: u64,
+    truth: Option<&str>,
 ) -> Result<ConfigSet> {
     if !(cycle_hz.is_finite() && (10.0..=1000.0).contains(&cycle_hz)) {
         bail!("--cycle-hz {cycle_hz}: give 10-1000 Hz");
@@ -180,6 +187,14 @@ fn run_config(
     run.robot.drives.heartbeat_ms = heartbeat_ms;
     run.sim.time_scale = time_scale;
     run.sim.time_origin_unix_ns = time_origin_ns;
+    if let Some(name) = truth {
+        let preset = TruthConfig::preset(name)
+            .with_context(|| format!("--truth {name}: use one of {}", TRUTH_PRESETS.join(", ")))?;
+        run.sim.truth = TruthConfig {
+            seed: set.sim.truth.seed,
+            ..preset
+        };
+    }
     // A plan's age is planning and transport, which take wall-clock time: K times as many
     // simulated seconds at time scale K.
     run.robot.drives.plan_max_age_s *= time_scale.max(1.0);
@@ -881,7 +896,18 @@ async fn walk(
     let heartbeat_ms = args
         .heartbeat_ms
         .unwrap_or((150.0 * args.time_scale.clamp(0.1, 10.0)).round() as u16);
-    let run = run_config(set, args.cycle_hz, heartbeat_ms, args.time_scale, origin_ns)?;
+    let run = run_config(
+        set,
+        args.cycle_hz,
+        heartbeat_ms,
+        args.time_scale,
+        origin_ns,
+        args.truth.as_deref(),
+    )?;
+    // The simulator draws the same robot from the same configuration; drawn here too, a truth
+    // that cannot be built fails before anything starts, and the report says what it was.
+    let model = hexapod_model::RobotModel::from_config(&run.robot).context("robot model")?;
+    let truth = hexapod_sim::TrueRobot::of(&model, &run)?.summary().clone();
     let start_arg = format!("{},{},{}", start.0, start.1, start.2.to_degrees());
     let goal_arg = format!("{},{}", goal.0, goal.1);
     let owned = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
@@ -997,7 +1023,7 @@ async fn walk(
             }
         }
     }
-    let report = report(
+    let mut report = report(
         &tally,
         args,
         duration_s,
@@ -1006,6 +1032,7 @@ async fn walk(
         cpu_share,
         restarts,
     );
+    report["truth"] = serde_json::to_value(&truth)?;
     let t = &tally;
     eprintln!(
         "sim: {} after {} steps, {:.2} m in {:.0} s; min margin {:.3} m; {} collisions, {} penetrations, {} screw violations{}",
@@ -1175,15 +1202,23 @@ mod tests {
             "/../config"
         )))
         .unwrap();
-        let written = run_config(&set, 125.0, 80, 2.5, 1_234_567).unwrap();
+        let written = run_config(&set, 125.0, 80, 2.5, 1_234_567, Some("paper")).unwrap();
         let run = ConfigSet::load(&written.dir).unwrap();
         let _ = std::fs::remove_dir_all(&written.dir);
         assert_eq!(run.robot.drives.cycle_hz, 125.0);
         assert_eq!(run.robot.drives.heartbeat_ms, 80);
         assert_eq!(run.sim.time_scale, 2.5);
         assert_eq!(run.sim.time_origin_unix_ns, 1_234_567);
-        assert!(run_config(&set, 125.0, 80, 0.0, 0).is_err());
-        assert!(run_config(&set, 5.0, 80, 1.0, 0).is_err());
+        // The preset survives TOML (the exact truth's infinite friction too).
+        assert_eq!(run.sim.truth, TruthConfig::paper());
+        let written = run_config(&set, 125.0, 80, 1.0, 0, Some("exact")).unwrap();
+        let run = ConfigSet::load(&written.dir).unwrap();
+        let _ = std::fs::remove_dir_all(&written.dir);
+        assert_eq!(run.sim.truth, TruthConfig::exact());
+        assert!(run_config(&set, 125.0, 80, 0.0, 0, None).is_err());
+        assert!(run_config(&set, 5.0, 80, 1.0, 0, None).is_err());
+        let e = run_config(&set, 125.0, 80, 1.0, 0, Some("perfect")).unwrap_err();
+        assert!(e.to_string().contains("--truth perfect"), "{e}");
     }
 
     #[test]

@@ -17,7 +17,7 @@ pub mod workspace;
 
 pub use leg::{KinematicsError, LegGeometry};
 pub use pose::{BodyPose, HipPose, LegFrameMap, YawPitchRoll};
-pub use robot::{LegId, RobotKinematics, Screws};
+pub use robot::{Body, LegId, RobotKinematics, Screws};
 #[cfg(feature = "workspace")]
 pub use robot::{ModelError, RobotModel};
 #[cfg(feature = "workspace")]

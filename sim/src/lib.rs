@@ -1,13 +1,18 @@
 //! Sim: the robot's hardware in simulation: the depth camera, the quasi-static robot in its
-//! terrain world (`world`), and the simulated drives (`simdrive` binary, `hexapod-sim`).
+//! terrain world (`world`), the true robot that differs from the model (`truth`), and the simulated drives (`simdrive` binary, `hexapod-sim`).
 
 pub mod camera;
 pub mod node;
 pub mod plant;
 pub mod sensors;
+pub mod truth;
 pub mod world;
 
+#[cfg(test)]
+pub(crate) mod test_model;
+
 pub use camera::DepthCamera;
+pub use truth::{TrueRobot, TruthError};
 pub use world::{Observation, World, WorldError};
 
 /// The simulated drives' plant clock: each step integrates the time that really passed since

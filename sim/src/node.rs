@@ -26,6 +26,7 @@ use tracing::{debug, error, info, warn};
 use crate::camera::DepthCamera;
 use crate::plant::{BusDrives, Plant};
 use crate::sensors::{FrameRequest, Sensors};
+use crate::truth::TrueRobot;
 use crate::world::World;
 
 #[derive(Debug, Parser)]
@@ -125,7 +126,9 @@ pub fn main(args: Args) -> Result<()> {
             drives[k].push((drive, leg.index(), s));
         }
     }
-    let world = World::standing(model.clone(), terrain, x, y, yaw, &[standstill; 6])
+    let robot = TrueRobot::of(&model, &set)?;
+    info!(truth = ?robot.summary(), "sim: the true robot");
+    let world = World::standing(robot, terrain, x, y, yaw, &[standstill; 6])
         .context("placing the robot at its start")?;
     let plant = Plant::new(drives, world, 1.0 / set.robot.drives.cycle_hz);
     info!(
@@ -186,7 +189,7 @@ fn simulate(
     // scale); the loop waits the wall-clock share of a period.
     let clock = Clock::of_sim(&set.sim);
     let period = clock.wall(Duration::from_secs_f64(1.0 / set.robot.drives.cycle_hz));
-    let mut sensors = Sensors::new(set)?;
+    let mut sensors = Sensors::new(set, plant.world().robot().imu_bias_rad)?;
     // The camera renders on its own thread: a frame takes longer than a cycle.
     let (frame_tx, frame_rx) = std::sync::mpsc::sync_channel::<FrameRequest>(1);
     let terrain = plant.world().terrain().clone();

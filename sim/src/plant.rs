@@ -10,6 +10,9 @@
 use hexapod_bridge::canopen::Function;
 use hexapod_bridge::simdrive::SimDrive;
 use hexapod_bridge::CanFrame;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 
 use crate::world::{Observation, World, WorldError};
 use hexapod_model::Screws;
@@ -27,6 +30,8 @@ pub struct Plant {
     failure: Option<WorldError>,
     edge_touchdowns: Vec<u8>,
     replayed_cycles: u64,
+    /// The drives' current noise.
+    noise: ChaCha8Rng,
 }
 
 /// What one call of [`Plant::cycle`] sends and how many SYNC periods it replayed.
@@ -46,6 +51,7 @@ impl Plant {
     /// `buses[b]` are the drives of bus `b`; `period_s` is the SYNC period.
     pub fn new(buses: Vec<BusDrives>, world: World, period_s: f64) -> Self {
         Self {
+            noise: ChaCha8Rng::seed_from_u64(world.robot().seed ^ 0xC0_11E5),
             buses,
             world,
             period_s,
@@ -176,17 +182,35 @@ impl Plant {
         out
     }
 
-    /// Observe the world at the present screw lengths and give each drive its screw's load.
-    /// After a failure the world stands still.
+    /// Observe the world at the present screw lengths and give each drive its screw's load,
+    /// as the true robot's drive reads it (with its offset, its screw's friction against the
+    /// motion and noise). After a failure the world stands still.
     fn observe_world(&mut self) {
         if self.failure.is_some() {
             return;
         }
         match self.world.observe(&self.screw_lengths()) {
             Ok(o) => {
+                let errors = self.world.robot().drive_errors;
                 for bus in self.buses.iter_mut() {
                     for (d, leg, s) in bus.iter_mut() {
-                        d.set_load_force(o.screw_loads_n[*leg][*s]);
+                        let e = errors[*leg][*s];
+                        let v = d.velocity_m_s();
+                        // The motor pushes the screw out against its load and its friction.
+                        let friction_n = if v.abs() > 1e-6 {
+                            e.friction_n * v.signum()
+                        } else {
+                            0.0
+                        };
+                        let noise_n = if e.noise_n > 0.0 {
+                            let z: f64 = StandardNormal.sample(&mut self.noise);
+                            e.noise_n * z
+                        } else {
+                            0.0
+                        };
+                        d.set_load_force(
+                            o.screw_loads_n[*leg][*s] + friction_n + e.offset_n + noise_n,
+                        );
                     }
                 }
                 self.edge_touchdowns.extend(&o.checks.edge_touchdowns);

@@ -46,6 +46,8 @@ pub struct Sensors {
     camera_every: u64,
     truth_every: u64,
     noise: Normal<f64>,
+    /// The true IMU's bias on yaw, pitch and roll.
+    bias_rad: [f64; 3],
     rng: ChaCha8Rng,
     imu_seq: u64,
     frame_seq: u64,
@@ -54,8 +56,8 @@ pub struct Sensors {
 
 impl Sensors {
     /// The sensors of `set` (robot.toml's cycle rate, sim.toml's IMU and camera), the IMU's
-    /// noise seeded from the terrain's seed.
-    pub fn new(set: &ConfigSet) -> Result<Self, SensorError> {
+    /// noise seeded from the terrain's seed, its bias the true robot's `imu_bias_rad`.
+    pub fn new(set: &ConfigSet, imu_bias_rad: [f64; 3]) -> Result<Self, SensorError> {
         let cycle_hz = set.robot.drives.cycle_hz;
         let every = |hz: f64| ((cycle_hz / hz).round() as u64).max(1);
         let sigma = set.sim.imu.orientation_noise_rad.max(0.0);
@@ -65,6 +67,7 @@ impl Sensors {
             camera_every: every(set.sim.camera.rate_hz),
             truth_every: every(TRUTH_HZ),
             noise: Normal::new(0.0, sigma).map_err(|_| SensorError(sigma))?,
+            bias_rad: imu_bias_rad,
             rng: ChaCha8Rng::seed_from_u64(set.sim.terrain.seed ^ 0x1A0),
             imu_seq: 0,
             frame_seq: 0,
@@ -97,9 +100,9 @@ impl Sensors {
             readings.imu = Some(Imu {
                 header: Header::new(stamp, self.imu_seq, BODY_FRAME),
                 orientation: YawPitchRoll::new(
-                    ypr.yaw_rad + self.noise.sample(&mut self.rng),
-                    ypr.pitch_rad + self.noise.sample(&mut self.rng),
-                    ypr.roll_rad + self.noise.sample(&mut self.rng),
+                    ypr.yaw_rad + self.bias_rad[0] + self.noise.sample(&mut self.rng),
+                    ypr.pitch_rad + self.bias_rad[1] + self.noise.sample(&mut self.rng),
+                    ypr.roll_rad + self.bias_rad[2] + self.noise.sample(&mut self.rng),
                 ),
             });
         }

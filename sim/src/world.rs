@@ -14,10 +14,12 @@
 
 use hexapod_model::geometry::margin_in_hull;
 use hexapod_model::pose::fit_rigid;
-use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, Screws, YawPitchRoll};
+use hexapod_model::{BodyPose, KinematicsError, LegId, Screws, YawPitchRoll};
 use hexapod_terrain::HeightField;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use thiserror::Error;
+
+use crate::truth::TrueRobot;
 
 /// Standard gravity, m/s^2.
 pub const GRAVITY_M_S2: f64 = 9.81;
@@ -87,20 +89,21 @@ pub struct Observation {
     pub checks: Checks,
 }
 
-/// The robot and the true terrain.
+/// The true robot and the true terrain.
 #[derive(Debug, Clone)]
 pub struct World {
-    model: RobotModel,
+    robot: TrueRobot,
     terrain: HeightField,
     contacts: [Option<Vector3<f64>>; 6],
     body: BodyPose,
 }
 
 impl World {
-    /// The robot standing at `(x, y)` facing `yaw_rad` on the screws given: level, as low as
-    /// its feet allow, every foot within a millimetre of the terrain in contact.
+    /// The robot standing at `(x, y)` facing `yaw_rad` on the drives' screw readings given:
+    /// level, as low as its feet allow, every foot within a millimetre of the terrain in
+    /// contact.
     pub fn standing(
-        model: RobotModel,
+        robot: TrueRobot,
         terrain: HeightField,
         x: f64,
         y: f64,
@@ -108,7 +111,7 @@ impl World {
         screws: &Screws,
     ) -> Result<Self, WorldError> {
         let orientation = YawPitchRoll::new(yaw_rad, 0.0, 0.0);
-        let feet = feet_body(&model, screws)?;
+        let feet = feet_body(&robot, screws)?;
         let level = BodyPose::new(Vector3::new(x, y, 0.0), orientation);
         // Body height: the highest that puts no foot below the terrain is set by the foot that
         // meets the terrain first.
@@ -130,7 +133,7 @@ impl World {
             }
         }
         let mut world = Self {
-            model,
+            robot,
             terrain,
             contacts,
             body,
@@ -143,17 +146,17 @@ impl World {
         &self.terrain
     }
 
-    pub fn model(&self) -> &RobotModel {
-        &self.model
+    pub fn robot(&self) -> &TrueRobot {
+        &self.robot
     }
 
     pub fn body(&self) -> &BodyPose {
         &self.body
     }
 
-    /// Update with the drives' screw lengths: contacts, body pose, loads, checks.
+    /// Update with the drives' screw readings: contacts, body pose, loads, checks.
     pub fn observe(&mut self, screws: &Screws) -> Result<Observation, WorldError> {
-        let feet = feet_body(&self.model, screws)?;
+        let feet = feet_body(&self.robot, screws)?;
         let mut touched = [false; 6];
         // Contacts change a few at a time; settle them against the refitted pose: touchdowns
         // count at once, and then one foot that carries nothing lifts off before the pose is
@@ -186,7 +189,7 @@ impl World {
         let body = self.body;
         let feet_m = feet.map(|f| body.body_to_ground(&f));
         let contacts = self.contacts.map(|c| c.is_some());
-        let cog = body.body_to_ground(&self.model.body.cog_offset_m);
+        let cog = body.body_to_ground(&self.robot.cog_body(&feet));
         let support: Vec<Vector2<f64>> = self
             .contacts
             .iter()
@@ -195,7 +198,7 @@ impl World {
             .collect();
         let stability_margin_m = margin_in_hull(&Vector2::new(cog.x, cog.y), &support);
         let screw_loads_n = self.screw_loads(&feet, &cog)?;
-        let checks = self.check(screws, &feet_m, &touched)?;
+        let checks = self.check(&self.robot.true_screws(screws), &feet_m, &touched)?;
         Ok(Observation {
             body,
             feet_m,
@@ -232,7 +235,7 @@ impl World {
             if others.body_to_ground(&feet[i]).z - contact.z <= UNLOADED_M {
                 return false;
             }
-            let cog = others.body_to_ground(&self.model.body.cog_offset_m);
+            let cog = others.body_to_ground(&self.robot.cog_body(feet));
             let support: Vec<Vector2<f64>> = (0..6)
                 .filter(|k| *k != i)
                 .filter_map(|k| self.contacts[k].map(|c| Vector2::new(c.x, c.y)))
@@ -290,7 +293,7 @@ impl World {
         feet: &[Vector3<f64>; 6],
         cog: &Vector3<f64>,
     ) -> Result<Screws, WorldError> {
-        let weight_n = self.model.body.total_mass_kg * GRAVITY_M_S2;
+        let weight_n = self.robot.body.total_mass_kg * GRAVITY_M_S2;
         let mut active: Vec<usize> = (0..6).filter(|i| self.contacts[*i].is_some()).collect();
         let mut forces = [0.0; 6];
         // Each foot's spring force at the fitted pose, once: the active set only drops feet.
@@ -330,12 +333,10 @@ impl World {
             if forces[i] == 0.0 {
                 continue;
             }
-            let hip = self.model.hip(leg);
-            let foot_leg = hip.body_to_leg(&feet[i]);
-            let (_, jacobian) =
-                self.model
-                    .leg
-                    .inverse_with_jacobian(&foot_leg)
+            let hip = self.robot.hip(leg);
+            let jacobian =
+                self.robot
+                    .jacobian(leg, &feet[i])
                     .map_err(|source| WorldError::Kinematics {
                         leg: leg.number(),
                         source,
@@ -352,6 +353,7 @@ impl World {
         Ok(loads)
     }
 
+    /// The world's checks at the true screw lengths `screws`.
     fn check(
         &self,
         screws: &Screws,
@@ -359,10 +361,10 @@ impl World {
         touched: &[bool; 6],
     ) -> Result<Checks, WorldError> {
         let mut checks = Checks::default();
-        let leg_geometry = &self.model.leg;
         for leg in LegId::all() {
             let i = leg.index();
             let n = leg.number();
+            let leg_geometry = self.robot.leg(leg);
             for (s, &length) in screws[i].iter().enumerate() {
                 let (lo, hi) = (leg_geometry.screw_min_m[s], leg_geometry.screw_max_m[s]);
                 if !(lo - 1e-6..=hi + 1e-6).contains(&length) {
@@ -379,17 +381,13 @@ impl World {
                 checks.edge_touchdowns.push(n);
             }
             // The true leg: the shin (hip universal joint to the foot) and the two actuators
-            // (their hip joints to their shin joints), as the model's joint centres give them.
-            let foot_leg = self
-                .model
-                .hip(leg)
-                .body_to_leg(&self.body.ground_to_body(&foot));
+            // (their hip joints to their shin joints), as the true robot's joint centres give them.
             let joints = self
-                .model
-                .joint_points_body(leg, &foot_leg)
+                .robot
+                .joint_points_body(leg, &self.body.ground_to_body(&foot))
                 .map_err(|source| WorldError::Kinematics { leg: n, source })?
                 .map(|p| self.body.body_to_ground(&p));
-            let radius = self.model.shin_radius_m;
+            let radius = self.robot.shin_radius_m;
             let segments = [
                 ("shin", joints[0], joints[5], SHIN_FOOT_CLEARANCE_M),
                 ("actuator 2", joints[1], joints[3], 0.0),
@@ -405,7 +403,7 @@ impl World {
             }
         }
         // The body: its underside on a grid.
-        let b = &self.model.body;
+        let b = &self.robot.body;
         let mut deepest = f64::NEG_INFINITY;
         for u in 0..=8 {
             for v in 0..=4 {
@@ -443,7 +441,7 @@ impl World {
 
     /// Height spread of the terrain under a foot tip.
     fn spread_under(&self, foot: &Vector3<f64>) -> f64 {
-        let r = (0.5 * self.model.foot_tip_diameter_m).max(0.02);
+        let r = (0.5 * self.robot.foot_tip_diameter_m).max(0.02);
         let heights: Vec<f64> = [(0.0, 0.0), (r, 0.0), (-r, 0.0), (0.0, r), (0.0, -r)]
             .iter()
             .map(|(dx, dy)| height(&self.terrain, foot.x + dx, foot.y + dy))
@@ -459,9 +457,9 @@ fn height(terrain: &HeightField, x: f64, y: f64) -> f64 {
     terrain.height_at(x, y).unwrap_or(f64::NEG_INFINITY)
 }
 
-fn feet_body(model: &RobotModel, screws: &Screws) -> Result<[Vector3<f64>; 6], WorldError> {
-    model
-        .feet_body_from_screws(screws)
+fn feet_body(robot: &TrueRobot, screws: &Screws) -> Result<[Vector3<f64>; 6], WorldError> {
+    robot
+        .feet_body(screws)
         .map_err(|(leg, source)| WorldError::Kinematics {
             leg: leg.number(),
             source,
@@ -471,28 +469,19 @@ fn feet_body(model: &RobotModel, screws: &Screws) -> Result<[Vector3<f64>; 6], W
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hexapod_model::config::{load_file, RobotConfig};
-
-    fn model() -> RobotModel {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot.toml");
-        let config: RobotConfig = load_file(&path).unwrap();
-        RobotModel::from_config(&config).unwrap()
-    }
+    use crate::test_model::{model, standstill};
+    use hexapod_model::RobotModel;
 
     fn flat() -> HeightField {
         HeightField::from_fn(-2.0, -2.0, 0.025, 160, 160, |_, _| 0.0).unwrap()
-    }
-
-    fn standstill(model: &RobotModel) -> Screws {
-        let s = model.screws_from_leg(&model.rcmkm_leg_m).unwrap();
-        [s; 6]
     }
 
     #[test]
     fn standing_on_flat_ground_all_six_feet_carry_the_weight() {
         let m = model();
         let screws = standstill(&m);
-        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        let mut world =
+            World::standing(TrueRobot::exact(&m), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
         let o = world.observe(&screws).unwrap();
         assert_eq!(o.contacts, [true; 6]);
         assert!((o.body.position_m[2] - m.standstill_height_m()).abs() < 1e-6);
@@ -526,7 +515,8 @@ mod tests {
     fn lifting_a_tripod_leaves_three_contacts_and_the_body_in_place() {
         let m = model();
         let mut screws = standstill(&m);
-        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        let mut world =
+            World::standing(TrueRobot::exact(&m), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
         let before = *world.body();
         for leg in LegId::tripod_legs(0) {
             // 5 cm up: the foot position's L1 is its distance from the hip plus the offset.
@@ -551,7 +541,8 @@ mod tests {
     fn extending_the_stance_legs_raises_the_body() {
         let m = model();
         let mut screws = standstill(&m);
-        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        let mut world =
+            World::standing(TrueRobot::exact(&m), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
         for s in &mut screws {
             let mut foot = m.rcmkm_leg_m;
             foot.z -= 0.03;
@@ -570,7 +561,8 @@ mod tests {
         // the foot is off within twice UNLOADED_M plus a cycle's rise.
         let m = model();
         let mut screws = standstill(&m);
-        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        let mut world =
+            World::standing(TrueRobot::exact(&m), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
         let rise_m = 0.0002;
         for k in 1..=50 {
             let lift_m = rise_m * f64::from(k);
@@ -609,7 +601,8 @@ mod tests {
         // lift it: the robot pitches forward onto it instead.
         let m = model();
         let mut screws = standstill(&m);
-        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        let mut world =
+            World::standing(TrueRobot::exact(&m), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
         let lifted = |screws: &mut Screws, leg: u8, up_m: f64| {
             let mut foot = m.rcmkm_leg_m;
             foot.z += up_m;
@@ -642,7 +635,8 @@ mod tests {
     /// The robot with tripod 0 lifted 5 cm, standing on tripod 1.
     fn on_tripod_1(m: &RobotModel) -> (World, Screws) {
         let mut screws = standstill(m);
-        let mut world = World::standing(m.clone(), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+        let mut world =
+            World::standing(TrueRobot::exact(m), flat(), 0.0, 0.0, 0.0, &screws).unwrap();
         for leg in LegId::tripod_legs(0) {
             let mut foot = m.rcmkm_leg_m;
             foot.z += 0.05;
@@ -746,7 +740,7 @@ mod tests {
             }
         })
         .unwrap();
-        let world = World::standing(m.clone(), terrain, 0.0, 0.0, 0.0, &screws);
+        let world = World::standing(TrueRobot::exact(&m), terrain, 0.0, 0.0, 0.0, &screws);
         // The foot on the block holds the body up: five feet float above the floor and the
         // robot stands on one foot only: it falls.
         assert!(

@@ -44,7 +44,8 @@ fn plant() -> (Plant, RobotConfig) {
         })
         .collect();
     let ground = HeightField::from_fn(-2.0, -2.0, 0.025, 160, 160, |_, _| 0.0).unwrap();
-    let world = World::standing(model, ground, 0.0, 0.0, 0.0, &[standstill; 6]).unwrap();
+    let robot = hexapod_sim::TrueRobot::exact(&model);
+    let world = World::standing(robot, ground, 0.0, 0.0, 0.0, &[standstill; 6]).unwrap();
     let mut plant = Plant::new(drives, world, 1.0 / CYCLE_HZ);
     let boot = plant.boot(0);
     let window = (c.drives.following_window_m / c.drives.metres_per_count) as u32;
@@ -231,7 +232,7 @@ fn the_sensors_read_at_their_rates_and_number_what_they_publish() {
     let mut set =
         ConfigSet::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")).unwrap();
     set.robot.drives.cycle_hz = CYCLE_HZ;
-    let mut sensors = Sensors::new(&set).unwrap();
+    let mut sensors = Sensors::new(&set, [0.0; 3]).unwrap();
     let hold = cycle_frames(&c, &plant.screw_lengths());
     let (mut world, mut imu, mut truths, mut frames) = (0, Vec::new(), Vec::new(), Vec::new());
     // One simulated second.

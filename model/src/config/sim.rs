@@ -10,6 +10,10 @@ pub struct SimConfig {
     pub terrain: TerrainConfig,
     pub camera: CameraConfig,
     pub imu: ImuConfig,
+    /// The true robot, which differs from robot.toml's model as real hardware does; only the
+    /// simulator knows it. Absent: the model itself (`exact`).
+    #[serde(default)]
+    pub truth: TruthConfig,
     /// Simulated seconds per wall-clock second.
     pub time_scale: f64,
     /// The wall-clock instant (ns since 1970) from which simulated time runs scaled; every
@@ -49,6 +53,101 @@ pub struct CameraConfig {
 pub struct ImuConfig {
     pub rate_hz: f64,
     pub orientation_noise_rad: f64,
+}
+
+/// How far the simulated robot is from robot.toml's model. Every offset is drawn once,
+/// uniformly within plus or minus its bound on each axis, from `seed` mixed with the terrain's
+/// seed (each terrain of a suite walks its own robot).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TruthConfig {
+    pub seed: u64,
+    /// Each hip, universal-joint and spherical-joint centre, per axis.
+    pub joint_offset_m: f64,
+    /// Each screw's zero: the true length is the drive's reading plus this.
+    pub screw_zero_offset_m: f64,
+    /// The body's COG, per axis.
+    pub cog_offset_m: f64,
+    /// Each leg's mass, at its own centre of mass and moving with it; the body carries the
+    /// rest of robot.toml's total mass.
+    pub leg_mass_kg: f64,
+    /// Coulomb friction coefficient at the feet; `inf` for feet that never slip.
+    pub friction_coefficient: f64,
+    /// Each drive's current: Gaussian noise (standard deviation), a constant offset (bound)
+    /// and the screw's Coulomb friction, in per mille of the rated current.
+    pub current_noise_per_mille: f64,
+    pub current_offset_per_mille: f64,
+    pub screw_friction_per_mille: f64,
+    /// The IMU's constant bias on each angle (bound); its noise is `imu.orientation_noise_rad`.
+    pub imu_bias_rad: f64,
+}
+
+impl Default for TruthConfig {
+    fn default() -> Self {
+        Self::exact()
+    }
+}
+
+/// The named truths of `--truth`.
+pub const TRUTH_PRESETS: [&str; 2] = ["exact", "paper"];
+
+impl TruthConfig {
+    /// The model itself: rigid, massless legs, feet that never slip, a current that is the
+    /// load.
+    pub fn exact() -> Self {
+        Self {
+            seed: 0,
+            joint_offset_m: 0.0,
+            screw_zero_offset_m: 0.0,
+            cog_offset_m: 0.0,
+            leg_mass_kg: 0.0,
+            friction_coefficient: f64::INFINITY,
+            current_noise_per_mille: 0.0,
+            current_offset_per_mille: 0.0,
+            screw_friction_per_mille: 0.0,
+            imu_bias_rad: 0.0,
+        }
+    }
+
+    /// The paper's error levels (section 5: kinematic errors up to 5 mm, a rough force
+    /// estimate): joints within 5 mm, screw zeros within 2 mm, the COG within 2 cm, 10 kg legs,
+    /// feet on μ = 0.6, currents 10 per mille noisy, up to 20 off and 15 of screw friction, the
+    /// IMU up to 0.5° off.
+    pub fn paper() -> Self {
+        Self {
+            seed: 0,
+            joint_offset_m: 0.005,
+            screw_zero_offset_m: 0.002,
+            cog_offset_m: 0.02,
+            leg_mass_kg: 10.0,
+            friction_coefficient: 0.6,
+            current_noise_per_mille: 10.0,
+            current_offset_per_mille: 20.0,
+            screw_friction_per_mille: 15.0,
+            imu_bias_rad: 0.5f64.to_radians(),
+        }
+    }
+
+    /// A preset by name (one of [`TRUTH_PRESETS`]).
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "exact" => Some(Self::exact()),
+            "paper" => Some(Self::paper()),
+            _ => None,
+        }
+    }
+
+    /// The preset this equals, if any (seed aside).
+    pub fn preset_name(&self) -> Option<&'static str> {
+        TRUTH_PRESETS.into_iter().find(|name| {
+            Self::preset(name).is_some_and(|p| {
+                Self {
+                    seed: self.seed,
+                    ..p
+                } == *self
+            })
+        })
+    }
 }
 
 impl Validate for SimConfig {
@@ -93,6 +192,36 @@ impl Validate for SimConfig {
             at.key("orientation_noise_rad"),
             self.imu.orientation_noise_rad,
         );
+        let at = root.key("truth");
+        let t = &self.truth;
+        p.within(at.key("joint_offset_m"), t.joint_offset_m, 0.0, 0.05);
+        p.within(
+            at.key("screw_zero_offset_m"),
+            t.screw_zero_offset_m,
+            0.0,
+            0.05,
+        );
+        p.within(at.key("cog_offset_m"), t.cog_offset_m, 0.0, 0.2);
+        p.non_negative(at.key("leg_mass_kg"), t.leg_mass_kg);
+        if t.friction_coefficient.is_nan() || t.friction_coefficient <= 0.0 {
+            p.push(
+                at.key("friction_coefficient"),
+                format!(
+                    "must be positive (inf for feet that never slip), got {}",
+                    t.friction_coefficient
+                ),
+            );
+        }
+        p.non_negative(at.key("current_noise_per_mille"), t.current_noise_per_mille);
+        p.non_negative(
+            at.key("current_offset_per_mille"),
+            t.current_offset_per_mille,
+        );
+        p.non_negative(
+            at.key("screw_friction_per_mille"),
+            t.screw_friction_per_mille,
+        );
+        p.within(at.key("imu_bias_rad"), t.imu_bias_rad, 0.0, 0.1);
         p.positive(root.key("time_scale"), self.time_scale);
     }
 }
