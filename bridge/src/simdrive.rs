@@ -180,8 +180,8 @@ impl SimDrive {
         (self.position_m / self.settings.metres_per_count).round() as i32
     }
 
-    /// Per mille of rated current.
-    fn current_per_mille(&self) -> i16 {
+    /// Per mille of rated current, as the drive reports it.
+    pub fn current_per_mille(&self) -> i16 {
         let c = self.load_force_n / self.settings.rated_force_n * 1000.0;
         c.clamp(-32768.0, 32767.0) as i16
     }

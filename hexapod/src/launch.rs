@@ -336,6 +336,8 @@ struct Tally {
     started_ns: u64,
     /// Touchdowns on an edge or a steep cell, by the sim's own check.
     edge_touchdowns: u64,
+    /// Feet that slipped, once per world observation each slipped in.
+    slips: u64,
     /// The standing start (x, y, yaw): distance is measured along its heading.
     start: (f64, f64, f64),
     /// Where the body is, by the newest truth.
@@ -386,6 +388,10 @@ impl Tally {
             );
         }
         self.in_margin_dip = dipping;
+        if !t.slips.is_empty() {
+            self.slips += t.slips.len() as u64;
+            eprintln!("sim: legs {:?} slipped (step {})", t.slips, self.steps);
+        }
         for leg in &t.edge_touchdowns {
             self.edge_touchdowns += 1;
             eprintln!(
@@ -1075,6 +1081,7 @@ fn report(
         "least_margin": t.least_margin,
         "margin_dips": t.margin_dips,
         "edge_touchdowns": t.edge_touchdowns,
+        "slips": t.slips,
         "collisions": t.collisions,
         "penetrations": t.penetrations,
         "screw_violations": t.screw_violations,
@@ -1159,6 +1166,7 @@ mod tests {
             penetration_m: 0.0,
             screw_violations: vec![],
             edge_touchdowns: vec![],
+            slips: vec![],
             failure: None,
         }
     }

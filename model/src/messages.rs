@@ -935,6 +935,10 @@ pub struct SimTruth {
     pub screw_violations: Vec<String>,
     /// Legs that touched down on an edge or a steep cell since the last truth.
     pub edge_touchdowns: Vec<u8>,
+    /// Legs whose foot slipped since the last truth (once per world observation it slipped
+    /// in: a foot over its friction, `mu N`, slides).
+    #[serde(default)]
+    pub slips: Vec<u8>,
     /// Why the world stopped (the robot fell, left the terrain), if it did.
     pub failure: Option<String>,
 }
@@ -957,11 +961,13 @@ impl Message for SimTruth {
             "stability_margin_m and penetration_m",
             &[self.stability_margin_m, self.penetration_m],
         )?;
-        if let Some(leg) = self.edge_touchdowns.iter().find(|l| !(1..=6).contains(*l)) {
-            return Err(Invalid::NoSuchLeg {
-                field: "edge_touchdowns",
-                leg: *leg,
-            });
+        for (field, legs) in [
+            ("edge_touchdowns", &self.edge_touchdowns),
+            ("slips", &self.slips),
+        ] {
+            if let Some(leg) = legs.iter().find(|l| !(1..=6).contains(*l)) {
+                return Err(Invalid::NoSuchLeg { field, leg: *leg });
+            }
         }
         Ok(())
     }

@@ -28,10 +28,19 @@ pub struct Plant {
     period_s: f64,
     observation: Option<Observation>,
     failure: Option<WorldError>,
-    edge_touchdowns: Vec<u8>,
+    events: WorldEvents,
     replayed_cycles: u64,
     /// The drives' current noise.
     noise: ChaCha8Rng,
+}
+
+/// What the world saw happen between two truths, each leg once per observation it happened in.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct WorldEvents {
+    /// Legs that touched down on an edge or a steep cell.
+    pub edge_touchdowns: Vec<u8>,
+    /// Legs whose foot slipped.
+    pub slips: Vec<u8>,
 }
 
 /// What one call of [`Plant::cycle`] sends and how many SYNC periods it replayed.
@@ -57,7 +66,7 @@ impl Plant {
             period_s,
             observation: None,
             failure: None,
-            edge_touchdowns: Vec::new(),
+            events: WorldEvents::default(),
             replayed_cycles: 0,
         }
     }
@@ -76,9 +85,9 @@ impl Plant {
         self.failure.as_ref()
     }
 
-    /// Legs that touched down on an edge or steep cell since the last call.
-    pub fn take_edge_touchdowns(&mut self) -> Vec<u8> {
-        std::mem::take(&mut self.edge_touchdowns)
+    /// What the world saw happen since the last call.
+    pub fn take_events(&mut self) -> WorldEvents {
+        std::mem::take(&mut self.events)
     }
 
     /// SYNC periods replayed so far (how late the sim process has been).
@@ -213,7 +222,10 @@ impl Plant {
                         );
                     }
                 }
-                self.edge_touchdowns.extend(&o.checks.edge_touchdowns);
+                self.events
+                    .edge_touchdowns
+                    .extend(&o.checks.edge_touchdowns);
+                self.events.slips.extend(&o.checks.slips);
                 self.observation = Some(o);
             }
             Err(e) => self.failure = Some(e),

@@ -12,7 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use thiserror::Error;
 
-use crate::plant::Plant;
+use crate::plant::{Plant, WorldEvents};
 
 /// The world's contact solve, and the truth's publication.
 pub const WORLD_HZ: f64 = 200.0;
@@ -84,10 +84,10 @@ impl Sensors {
     pub fn read(&mut self, plant: &mut Plant, cycle: u64, stamp_ns: u64) -> Readings {
         let truth_due = cycle % self.truth_every == 0;
         // Taken before the observation is borrowed; each reaches one truth message.
-        let edge_touchdowns = if truth_due {
-            plant.take_edge_touchdowns()
+        let events = if truth_due {
+            plant.take_events()
         } else {
-            Vec::new()
+            WorldEvents::default()
         };
         let mut readings = Readings::default();
         let Some(o) = plant.observation() else {
@@ -130,7 +130,8 @@ impl Sensors {
                 collisions: o.checks.collisions.clone(),
                 penetration_m: o.checks.penetration_m.max(0.0),
                 screw_violations: o.checks.screw_violations.clone(),
-                edge_touchdowns,
+                edge_touchdowns: events.edge_touchdowns,
+                slips: events.slips,
                 failure: plant.failure().map(|e| e.to_string()),
             }));
         }

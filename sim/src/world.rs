@@ -35,6 +35,10 @@ pub const UNLOADED_M: f64 = 0.002;
 /// millimetre per kilonewton, so the robot's weight on three feet deflects each by under a
 /// millimetre.
 pub const FOOT_STIFFNESS_N_PER_M: f64 = 1.0e6;
+/// Horizontal stiffness of a foot on the ground (the leg's bending, the pad's shear): a foot
+/// the rigid fit holds this many metres from its contact point pushes on it sideways with
+/// this force per metre, 5 mm per kilonewton.
+pub const FOOT_SHEAR_STIFFNESS_N_PER_M: f64 = 2.0e5;
 /// Height spread under a foot beyond which it stands on an edge.
 pub const EDGE_SPREAD_M: f64 = 0.02;
 /// Leg segments are sampled at this spacing for collisions.
@@ -72,6 +76,9 @@ pub struct Checks {
     pub screw_violations: Vec<String>,
     /// Legs that touched down this observation on an edge or a steep cell.
     pub edge_touchdowns: Vec<u8>,
+    /// Legs whose foot slipped this observation: its tangential load was over μ times its
+    /// normal load.
+    pub slips: Vec<u8>,
 }
 
 /// The world as observed after one update.
@@ -186,6 +193,20 @@ impl World {
                 break;
             }
         }
+        // Feet over their friction slide, the one most over first, and the body settles on
+        // them again: a foot that gave way takes the strain off the others.
+        let mut slips = Vec::new();
+        for _ in 0..20 {
+            let Some((i, contact)) = self.slipping_foot(&feet) else {
+                break;
+            };
+            self.contacts[i] = Some(contact);
+            if !slips.contains(&(i as u8 + 1)) {
+                slips.push(i as u8 + 1);
+            }
+            self.body = self.fit(&feet, None)?;
+        }
+        slips.sort_unstable();
         let body = self.body;
         let feet_m = feet.map(|f| body.body_to_ground(&f));
         let contacts = self.contacts.map(|c| c.is_some());
@@ -197,8 +218,10 @@ impl World {
             .map(|c| Vector2::new(c.x, c.y))
             .collect();
         let stability_margin_m = margin_in_hull(&Vector2::new(cog.x, cog.y), &support);
-        let screw_loads_n = self.screw_loads(&feet, &cog)?;
-        let checks = self.check(&self.robot.true_screws(screws), &feet_m, &touched)?;
+        let forces_n = self.contact_forces(&feet, &cog);
+        let screw_loads_n = self.screw_loads(&feet, &forces_n)?;
+        let mut checks = self.check(&self.robot.true_screws(screws), &feet_m, &touched)?;
+        checks.slips = slips;
         Ok(Observation {
             body,
             feet_m,
@@ -276,8 +299,7 @@ impl World {
         ))
     }
 
-    /// Vertical contact forces balancing the weight (none pulling), mapped to screw loads by
-    /// each leg's Jacobian: `F = J^T tau` for foot force `F` and screw forces `tau`.
+    /// Vertical contact forces balancing the weight (none pulling), legs 1-6.
     ///
     /// Four or more feet are statically indeterminate; each foot is taken as a vertical spring
     /// of [`FOOT_STIFFNESS_N_PER_M`] deflected by how far the fitted pose holds it below its
@@ -288,11 +310,7 @@ impl World {
     /// gave a pressed foot no more load than a resting one, so that a landing foot could press
     /// on undetected until it had tipped the robot off another). Three feet carry what statics
     /// alone gives them. A foot that would pull is dropped and the rest solved again.
-    fn screw_loads(
-        &self,
-        feet: &[Vector3<f64>; 6],
-        cog: &Vector3<f64>,
-    ) -> Result<Screws, WorldError> {
+    fn contact_forces(&self, feet: &[Vector3<f64>; 6], cog: &Vector3<f64>) -> [f64; 6] {
         let weight_n = self.robot.body.total_mass_kg * GRAVITY_M_S2;
         let mut active: Vec<usize> = (0..6).filter(|i| self.contacts[*i].is_some()).collect();
         let mut forces = [0.0; 6];
@@ -327,6 +345,51 @@ impl World {
             }
             break;
         }
+        forces
+    }
+
+    /// Coulomb friction at the feet, quasi-statically: a foot in contact that the fitted pose
+    /// holds a distance `r` from its contact point pushes on it sideways with the shear
+    /// stiffness times `r`; over `mu N` it slides along `r` until the force is `mu N`. The foot
+    /// most over its friction, and its contact point after the slide.
+    fn slipping_foot(&self, feet: &[Vector3<f64>; 6]) -> Option<(usize, Vector3<f64>)> {
+        let mu = self.robot.friction_coefficient;
+        if !mu.is_finite() {
+            return None;
+        }
+        let cog = self.body.body_to_ground(&self.robot.cog_body(feet));
+        let forces_n = self.contact_forces(feet, &cog);
+        let mut worst: Option<(f64, usize, Vector3<f64>)> = None;
+        for i in 0..6 {
+            let Some(contact) = self.contacts[i] else {
+                continue;
+            };
+            let foot = self.body.body_to_ground(&feet[i]);
+            let r = Vector2::new(foot.x - contact.x, foot.y - contact.y);
+            let shear_n = FOOT_SHEAR_STIFFNESS_N_PER_M * r.norm();
+            let hold_n = mu * forces_n[i].max(0.0);
+            // A micrometre's shear is the fit's rounding, not a slip.
+            if shear_n <= hold_n + FOOT_SHEAR_STIFFNESS_N_PER_M * 1e-6 {
+                continue;
+            }
+            let over = shear_n / hold_n.max(1e-9);
+            let slide = r * (1.0 - hold_n / shear_n);
+            let (x, y) = (contact.x + slide.x, contact.y + slide.y);
+            let z = height(&self.terrain, x, y);
+            if z.is_finite() && worst.is_none_or(|(o, _, _)| over > o) {
+                worst = Some((over, i, Vector3::new(x, y, z)));
+            }
+        }
+        worst.map(|(_, i, c)| (i, c))
+    }
+
+    /// Contact forces mapped to screw loads by each leg's Jacobian: `F = J^T tau` for foot
+    /// force `F` and screw forces `tau`.
+    fn screw_loads(
+        &self,
+        feet: &[Vector3<f64>; 6],
+        forces: &[f64; 6],
+    ) -> Result<Screws, WorldError> {
         let mut loads = [[0.0; 3]; 6];
         for leg in LegId::all() {
             let i = leg.index();
@@ -723,6 +786,67 @@ mod tests {
             assert!(w[1] > w[0] + 10.0, "{loads:?} N");
         }
         assert!(loads[0] > 0.0, "{loads:?} N");
+    }
+
+    #[test]
+    fn a_foot_slips_when_its_shear_is_over_mu_times_its_load_and_not_otherwise() {
+        // Leg 1 pushes its foot sideways while all six stand: the rigid fit of the six leaves
+        // most of the push between that foot and its contact point, a shear of the shear
+        // stiffness times it, against mu times the foot's load.
+        let m = model();
+        let screws = standstill(&m);
+        let mu = 0.6;
+        let pushed = |push_m: f64, friction: f64| {
+            let mut robot = TrueRobot::exact(&m);
+            robot.friction_coefficient = friction;
+            let mut world = World::standing(robot, flat(), 0.0, 0.0, 0.0, &screws).unwrap();
+            let mut s = screws;
+            let mut foot = m.rcmkm_leg_m;
+            foot.y += push_m;
+            s[0] = m.screws_from_leg(&foot).unwrap();
+            let before = world.contacts[0].unwrap();
+            let o = world.observe(&s).unwrap();
+            let load_n = {
+                let cog = world
+                    .body
+                    .body_to_ground(&world.robot.cog_body(&world.robot.feet_body(&s).unwrap()));
+                world.contact_forces(&world.robot.feet_body(&s).unwrap(), &cog)[0]
+            };
+            let r = (o.feet_m[0] - before).xy().norm();
+            let after = world.contacts[0].unwrap();
+            (o, r, load_n, (after - before).xy().norm(), after, world)
+        };
+        // A millimetre: 200 N of shear under 0.6 of some 425 N (a sixth of the weight).
+        let (o, r, load_n, moved, _, _) = pushed(0.001, mu);
+        assert!(o.checks.slips.is_empty(), "{:?}", o.checks.slips);
+        assert!(
+            FOOT_SHEAR_STIFFNESS_N_PER_M * r < mu * load_n,
+            "{r} m {load_n} N"
+        );
+        assert_eq!(moved, 0.0);
+        // A centimetre: over mu N, the foot slides towards where the leg holds it, the others
+        // (strained by the push too, through the fit) keep their footing once it has given
+        // way, and its shear is mu N after, within 1 % (the slide and the body's settling on
+        // the feet converge together over the rounds of one observation).
+        let (o, r, load_n, moved, after, mut world) = pushed(0.01, mu);
+        assert_eq!(o.checks.slips, vec![1]);
+        assert!(FOOT_SHEAR_STIFFNESS_N_PER_M * r > mu * load_n);
+        let left_m = (o.feet_m[0] - after).xy().norm();
+        assert!(
+            FOOT_SHEAR_STIFFNESS_N_PER_M * left_m <= mu * load_n * 1.01,
+            "left {left_m} m, load {load_n} N"
+        );
+        assert!(moved > 0.5 * r && moved < r, "{moved} of {r}");
+        // Held still, it has slipped already: it does not slip again.
+        let mut s = screws;
+        let mut foot = m.rcmkm_leg_m;
+        foot.y += 0.01;
+        s[0] = m.screws_from_leg(&foot).unwrap();
+        assert!(world.observe(&s).unwrap().checks.slips.is_empty());
+        // Feet that never slip, as the exact truth's.
+        let (o, _, _, moved, _, _) = pushed(0.01, f64::INFINITY);
+        assert!(o.checks.slips.is_empty());
+        assert_eq!(moved, 0.0);
     }
 
     #[test]

@@ -23,6 +23,11 @@ fn config() -> RobotConfig {
 
 /// The robot standing on flat ground, its 18 drives in Operation enabled.
 fn plant() -> (Plant, RobotConfig) {
+    plant_with(|_| {})
+}
+
+/// The same, the true robot changed by `change` from the model.
+fn plant_with(change: impl FnOnce(&mut hexapod_sim::TrueRobot)) -> (Plant, RobotConfig) {
     let c = config();
     let model = RobotModel::from_config(&c).unwrap();
     let standstill = model.screws_from_leg(&model.rcmkm_leg_m).unwrap();
@@ -44,7 +49,8 @@ fn plant() -> (Plant, RobotConfig) {
         })
         .collect();
     let ground = HeightField::from_fn(-2.0, -2.0, 0.025, 160, 160, |_, _| 0.0).unwrap();
-    let robot = hexapod_sim::TrueRobot::exact(&model);
+    let mut robot = hexapod_sim::TrueRobot::exact(&model);
+    change(&mut robot);
     let world = World::standing(robot, ground, 0.0, 0.0, 0.0, &[standstill; 6]).unwrap();
     let mut plant = Plant::new(drives, world, 1.0 / CYCLE_HZ);
     let boot = plant.boot(0);
@@ -286,4 +292,50 @@ fn the_sensors_read_at_their_rates_and_number_what_they_publish() {
         (std - sigma).abs() < 0.3 * sigma,
         "deviation {std} against {sigma}"
     );
+}
+
+#[test]
+fn each_drive_reads_its_load_with_the_true_robots_offset_screw_friction_and_noise() {
+    // Per mille of the rated 1600 N: 100 of offset on leg 1's L1, 50 of friction on its L2,
+    // 10 of noise on leg 2's L1; the model's plant beside it, on the same commands.
+    let (mut exact, c) = plant();
+    let (mut off, _) = plant_with(|r| {
+        r.drive_errors[0][0].offset_n = 160.0;
+        r.drive_errors[0][1].friction_n = 80.0;
+        r.drive_errors[1][0].noise_n = 16.0;
+    });
+    let current = |p: &mut Plant, leg: usize, screw: usize| {
+        f64::from(p.drives_mut(leg)[screw].0.current_per_mille())
+    };
+    let hold = cycle_frames(&c, &exact.screw_lengths());
+    let mut noise = Vec::new();
+    for k in 0..250u64 {
+        for p in [&mut exact, &mut off] {
+            p.cycle(&hold, 2000 + 4 * k, 1.0 / CYCLE_HZ, true);
+        }
+        assert!((current(&mut off, 0, 0) - current(&mut exact, 0, 0) - 100.0).abs() <= 1.0);
+        // Standing still, the screw's friction reads nothing.
+        assert_eq!(current(&mut off, 0, 1), current(&mut exact, 0, 1));
+        noise.push(current(&mut off, 1, 0) - current(&mut exact, 1, 0));
+    }
+    let n = noise.len() as f64;
+    let mean = noise.iter().sum::<f64>() / n;
+    let sd = (noise.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    // 250 draws of sd 10: the mean within 2 (three standard errors), the sd within 15 %.
+    assert!(
+        mean.abs() < 2.0 && (sd - 10.0).abs() < 1.5,
+        "mean {mean} sd {sd}"
+    );
+    // Extending, the motor pushes against the friction too: 50 more while the screw moves.
+    let targets = ramp(&exact, &c, 60);
+    for (k, t) in targets.iter().enumerate() {
+        let frames = cycle_frames(&c, t);
+        for p in [&mut exact, &mut off] {
+            p.cycle(&frames, 3000 + 4 * k as u64, 1.0 / CYCLE_HZ, true);
+        }
+        if k > 30 {
+            let extra = current(&mut off, 0, 1) - current(&mut exact, 0, 1);
+            assert!((extra - 50.0).abs() <= 1.0, "cycle {k}: {extra}");
+        }
+    }
 }
