@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use hexapod_model::config::{load_file, RobotConfig};
+use hexapod_model::config::{load_file, PlannerConfig, RobotConfig};
 use hexapod_system_tests::{binary, shipped_config};
 use serde_json::Value;
 
@@ -41,8 +41,16 @@ fn walk(terrain: &str, extra: &[&str]) -> (Value, String, Option<i32>) {
     )
 }
 
+/// D_stab (eq. 16), planner.toml's `program.stability_margin_m`: the least margin the paper
+/// plans for, and so the least the walks may measure.
+fn d_stab_m() -> f64 {
+    let planner: PlannerConfig = load_file(&shipped_config().join("planner.toml")).unwrap();
+    planner.program.stability_margin_m
+}
+
 /// The paper's claims for a walk (section 5): the goal reached in at least six steps with the
-/// sim-measured margin at 0.10 m or more, nothing in the terrain, every screw in its bounds.
+/// sim-measured margin at D_stab or more throughout (never a dip below it), no touchdown on an
+/// edge, no foot slipped, nothing in the terrain, every screw in its bounds.
 fn assert_safe_walk(report: &Value, stderr: &str, code: Option<i32>) {
     assert_safe_walk_of(report, stderr, code, 2.5);
 }
@@ -56,8 +64,15 @@ fn assert_safe_walk_of(report: &Value, stderr: &str, code: Option<i32>, min_dist
     let steps = report["steps"].as_u64().unwrap();
     assert!(steps >= 6, "{steps} steps: {context}");
     let margin = report["min_stability_margin_m"].as_f64().unwrap();
-    assert!(margin >= 0.10, "margin {margin}: {context}");
-    for count in ["collisions", "penetrations", "screw_violations"] {
+    assert!(margin >= d_stab_m(), "margin {margin}: {context}");
+    for count in [
+        "margin_dips",
+        "edge_touchdowns",
+        "slips",
+        "collisions",
+        "penetrations",
+        "screw_violations",
+    ] {
         assert_eq!(report[count], 0, "{count}: {context}");
     }
     // The sim's screw ranges against the configured bounds, independently of its own check.
@@ -264,7 +279,7 @@ fn a_walk_at_twice_the_wall_clock_keeps_every_process_in_step() {
         "{test_wall_s} s of wall time for {sim_s} s simulated"
     );
     assert!(
-        report["min_stability_margin_m"].as_f64().unwrap() >= 0.10,
+        report["min_stability_margin_m"].as_f64().unwrap() >= d_stab_m(),
         "{context}"
     );
     for count in ["collisions", "penetrations", "screw_violations"] {
@@ -449,7 +464,7 @@ fn the_servo_killed_ends_the_run_and_every_drive_stops_by_itself() {
         .filter(|l| l.contains("EMCY 0x8130 (the master's heartbeat is lost)"))
         .count();
     assert_eq!(reactions, 18, "{log}");
-    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= d_stab_m());
     assert_eq!(report["collisions"], 0);
 }
 
@@ -484,7 +499,7 @@ fn sigterm_to_the_launcher_stops_the_servo_first_and_leaves_nothing_running() {
         "{log}"
     );
     assert!(log.contains("drives quick-stopped: holding"), "{log}");
-    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= d_stab_m());
 }
 
 #[test]
@@ -648,7 +663,7 @@ fn an_operator_pauses_resumes_and_stops_a_walk() {
         "{failure}\n{log}"
     );
     assert_eq!(report["reached_goal"], false);
-    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= d_stab_m());
     assert_eq!(report["collisions"], 0);
 }
 
@@ -671,7 +686,7 @@ fn an_operator_goal_redirects_the_walk_from_the_next_step() {
         off <= 0.15 + 0.05,
         "ended at ({x:.2}, {y:.2}), {off:.2} m from the goal\n{log}"
     );
-    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.10);
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= d_stab_m());
     for count in ["collisions", "penetrations", "screw_violations"] {
         assert_eq!(report[count], 0, "{count}");
     }
