@@ -206,6 +206,24 @@ impl LegGeometry {
         Ok(self.ups_shin_joints_m.map(|e| foot_m + rotation * e))
     }
 
+    /// Every joint centre at a foot position, leg frame: the hip (the UP chain's universal
+    /// joint, the origin), the two UPS universal joints, the two spherical joints, the foot tip.
+    pub fn joint_points(
+        &self,
+        foot_m: &Vector3<f64>,
+    ) -> Result<[Vector3<f64>; 6], KinematicsError> {
+        self.inverse(foot_m)?;
+        let shin = self.spherical_joints(foot_m)?;
+        Ok([
+            Vector3::zeros(),
+            self.ups_hip_joints_m[0],
+            self.ups_hip_joints_m[1],
+            shin[0],
+            shin[1],
+            *foot_m,
+        ])
+    }
+
     /// Whether every screw length is within its bounds (inclusive).
     pub fn screws_in_bounds(&self, screws_m: &[f64; 3]) -> bool {
         (0..3).all(|k| screws_m[k] >= self.screw_min_m[k] && screws_m[k] <= self.screw_max_m[k])

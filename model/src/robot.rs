@@ -223,17 +223,11 @@ impl RobotKinematics {
         leg: LegId,
         foot_leg_m: &Vector3<f64>,
     ) -> Result<[Vector3<f64>; 6], KinematicsError> {
-        self.leg.inverse(foot_leg_m)?;
         let hip = self.hip(leg);
-        let shin = self.leg.spherical_joints(foot_leg_m)?;
-        Ok([
-            hip.leg_to_body(&Vector3::zeros()),
-            hip.leg_to_body(&self.leg.ups_hip_joints_m[0]),
-            hip.leg_to_body(&self.leg.ups_hip_joints_m[1]),
-            hip.leg_to_body(&shin[0]),
-            hip.leg_to_body(&shin[1]),
-            hip.leg_to_body(foot_leg_m),
-        ])
+        Ok(self
+            .leg
+            .joint_points(foot_leg_m)?
+            .map(|p| hip.leg_to_body(&p)))
     }
 }
 

@@ -91,6 +91,16 @@ pub struct TrueRobot {
     summary: TruthSummary,
 }
 
+/// Uniform within plus or minus `bound`; a zero bound draws nothing, so that `exact` is the
+/// model bit for bit.
+fn uniform(rng: &mut ChaCha8Rng, bound: f64) -> f64 {
+    if bound > 0.0 {
+        rng.random_range(-bound..=bound)
+    } else {
+        0.0
+    }
+}
+
 impl TrueRobot {
     /// The true robot of `set`: robot.toml's `model` drawn away from itself by sim.toml's
     /// `[truth]`, seeded by its seed and the terrain's.
@@ -120,15 +130,7 @@ impl TrueRobot {
         }
         let seed = truth.seed ^ terrain_seed.rotate_left(17) ^ 0x7407_4ABE;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        // Uniform within plus or minus `bound` on each axis; zero bounds draw nothing, so
-        // that `exact` is the model bit for bit.
-        let mut within = |bound: f64| -> f64 {
-            if bound > 0.0 {
-                rng.random_range(-bound..=bound)
-            } else {
-                0.0
-            }
-        };
+        let mut within = |bound: f64| uniform(&mut rng, bound);
         let mut offset = |bound: f64| Vector3::new(within(bound), within(bound), within(bound));
         let j = truth.joint_offset_m;
         let mut max_joint_offset_m: f64 = 0.0;
@@ -148,13 +150,6 @@ impl TrueRobot {
             }
         }
         let cog = offset(truth.cog_offset_m);
-        let mut within = |bound: f64| -> f64 {
-            if bound > 0.0 {
-                rng.random_range(-bound..=bound)
-            } else {
-                0.0
-            }
-        };
         // Zeroed at the standstill: each drive reads there what the model says its screw is,
         // and the true screw is as long as the true leg needs for the model's foot, but for
         // the zeroing's error.
@@ -287,17 +282,11 @@ impl TrueRobot {
         foot_body_m: &Vector3<f64>,
     ) -> Result<[Vector3<f64>; 6], KinematicsError> {
         let hip = self.hip(leg);
-        let geometry = self.leg(leg);
         let foot_leg = hip.body_to_leg(foot_body_m);
-        let shin = geometry.spherical_joints(&foot_leg)?;
-        Ok([
-            hip.leg_to_body(&Vector3::zeros()),
-            hip.leg_to_body(&geometry.ups_hip_joints_m[0]),
-            hip.leg_to_body(&geometry.ups_hip_joints_m[1]),
-            hip.leg_to_body(&shin[0]),
-            hip.leg_to_body(&shin[1]),
-            *foot_body_m,
-        ])
+        Ok(self
+            .leg(leg)
+            .joint_points(&foot_leg)?
+            .map(|p| hip.leg_to_body(&p)))
     }
 
     /// The whole robot's COG in the body frame with the feet at `feet_body_m`: the body's own

@@ -164,6 +164,8 @@ impl World {
     /// Update with the drives' screw readings: contacts, body pose, loads, checks.
     pub fn observe(&mut self, screws: &Screws) -> Result<Observation, WorldError> {
         let feet = feet_body(&self.robot, screws)?;
+        // The COG in the body frame moves with the legs only: once for every pose tried.
+        let cog_body = self.robot.cog_body(&feet);
         let mut touched = [false; 6];
         // Contacts change a few at a time; settle them against the refitted pose: touchdowns
         // count at once, and then one foot that carries nothing lifts off before the pose is
@@ -185,7 +187,7 @@ impl World {
             if changed {
                 continue;
             }
-            if let Some(i) = self.unloaded_foot(&feet) {
+            if let Some(i) = self.unloaded_foot(&feet, &cog_body) {
                 self.contacts[i] = None;
                 changed = true;
             }
@@ -197,7 +199,7 @@ impl World {
         // them again: a foot that gave way takes the strain off the others.
         let mut slips = Vec::new();
         for _ in 0..20 {
-            let Some((i, contact)) = self.slipping_foot(&feet) else {
+            let Some((i, contact)) = self.slipping_foot(&feet, &cog_body) else {
                 break;
             };
             self.contacts[i] = Some(contact);
@@ -210,7 +212,7 @@ impl World {
         let body = self.body;
         let feet_m = feet.map(|f| body.body_to_ground(&f));
         let contacts = self.contacts.map(|c| c.is_some());
-        let cog = body.body_to_ground(&self.robot.cog_body(&feet));
+        let cog = body.body_to_ground(&cog_body);
         let support: Vec<Vector2<f64>> = self
             .contacts
             .iter()
@@ -238,7 +240,7 @@ impl World {
     /// of dragging the body down onto the rest; a foot the COG needs stays, and the body tips
     /// onto it, as long as it is pulled up, until another foot comes down. Of several, the
     /// one the fit of all holds highest.
-    fn unloaded_foot(&self, feet: &[Vector3<f64>; 6]) -> Option<usize> {
+    fn unloaded_foot(&self, feet: &[Vector3<f64>; 6], cog_body: &Vector3<f64>) -> Option<usize> {
         let mut candidates: Vec<(usize, f64)> = feet
             .iter()
             .zip(&self.contacts)
@@ -258,7 +260,7 @@ impl World {
             if others.body_to_ground(&feet[i]).z - contact.z <= UNLOADED_M {
                 return false;
             }
-            let cog = others.body_to_ground(&self.robot.cog_body(feet));
+            let cog = others.body_to_ground(cog_body);
             let support: Vec<Vector2<f64>> = (0..6)
                 .filter(|k| *k != i)
                 .filter_map(|k| self.contacts[k].map(|c| Vector2::new(c.x, c.y)))
@@ -352,12 +354,16 @@ impl World {
     /// holds a distance `r` from its contact point pushes on it sideways with the shear
     /// stiffness times `r`; over `mu N` it slides along `r` until the force is `mu N`. The foot
     /// most over its friction, and its contact point after the slide.
-    fn slipping_foot(&self, feet: &[Vector3<f64>; 6]) -> Option<(usize, Vector3<f64>)> {
+    fn slipping_foot(
+        &self,
+        feet: &[Vector3<f64>; 6],
+        cog_body: &Vector3<f64>,
+    ) -> Option<(usize, Vector3<f64>)> {
         let mu = self.robot.friction_coefficient;
         if !mu.is_finite() {
             return None;
         }
-        let cog = self.body.body_to_ground(&self.robot.cog_body(feet));
+        let cog = self.body.body_to_ground(cog_body);
         let forces_n = self.contact_forces(feet, &cog);
         let mut worst: Option<(f64, usize, Vector3<f64>)> = None;
         for i in 0..6 {
