@@ -340,6 +340,56 @@ fn plan_from_an_edited_state_and_without_a_foothold_says_why() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("state.json"));
 }
 
+/// A goal 72 degrees to the left of a robot that walked in along +x: the camera saw the ground
+/// ahead, not beside it.
+#[test]
+fn a_goal_far_to_the_side_is_turned_toward_a_little_per_step_on_ground_the_camera_saw() {
+    let dir = tempdir("plan-turn");
+    let plan = dir.join("plan.json");
+    let turn = |config: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_hexapod"))
+            .args([
+                "plan",
+                "--terrain",
+                "flat",
+                "--start",
+                "1.4,0,0",
+                "--goal",
+                "1.8,1.2",
+            ])
+            .args(["--out", plan.to_str().unwrap(), "--config-dir"])
+            .arg(config)
+            .output()
+            .unwrap()
+    };
+    let report = json(&turn(&config_dir()));
+    assert_eq!(report["status"], "planned");
+    assert_eq!(report["map"], "perception");
+    for failure in report["failed_attempts"].as_array().unwrap() {
+        let failure = failure.as_str().unwrap();
+        assert!(!failure.contains("unknown terrain"), "{failure}");
+    }
+    let plan: Value = serde_json::from_slice(&std::fs::read(&plan).unwrap()).unwrap();
+    let yaw = plan["end_orientation"]["yaw_rad"].as_f64().unwrap();
+    assert!(yaw > 0.0 && yaw <= 0.2 + 1e-6, "turned {yaw} rad");
+    // The whole turn in one step puts leg 1's foothold and shin where the map is unknown.
+    let unlimited = dir.join("config");
+    std::fs::create_dir_all(&unlimited).unwrap();
+    for entry in std::fs::read_dir(config_dir()).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), unlimited.join(entry.file_name())).unwrap();
+    }
+    let planner = std::fs::read_to_string(unlimited.join("planner.toml")).unwrap();
+    let planner = planner.replace("max_turn_rad = 0.20", "max_turn_rad = 3.2");
+    assert!(planner.contains("max_turn_rad = 3.2"));
+    std::fs::write(unlimited.join("planner.toml"), planner).unwrap();
+    let out = turn(&unlimited);
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{said}");
+    assert!(said.contains("no feasible foothold for leg 1"), "{said}");
+    assert!(said.contains("leg 1: unknown terrain"), "{said}");
+}
+
 fn tempdir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("hexapod-cli-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

@@ -18,7 +18,7 @@ use crate::orientation::fit_rigid;
 use crate::profile::{ProfileError, TerrainProfile, Trapezoid};
 use crate::program::solver::{ProgramError, Solution, StepProgram};
 use crate::program::{ProgramInput, ProgramSettings, SwingReference};
-use crate::search::{estimated_end_pose, search_box, search_centre, ReferencePath, SearchResult};
+use crate::search::{search_box, search_centre, step_target, ReferencePath, SearchResult};
 use crate::timing::segment_durations;
 use crate::validate::{validate, ValidationError, ValidationReport, ValidationSettings};
 use hexapod_model::trajectory::{Configuration, StepTrajectory};
@@ -309,9 +309,10 @@ impl Planner {
             return Err(PlanError::GoalReached);
         }
         for length in self.step_lengths() {
-            let (end_pose, achieved) = estimated_end_pose(&robot.body, path, length);
+            let target = step_target(&robot.body, path, length, self.config.step.max_turn_rad);
+            let end_pose = target.end_pose;
             let searches: [SearchResult; 3] = swing.map(|leg| {
-                let centre = search_centre(&self.model, leg, &end_pose, achieved);
+                let centre = search_centre(&self.model, leg, &target);
                 search_box(map, &cost, &centre)
             });
             if let Some(k) = (0..3).find(|&k| searches[k].candidates.is_empty()) {

@@ -2,6 +2,7 @@
 //! along the reference path, and an exhaustive search of the box around each for the least
 //! footstep cost.
 
+use hexapod_model::trajectory::angle_change;
 use hexapod_model::{BodyPose, LegId, RobotModel, YawPitchRoll};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -136,31 +137,48 @@ fn advance_polyline(points: &[[f64; 2]], from: [f64; 2], distance_m: f64) -> ([f
     }
 }
 
-/// The body pose expected at the end of a step of `length_m` along `path` from `body`: moved
-/// along the path, turned to its heading, height and tilt kept.
-pub fn estimated_end_pose(body: &BodyPose, path: &ReferencePath, length_m: f64) -> (BodyPose, f64) {
-    let p = body.position();
-    let ([x, y], yaw, achieved) = path.advance([p.x, p.y], length_m);
-    let o = body.orientation;
-    let pose = BodyPose::new(
-        Vector3::new(x, y, p.z),
-        YawPitchRoll::new(yaw, o.pitch_rad, o.roll_rad),
-    );
-    (pose, achieved)
+/// Where a step of a given length is expected to take the body.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepTarget {
+    /// Moved along the path, turned toward its heading by at most the turn limit, height and
+    /// tilt kept.
+    pub end_pose: BodyPose,
+    /// How far along the path (shorter than asked at the path's end).
+    pub achieved_m: f64,
+    /// The path's heading there: the way the body travels, which the turned body may not face.
+    pub travel_yaw_rad: f64,
 }
 
-/// The search centre of a swing leg (Fig. 5): its RCMKM foot position under the estimated
-/// end-of-step body pose, half a step further along the heading, so that over a gait cycle each
-/// foot ranges about +-L/2 around its RCMKM position relative to the body.
-pub fn search_centre(
-    model: &RobotModel,
-    leg: LegId,
-    end_pose: &BodyPose,
+/// The body pose expected at the end of a step of `length_m` along `path` from `body`, turned
+/// toward the path's heading by at most `max_turn_rad`.
+pub fn step_target(
+    body: &BodyPose,
+    path: &ReferencePath,
     length_m: f64,
-) -> Vector3<f64> {
-    let yaw = end_pose.orientation.yaw_rad;
-    let ahead = Vector3::new(yaw.cos(), yaw.sin(), 0.0) * (length_m / 2.0);
-    end_pose.body_to_ground(&model.rcmkm_body_m(leg)) + ahead
+    max_turn_rad: f64,
+) -> StepTarget {
+    let p = body.position();
+    let ([x, y], travel_yaw_rad, achieved_m) = path.advance([p.x, p.y], length_m);
+    let o = body.orientation;
+    let turn = angle_change(o.yaw_rad, travel_yaw_rad).clamp(-max_turn_rad, max_turn_rad);
+    let end_pose = BodyPose::new(
+        Vector3::new(x, y, p.z),
+        YawPitchRoll::new(o.yaw_rad + turn, o.pitch_rad, o.roll_rad),
+    );
+    StepTarget {
+        end_pose,
+        achieved_m,
+        travel_yaw_rad,
+    }
+}
+
+/// The search centre of a swing leg (Fig. 5): its RCMKM foot position under the step's expected
+/// end pose, half a step further along the way the body travels, so that over a gait cycle each
+/// foot ranges about +-L/2 around its RCMKM position relative to the body.
+pub fn search_centre(model: &RobotModel, leg: LegId, target: &StepTarget) -> Vector3<f64> {
+    let (s, c) = target.travel_yaw_rad.sin_cos();
+    let ahead = Vector3::new(c, s, 0.0) * (target.achieved_m / 2.0);
+    target.end_pose.body_to_ground(&model.rcmkm_body_m(leg)) + ahead
 }
 
 /// A foothold candidate and its footstep cost.
@@ -246,6 +264,47 @@ mod tests {
                 "{near:?}"
             );
         }
+    }
+
+    #[test]
+    fn a_step_turns_toward_the_path_by_the_limit_and_travels_along_it() {
+        // Facing +x at the origin, a goal 30 degrees to the left, across the +-pi seam too.
+        let body = BodyPose::new(
+            Vector3::new(0.0, 0.0, 0.7),
+            YawPitchRoll::new(0.0, 0.0, 0.0),
+        );
+        let goal = [
+            3.0 * 30f64.to_radians().cos(),
+            3.0 * 30f64.to_radians().sin(),
+        ];
+        let path = ReferencePath::toward([0.0, 0.0], 0.0, Some(goal));
+        let target = step_target(&body, &path, 0.3, 0.2);
+        assert!((target.end_pose.orientation.yaw_rad - 0.2).abs() < 1e-12);
+        assert!((target.travel_yaw_rad - 30f64.to_radians()).abs() < 1e-12);
+        let p = target.end_pose.position();
+        assert!(
+            (p.x.hypot(p.y) - 0.3).abs() < 1e-12
+                && (p.y.atan2(p.x) - 30f64.to_radians()).abs() < 1e-12
+        );
+        assert_eq!(p.z, 0.7);
+        // Within the limit the body faces the path; the other way round, the short way.
+        let wide = step_target(&body, &path, 0.3, 1.0);
+        assert!((wide.end_pose.orientation.yaw_rad - 30f64.to_radians()).abs() < 1e-12);
+        let behind = BodyPose::new(Vector3::zeros(), YawPitchRoll::new(3.0, 0.0, 0.0));
+        let west = ReferencePath::Heading { yaw_rad: -3.0 };
+        let turned = step_target(&behind, &west, 0.3, 0.2)
+            .end_pose
+            .orientation
+            .yaw_rad;
+        assert!((turned - (3.0 + 0.2)).abs() < 1e-12, "{turned}");
+        // The search centre is half the step further along the travel, not the facing.
+        let model = crate::testing::FlatStart::shipped().model;
+        let leg = LegId::all().next().unwrap();
+        let centre = search_centre(&model, leg, &target);
+        let under = target.end_pose.body_to_ground(&model.rcmkm_body_m(leg));
+        let ahead = centre - under;
+        assert!((ahead.norm() - 0.15).abs() < 1e-12);
+        assert!((ahead.y.atan2(ahead.x) - 30f64.to_radians()).abs() < 1e-12);
     }
 
     #[test]

@@ -28,6 +28,11 @@ pub struct StepConfig {
     /// The goal counts as reached once the body is within this distance of the path's end
     /// (a tripod step moves the body by a step length at most, so it cannot land exactly there).
     pub goal_tolerance_m: f64,
+    /// Most the body turns toward the path's heading in one step. A turn sweeps the feet and
+    /// shins into ground the camera has not seen yet; turning a little per step lets it look
+    /// there before the feet go (a whole 30 degree turn at once can put a foothold where the map
+    /// stays unknown for as long as the robot stands still).
+    pub max_turn_rad: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -78,6 +83,7 @@ impl Validate for PlannerConfig {
         p.positive(at.key("min_length_m"), self.step.min_length_m);
         p.positive(at.key("length_decrement_m"), self.step.length_decrement_m);
         p.positive(at.key("goal_tolerance_m"), self.step.goal_tolerance_m);
+        p.positive(at.key("max_turn_rad"), self.step.max_turn_rad);
         if self.step.min_length_m > self.step.length_m {
             p.push(
                 at.key("min_length_m"),
