@@ -294,7 +294,8 @@ fn plan_writes_a_valid_step_and_the_program_as_solved() {
     let report = json(&out);
     assert_eq!(report["status"], "planned");
     assert_eq!(report["swing_legs"], serde_json::json!([1, 3, 5]));
-    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.123);
+    // D_stab (planner.toml's 0.125 m) at every millisecond.
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.125);
     let plan: hexapod_model::messages::StepPlan =
         hexapod_model::messages::decode(&std::fs::read(&plan).unwrap(), Some("hexapod.StepPlan"))
             .unwrap();

@@ -239,7 +239,6 @@ impl Planner {
         let validation = ValidationSettings {
             dt_s: 0.001,
             stability_margin_m: p.stability_margin_m,
-            stability_tolerance_m: 0.002,
             foot_radius_m,
             // From clear of the foot tip up to the shin point.
             shin_check_distances_m: vec![model.foot_tip_diameter_m.max(h / 3.0), 2.0 * h / 3.0, h],

@@ -128,7 +128,8 @@ fn a_step_on_flat_ground_advances_and_passes_every_check() {
             leg.number()
         );
     }
-    assert!(outcome.validation.min_stability_margin_m >= 0.123);
+    // D_stab itself, at every millisecond.
+    assert!(outcome.validation.min_stability_margin_m >= planner.config.program.stability_margin_m);
     assert!(t.duration_s() >= planner.config.step.period_s - 1e-9);
     let plan = outcome.step_plan(5, 1, 0);
     hexapod_model::messages::Message::validate(&plan).unwrap();

@@ -65,6 +65,9 @@ fn assert_safe_walk_of(report: &Value, stderr: &str, code: Option<i32>, min_dist
     assert!(steps >= 6, "{steps} steps: {context}");
     let margin = report["min_stability_margin_m"].as_f64().unwrap();
     assert!(margin >= d_stab_m(), "margin {margin}: {context}");
+    // Every plan held D_stab itself at each of its milliseconds, in the planner's own validation.
+    let planned = report["min_planned_margin_m"].as_f64().unwrap();
+    assert!(planned >= d_stab_m(), "planned margin {planned}: {context}");
     for count in [
         "margin_dips",
         "edge_touchdowns",

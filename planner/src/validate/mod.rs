@@ -25,10 +25,9 @@ use hexapod_model::trajectory::{angle_change, StepTrajectory};
 #[derive(Debug, Clone, PartialEq)]
 pub struct ValidationSettings {
     pub dt_s: f64,
-    /// D_stab, less `stability_tolerance_m` (orientation interpolation moves the COG slightly
-    /// between the featured configurations).
+    /// D_stab, held at every sample. The program plans its featured configurations with the
+    /// execution margin on top, so that interpolating between them keeps D_stab itself.
     pub stability_margin_m: f64,
-    pub stability_tolerance_m: f64,
     /// Radius of the foot tip (its cells must lie below the swing foot).
     pub foot_radius_m: f64,
     /// Distances along each shin from the foot tip towards the hip that must clear the terrain.
@@ -259,7 +258,7 @@ impl<'a> Prepared<'a> {
                 map.max_height_in_disc(centre.x, centre.y, radius).ok()
             }),
             shin_clear_all_step: [None; 6],
-            required_margin_m: settings.stability_margin_m - settings.stability_tolerance_m,
+            required_margin_m: settings.stability_margin_m,
             total_s: trajectory.duration_s(),
             segment_start_s,
             angle_moves: [
