@@ -205,6 +205,9 @@ pub struct StepOutcome {
     pub validation: ValidationReport,
     /// Attempts that failed before this one.
     pub failed_attempts: Vec<AttemptFailure>,
+    /// The stability margin the program planned the featured configurations at: D_stab and
+    /// the execution margin, or D_stab alone when that left every attempt infeasible.
+    pub planned_margin_m: f64,
 }
 
 /// The planner: model, settings and the persistent program.
@@ -284,8 +287,52 @@ impl Planner {
         lengths
     }
 
-    /// Plan the next step.
+    /// Plan the next step. The program plans D_stab plus the execution margin at the featured
+    /// configurations; when that leaves every attempt infeasible, the attempts are made once
+    /// more at D_stab itself (the 1 ms validation holds D_stab either way). The stance the
+    /// robot stands on is where its feet landed, not where they were planned: a landing a few
+    /// millimetres off can leave its triangle no point with the margin's extra centimetre, and
+    /// the robot would stand there for good.
     pub fn plan_step(
+        &mut self,
+        robot: &RobotSnapshot,
+        map: &TerrainMap,
+        path: &ReferencePath,
+    ) -> Result<StepOutcome, PlanError> {
+        let failures = match self.plan_step_with_margin(robot, map, path) {
+            Err(PlanError::Exhausted(failures))
+                if failures.iter().any(|f| {
+                    matches!(
+                        f.reason,
+                        AttemptReason::Program(ProgramError::Infeasible(_))
+                    )
+                }) =>
+            {
+                failures
+            }
+            other => return other,
+        };
+        let planned_margin_m = self.program_settings.stability_margin_m;
+        self.program_settings.stability_margin_m = self.config.program.stability_margin_m;
+        let result = self.plan_step_with_margin(robot, map, path);
+        self.program_settings.stability_margin_m = planned_margin_m;
+        match result {
+            Ok(mut outcome) => {
+                let mut all = failures;
+                all.append(&mut outcome.failed_attempts);
+                outcome.failed_attempts = all;
+                Ok(outcome)
+            }
+            Err(PlanError::Exhausted(mut more)) => {
+                let mut all = failures;
+                all.append(&mut more);
+                Err(PlanError::Exhausted(all))
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    fn plan_step_with_margin(
         &mut self,
         robot: &RobotSnapshot,
         map: &TerrainMap,
@@ -513,6 +560,7 @@ impl Planner {
             trajectory,
             validation,
             failed_attempts: Vec::new(),
+            planned_margin_m: self.program_settings.stability_margin_m,
         })
     }
 }

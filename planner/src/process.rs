@@ -268,6 +268,14 @@ impl PlanningLoop {
                     for failure in &outcome.failed_attempts {
                         debug!(step = r.step_index, "attempt failed: {failure}");
                     }
+                    if outcome.planned_margin_m < self.planner.program_settings.stability_margin_m {
+                        warn!(
+                            step = r.step_index,
+                            planned_margin_m = outcome.planned_margin_m,
+                            "planned at D_stab without the execution margin: the stance the feet \
+                             landed on leaves no room for it"
+                        );
+                    }
                     status.message = format!(
                         "step {} of {:.2} m, margin {:.3} m, {:.1} s",
                         r.step_index,

@@ -542,3 +542,58 @@ proptest::proptest! {
         }
     }
 }
+
+/// The stance the robot stands on is where its feet landed. Landed a little inward, around the
+/// COG, so that it holds the COG 0.130 m inside: over D_stab (0.125 m), under D_stab and the
+/// 1 cm execution margin. The step is still planned, at D_stab itself, and the 1 ms validation
+/// holds D_stab.
+#[test]
+fn a_stance_landed_too_tight_for_the_execution_margin_is_planned_at_d_stab() {
+    let mut planner = planner();
+    let ground = terrain(Generator::Flat, 2.0);
+    let map = true_map(&ground, 1.0);
+    let mut robot = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
+    let swing = robot.swing_legs();
+    let stance: Vec<usize> = (0..6)
+        .filter(|i| !swing.iter().any(|l| l.index() == *i))
+        .collect();
+    let corners =
+        |feet: &[nalgebra::Vector3<f64>; 6]| [feet[stance[0]], feet[stance[1]], feet[stance[2]]];
+    let cog = robot.body.body_to_ground(&model().body.cog_offset_m);
+    let margin = triangle_margin_m(&corners(&robot.feet_m), &cog);
+    let scale = 0.130 / margin;
+    assert!(
+        scale < 1.0,
+        "the standstill holds the COG {margin} m inside"
+    );
+    for &i in &stance {
+        let f = robot.feet_m[i];
+        let moved = cog + (f - cog) * scale;
+        robot.feet_m[i] = nalgebra::Vector3::new(moved.x, moved.y, f.z);
+    }
+    assert!((triangle_margin_m(&corners(&robot.feet_m), &cog) - 0.130).abs() < 1e-9);
+    let outcome = planner.plan_step(&robot, &map, &AHEAD).unwrap();
+    let d_stab = planner.config.program.stability_margin_m;
+    assert!(
+        outcome.validation.min_stability_margin_m >= d_stab,
+        "{}",
+        outcome.validation.min_stability_margin_m
+    );
+    // Planned at D_stab, after the first pass, with the execution margin, found every attempt
+    // infeasible.
+    let cushion = planner.config.program.execution_margin_m;
+    assert_eq!(
+        outcome.planned_margin_m, d_stab,
+        "{:?}",
+        outcome.failed_attempts
+    );
+    let first_pass = planner.step_lengths().len() * 2;
+    assert!(outcome.failed_attempts.len() >= first_pass);
+    for failure in &outcome.failed_attempts[..first_pass] {
+        assert!(failure.to_string().contains("infeasible"), "{failure}");
+    }
+    // The margin is put back for the next step: from the standstill, with the cushion.
+    let standstill = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
+    let next = planner.plan_step(&standstill, &map, &AHEAD).unwrap();
+    assert_eq!(next.planned_margin_m, d_stab + cushion);
+}
