@@ -345,6 +345,8 @@ struct Tally {
     seen_state: bool,
     /// The least margin of the step under way.
     step_margin_m: Option<f64>,
+    /// When the stand let go of the body (its feet carried it), from the first truth.
+    stood_up_s: Option<f64>,
     /// Where the walk last made headway: (step count, distance).
     headway: (u64, f64),
     /// When a step last completed, on the run's clock; `None` until the next look at the time.
@@ -364,30 +366,17 @@ impl Tally {
         let p = t.body_pose.position_m;
         self.body_position_m = Some(p);
         let (x0, y0, yaw) = self.start;
-        self.step_margin_m = Some(
-            self.step_margin_m
-                .map_or(t.stability_margin_m, |m| m.min(t.stability_margin_m)),
-        );
         self.distance_m = (p[0] - x0) * yaw.cos() + (p[1] - y0) * yaw.sin();
         let stamp_ns = t.header.timestamp.as_nanos();
         if self.started_ns == 0 {
             self.started_ns = stamp_ns;
         }
-        let margin_m = t.stability_margin_m;
-        if self.min_margin_m.is_none_or(|m| margin_m < m) {
-            self.min_margin_m = Some(margin_m);
-            self.least_margin = Some(self.margin_sample(t, stamp_ns));
+        // On its stand the robot is not yet on a support: the margin counts from the stand-up.
+        if !t.on_stand {
+            self.stood_up_s
+                .get_or_insert(stamp_ns.saturating_sub(self.started_ns) as f64 / 1e9);
+            self.margin(t, stamp_ns);
         }
-        let dipping = margin_m < self.margin_floor_m;
-        if dipping && !self.in_margin_dip {
-            self.margin_dips += 1;
-            eprintln!(
-                "sim: stability margin {margin_m:.3} m, below D_stab {:.3} m: {}",
-                self.margin_floor_m,
-                self.margin_sample(t, stamp_ns)
-            );
-        }
-        self.in_margin_dip = dipping;
         if !t.slips.is_empty() {
             self.slips += t.slips.len() as u64;
             eprintln!("sim: legs {:?} slipped (step {})", t.slips, self.steps);
@@ -430,6 +419,25 @@ impl Tally {
         if let Some(f) = &t.failure {
             self.failure.get_or_insert(format!("sim: {f}"));
         }
+    }
+
+    fn margin(&mut self, t: &SimTruth, stamp_ns: u64) {
+        let margin_m = t.stability_margin_m;
+        self.step_margin_m = Some(self.step_margin_m.map_or(margin_m, |m| m.min(margin_m)));
+        if self.min_margin_m.is_none_or(|m| margin_m < m) {
+            self.min_margin_m = Some(margin_m);
+            self.least_margin = Some(self.margin_sample(t, stamp_ns));
+        }
+        let dipping = margin_m < self.margin_floor_m;
+        if dipping && !self.in_margin_dip {
+            self.margin_dips += 1;
+            eprintln!(
+                "sim: stability margin {margin_m:.3} m, below D_stab {:.3} m: {}",
+                self.margin_floor_m,
+                self.margin_sample(t, stamp_ns)
+            );
+        }
+        self.in_margin_dip = dipping;
     }
 
     /// What the robot stood on at a truth sample, for a report.
@@ -1076,6 +1084,7 @@ fn report(
         "distance_m": t.distance_m,
         "body_position_m": t.body_position_m,
         "duration_s": duration_s,
+        "stood_up_s": t.stood_up_s,
         "min_stability_margin_m": t.min_margin_m,
         "min_planned_margin_m": t.min_planned_margin_m,
         "least_margin": t.least_margin,
@@ -1160,6 +1169,7 @@ mod tests {
             feet_m: [[0.0; 3]; 6],
             contacts,
             stability_margin_m: margin_m,
+            on_stand: false,
             screws_m: [[0.8; 3]; 6],
             screw_loads_n: [[0.0; 3]; 6],
             collisions: vec![],
@@ -1182,6 +1192,11 @@ mod tests {
         let mut tipped = tripod;
         tipped[4] = false;
         tipped[1] = true;
+        // On its stand the robot has no support yet: not a dip, not the least margin.
+        let mut on_stand = truth_with(-1.0, [false; 6], 9);
+        on_stand.on_stand = true;
+        tally.truth(&on_stand);
+        assert_eq!((tally.margin_dips, tally.min_margin_m), (0, None));
         for (k, (m, c)) in [
             (0.30, all),
             (0.12, tripod),
@@ -1199,7 +1214,9 @@ mod tests {
         assert_eq!(tally.min_margin_m, Some(0.03));
         let least = tally.least_margin.unwrap();
         assert_eq!(least["stability_margin_m"], 0.03);
-        assert_eq!(least["time_s"], 2.0);
+        // From the first truth, on the stand; the stand let go a second later.
+        assert_eq!(least["time_s"], 3.0);
+        assert_eq!(tally.stood_up_s, Some(1.0));
         assert_eq!(least["legs_in_contact"], json!([1, 2, 3]));
     }
 

@@ -698,6 +698,9 @@ impl Message for Imu {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum StepPhase {
+    /// Standing up from the stand before the first step: feet reaching for the ground, the
+    /// body lifting and levelling. No plan is taken.
+    StandingUp,
     /// Holding position: no valid plan.
     Holding,
     /// Executing a plan's trajectories.
@@ -923,6 +926,10 @@ pub struct SimTruth {
     pub contacts: [bool; 6],
     /// The COG's margin inside the actual support polygon (negative outside).
     pub stability_margin_m: f64,
+    /// The body is still held on its stand (before the stand-up): the margin is not yet a
+    /// support's.
+    #[serde(default)]
+    pub on_stand: bool,
     /// The drives' screw lengths, legs 1-6.
     pub screws_m: [[f64; 3]; 6],
     /// Compressive screw loads from the contact forces, newtons.

@@ -59,6 +59,18 @@ pub enum ServoFault {
     },
     #[error("leg {leg} found no ground within {max_extension_m} m below its foothold")]
     NoGround { leg: u8, max_extension_m: f64 },
+    #[error("standing up: leg {leg} found no ground within {reach_m:.3} m below its foot")]
+    GroundOutOfReach { leg: u8, reach_m: f64 },
+    #[error("standing up: {stage} would put leg {leg} screw L{screw} {by_m:.3} m past its bound (with the margin): the ground under the feet is too uneven to stand on")]
+    StanceOutOfReach {
+        /// What the body was about to do: lift off its stand, or level.
+        stage: &'static str,
+        leg: u8,
+        screw: usize,
+        by_m: f64,
+    },
+    #[error("standing up: the feet do not fix a stance (collinear)")]
+    DegenerateStance,
     #[error("bus {interface} node {node}: EMCY 0x{error_code:04X}")]
     Emcy {
         interface: String,
@@ -166,8 +178,7 @@ impl Active {
     /// How much of the start offset is left at `t_s`: from 1 to 0 with zero slope at both
     /// ends (smoothstep), so the blend adds no step in speed.
     fn offset_weight(&self) -> f64 {
-        let u = (self.t_s / self.blend_s).clamp(0.0, 1.0);
-        1.0 - u * u * (3.0 - 2.0 * u)
+        1.0 - smoothstep(self.t_s / self.blend_s)
     }
 
     /// The plan clock's rate that keeps every swing foot still in the air, at its present
@@ -235,9 +246,15 @@ const SETTLED_M: f64 = 0.0002;
 /// How long a step waits for its drives to reach their commands, seconds.
 const SETTLE_TIMEOUT_S: f64 = 0.5;
 
+/// From 0 to 1 over `u` in [0, 1] with zero slope at both ends (clamped outside).
+pub(crate) fn smoothstep(u: f64) -> f64 {
+    let u = u.clamp(0.0, 1.0);
+    u * u * (3.0 - 2.0 * u)
+}
+
 /// A debounce time in whole cycles at `cycle_hz`: rounded up (a touchdown is never declared
 /// sooner than asked), one cycle at the least.
-fn debounce_cycles(debounce_s: f64, cycle_hz: f64) -> u32 {
+pub(crate) fn debounce_cycles(debounce_s: f64, cycle_hz: f64) -> u32 {
     // The tolerance keeps an exact multiple (5 ms at 1 kHz) from rounding up a cycle.
     ((debounce_s * cycle_hz - 1e-9).ceil() as u32).max(1)
 }
@@ -273,6 +290,43 @@ fn ramped_speed_m_s(
 
 /// How far a plan's Cf0 may be from the commanded screws.
 const START_TOLERANCE_M: f64 = 0.005;
+
+/// Never command outside the screws' bounds, nor faster than they go: `next` after `previous`,
+/// `dt_s` apart.
+pub(crate) fn checked_commands(
+    model: &RobotKinematics,
+    previous: &Screws,
+    next: &Screws,
+    dt_s: f64,
+) -> Result<(), ServoFault> {
+    for leg in LegId::all() {
+        let i = leg.index();
+        for s in 0..3 {
+            let (min_m, max_m) = (model.leg.screw_min_m[s], model.leg.screw_max_m[s]);
+            let length_m = next[i][s];
+            if !(length_m >= min_m && length_m <= max_m) {
+                return Err(ServoFault::OutOfBounds {
+                    leg: leg.number(),
+                    screw: s + 1,
+                    length_m,
+                    min_m,
+                    max_m,
+                });
+            }
+            let max_m_s = model.screw_max_speed_m_s;
+            let speed_m_s = (length_m - previous[i][s]).abs() / dt_s;
+            if speed_m_s > max_m_s {
+                return Err(ServoFault::TooFast {
+                    leg: leg.number(),
+                    screw: s + 1,
+                    speed_m_s,
+                    max_m_s,
+                });
+            }
+        }
+    }
+    Ok(())
+}
 
 impl ServoCore {
     pub fn new(
@@ -600,39 +654,10 @@ impl ServoCore {
                 next[i][s] = held_m;
             }
         }
-        // Never command outside the bounds.
-        for leg in LegId::all() {
-            let i = leg.index();
-            for s in 0..3 {
-                let (min_m, max_m) = (self.model.leg.screw_min_m[s], self.model.leg.screw_max_m[s]);
-                let length_m = next[i][s];
-                if !(length_m >= min_m && length_m <= max_m) {
-                    let fault = ServoFault::OutOfBounds {
-                        leg: leg.number(),
-                        screw: s + 1,
-                        length_m,
-                        min_m,
-                        max_m,
-                    };
-                    self.fault = Some(fault.clone());
-                    self.phase = StepPhase::Fault;
-                    return Err(fault);
-                }
-                // Nor faster than the screw goes.
-                let max_m_s = self.model.screw_max_speed_m_s;
-                let speed_m_s = (length_m - self.command_m[i][s]).abs() / dt;
-                if speed_m_s > max_m_s {
-                    let fault = ServoFault::TooFast {
-                        leg: leg.number(),
-                        screw: s + 1,
-                        speed_m_s,
-                        max_m_s,
-                    };
-                    self.fault = Some(fault.clone());
-                    self.phase = StepPhase::Fault;
-                    return Err(fault);
-                }
-            }
+        if let Err(fault) = checked_commands(&self.model, &self.command_m, &next, dt) {
+            self.fault = Some(fault.clone());
+            self.phase = StepPhase::Fault;
+            return Err(fault);
         }
         for i in 0..6 {
             for s in 0..3 {

@@ -9,6 +9,7 @@ pub mod core;
 pub mod node;
 pub mod odometry;
 pub mod servo_loop;
+pub mod stand_up;
 pub mod testing;
 pub mod touchdown;
 
@@ -18,3 +19,4 @@ pub use crate::servo_loop::{
     BusLayout, OperatorInput, Outbox, ServoError, ServoEvent, ServoLoop, ServoSetupError,
     StartPose, Tick,
 };
+pub use crate::stand_up::{StandUp, StandUpEvent, StandUpStage};

@@ -18,6 +18,7 @@ use hexapod_node::{decode_sample, Event, LocalSender, Node, ProcessArgs};
 use tracing::{debug, error, info, warn};
 
 use crate::servo_loop::{BusLayout, OperatorInput, Outbox, ServoEvent, ServoLoop, StartPose, Tick};
+use crate::stand_up::StandUpEvent;
 
 /// Command-line arguments of the servo process.
 #[derive(Debug, clap::Parser)]
@@ -236,6 +237,34 @@ fn log(event: &ServoEvent) {
                 "contacts changed; commanded feet z, mm: {}",
                 feet_z_mm.join(" ")
             );
+        }
+        ServoEvent::StandUp(StandUpEvent::Touched { leg, reach_m }) => {
+            info!(leg, reach_m, "standing up: foot on the ground")
+        }
+        ServoEvent::StandUp(StandUpEvent::Lifting) => {
+            info!("standing up: all six feet down, lifting the body off its stand")
+        }
+        ServoEvent::StandUp(StandUpEvent::Levelling {
+            raise_m,
+            roll_rad,
+            pitch_rad,
+        }) => info!(
+            raise_m,
+            roll_deg = roll_rad.to_degrees(),
+            pitch_deg = pitch_rad.to_degrees(),
+            "standing up: levelling the body to the feet"
+        ),
+        ServoEvent::StandUp(StandUpEvent::Ready) => {}
+        ServoEvent::StoodUp { body } => {
+            let p = body.position();
+            info!(
+                x_m = p.x,
+                y_m = p.y,
+                z_m = p.z,
+                roll_deg = body.orientation.roll_rad.to_degrees(),
+                pitch_deg = body.orientation.pitch_rad.to_degrees(),
+                "stood up: taking plans"
+            )
         }
         ServoEvent::OdometryFailed(e) => warn!("leg odometry: {e}"),
         ServoEvent::Stopped {

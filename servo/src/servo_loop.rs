@@ -21,7 +21,7 @@ use hexapod_bridge::CanFrame;
 use hexapod_model::config::RobotConfig;
 use hexapod_model::messages::{
     Header, OperatorAck, OperatorCommand, OperatorGoal, OperatorVerb, RobotState, ServoStatus,
-    StepComplete, StepPlan, Time, GROUND_FRAME,
+    StepComplete, StepPhase, StepPlan, Time, GROUND_FRAME,
 };
 use hexapod_model::{BodyPose, KinematicsError, LegId, RobotKinematics, Screws, YawPitchRoll};
 use nalgebra::Vector3;
@@ -30,6 +30,7 @@ use thiserror::Error;
 use crate::answers::SyncAnswers;
 use crate::core::{PlanRejected, ServoCore, ServoFault};
 use crate::odometry::{LegOdometry, OdometryError, TILT_TIME_CONSTANT_S};
+use crate::stand_up::{StandUp, StandUpEvent, StandUpStage};
 
 /// How long a bring-up that fails is started again while the drives may still be booting.
 pub const BOOT_WAIT_MS: u64 = 10_000;
@@ -184,6 +185,8 @@ pub enum ServoError {
     },
     #[error("leg odometry at bring-up: {0}")]
     Odometry(#[source] OdometryError),
+    #[error("the stand-up at bring-up: {0}")]
+    StandUp(#[source] ServoFault),
 }
 
 /// What happened in a call, for the shell to publish or log.
@@ -199,8 +202,14 @@ pub enum ServoEvent {
         interface: String,
         drives: usize,
     },
-    /// Every bus is up: the control cycle runs from now on.
+    /// Every bus is up: the control cycle runs from now on, the stand-up first.
     Running,
+    /// What the stand-up did (a foot found the ground, the body lifts, levels).
+    StandUp(StandUpEvent),
+    /// Stood up and levelled: the walk's servo core takes plans from now on.
+    StoodUp {
+        body: BodyPose,
+    },
     PlanAccepted {
         step_index: u64,
     },
@@ -287,6 +296,8 @@ struct BringingUp {
 
 #[derive(Debug, Clone)]
 struct Running {
+    /// Before the first step; `None` once stood up.
+    stand_up: Option<Box<StandUp>>,
     core: ServoCore,
     odometry: LegOdometry,
     odometry_failed: bool,
@@ -465,10 +476,30 @@ impl ServoLoop {
         }
     }
 
-    /// The body pose by leg odometry, once running.
+    /// The body pose by leg odometry once running (where the stand-up moves it before).
     pub fn body(&self) -> Option<BodyPose> {
         match &self.stage {
-            Stage::Running(r) => Some(r.odometry.body()),
+            Stage::Running(r) => Some(
+                r.stand_up
+                    .as_ref()
+                    .map_or_else(|| r.odometry.body(), |s| s.body()),
+            ),
+            _ => None,
+        }
+    }
+
+    /// The stand-up, until the robot has stood up.
+    pub fn stand_up(&self) -> Option<&StandUp> {
+        match &self.stage {
+            Stage::Running(r) => r.stand_up.as_deref(),
+            _ => None,
+        }
+    }
+
+    /// The phase the robot state reports, once running.
+    pub fn phase(&self) -> Option<StepPhase> {
+        match &self.stage {
+            Stage::Running(r) => Some(self.phase_of(r)),
             _ => None,
         }
     }
@@ -760,7 +791,8 @@ impl ServoLoop {
         self.start_running().map(|r| Stage::Running(Box::new(r)))
     }
 
-    /// The present screws, and the body standing on them at the start pose.
+    /// The present screws, and the body held on its stand over them at the start pose: the
+    /// ground frame's origin is the ground the feet would stand on there, level.
     fn start_running(&self) -> Result<Running, ServoError> {
         let mut screws = [[0.0; 3]; 6];
         for bus in &self.buses {
@@ -785,22 +817,25 @@ impl ServoLoop {
                 / 6.0;
         }
         let s = self.start;
-        let body = BodyPose::new(
+        let stand = BodyPose::new(
             Vector3::new(s.x_m, s.y_m, -feet_z_m),
             YawPitchRoll::new(s.yaw_rad, 0.0, 0.0),
         );
         let c = &self.config;
-        let core = ServoCore::new(
+        let stand_up = StandUp::new(
             self.model.clone(),
             c.touchdown.clone(),
+            c.stand_up.clone(),
             c.drives.cycle_hz,
             screws,
-            body,
-            0,
-        );
-        let odometry = LegOdometry::standing(self.model.clone(), body, &screws)
+            stand,
+        )
+        .map_err(ServoError::StandUp)?;
+        let (core, odometry) = self
+            .walk_from(screws, &screws, stand)
             .map_err(ServoError::Odometry)?;
         Ok(Running {
+            stand_up: Some(Box::new(stand_up)),
             core,
             odometry,
             odometry_failed: false,
@@ -809,6 +844,66 @@ impl ServoLoop {
             held_cycles: 0,
             quick_stopped: false,
         })
+    }
+
+    /// The walk's servo core from the commands, and its odometry from the measured screws,
+    /// the body standing at `body`.
+    fn walk_from(
+        &self,
+        commands_m: Screws,
+        measured_m: &Screws,
+        body: BodyPose,
+    ) -> Result<(ServoCore, LegOdometry), OdometryError> {
+        let c = &self.config;
+        let core = ServoCore::new(
+            self.model.clone(),
+            c.touchdown.clone(),
+            c.drives.cycle_hz,
+            commands_m,
+            body,
+            0,
+        );
+        let odometry = LegOdometry::standing(self.model.clone(), body, measured_m)?;
+        Ok((core, odometry))
+    }
+
+    /// Stood up: the walk's core and odometry take over from the levelled stance.
+    fn stood_up(&self, r: &mut Running, out: &mut Outbox) {
+        let Some(stand_up) = r.stand_up.take_if(|s| s.stage() == StandUpStage::Ready) else {
+            return;
+        };
+        let body = stand_up.body();
+        match self.walk_from(*stand_up.commands_m(), &r.screws_m, body) {
+            Ok((core, odometry)) => {
+                r.core = core;
+                r.odometry = odometry;
+                out.events.push(ServoEvent::StoodUp { body });
+            }
+            Err(e) => {
+                let fault = match e {
+                    OdometryError::Kinematics { leg, source } => ServoFault::Kinematics {
+                        leg,
+                        reason: format!("the stood-up stance: {source}"),
+                    },
+                    OdometryError::TooFewContacts(_) | OdometryError::Degenerate => {
+                        ServoFault::DegenerateStance
+                    }
+                };
+                r.core.fault(fault.clone());
+                out.events.push(ServoEvent::QuickStop(fault));
+                r.quick_stopped = true;
+                r.stand_up = Some(stand_up);
+            }
+        }
+    }
+
+    /// The phase the state reports: standing up until the walk's core takes over.
+    fn phase_of(&self, r: &Running) -> StepPhase {
+        match &r.stand_up {
+            Some(_) if r.core.current_fault().is_some() => StepPhase::Fault,
+            Some(_) => StepPhase::StandingUp,
+            None => r.core.phase(),
+        }
     }
 
     /// One control cycle, on the feedback received since the last.
@@ -846,9 +941,15 @@ impl ServoLoop {
             self.plans.len()
         };
         let max_age_s = self.config.drives.plan_max_age_s;
+        let standing_up = r.stand_up.is_some();
         for plan in self.plans.drain(..plans) {
-            let taken = plan_age_check(&plan, tick.stamp_ns, max_age_s)
-                .and_then(|()| r.core.accept_plan(&plan));
+            let taken = plan_age_check(&plan, tick.stamp_ns, max_age_s).and_then(|()| {
+                if standing_up {
+                    Err(PlanRejected::Busy(StepPhase::StandingUp))
+                } else {
+                    r.core.accept_plan(&plan)
+                }
+            });
             out.events.push(match taken {
                 Ok(()) => ServoEvent::PlanAccepted {
                     step_index: plan.step_index,
@@ -872,10 +973,21 @@ impl ServoLoop {
             for bus in &mut self.buses {
                 bus.sync_answers.await_next_sync();
             }
-            r.core.cycle(&currents, &r.screws_m)
+            match (&mut r.stand_up, r.core.current_fault()) {
+                (Some(_), Some(fault)) => Err(fault.clone()),
+                (Some(stand_up), None) => stand_up.cycle(&currents).map(|(commands, happened)| {
+                    out.events
+                        .extend(happened.into_iter().map(ServoEvent::StandUp));
+                    commands
+                }),
+                (None, _) => r.core.cycle(&currents, &r.screws_m),
+            }
         } else {
             r.held_cycles += 1;
-            Ok(*r.core.commands_m())
+            Ok(match &r.stand_up {
+                Some(stand_up) => *stand_up.commands_m(),
+                None => *r.core.commands_m(),
+            })
         };
         let targets = result.and_then(|commands| self.targets_counts(&commands));
         match targets {
@@ -920,26 +1032,33 @@ impl ServoLoop {
                 }),
             });
         }
+        self.stood_up(r, out);
         // The robot state from the measured screws: the body by leg odometry, levelled by
         // the IMU with a time constant long against its noise, short against the tilt the
-        // legs' estimate picks up over a step.
-        match r
-            .odometry
-            .update(&r.screws_m, r.core.contacts(), r.core.load_onset_cycles())
-        {
-            Ok(_) => r.odometry_failed = false,
-            Err(e) => {
-                if !r.odometry_failed {
-                    out.events.push(ServoEvent::OdometryFailed(e));
+        // legs' estimate picks up over a step. Standing up, the body is where the stand-up
+        // moves it (on the stand, then over the feet it found).
+        if r.stand_up.is_none() {
+            match r
+                .odometry
+                .update(&r.screws_m, r.core.contacts(), r.core.load_onset_cycles())
+            {
+                Ok(_) => r.odometry_failed = false,
+                Err(e) => {
+                    if !r.odometry_failed {
+                        out.events.push(ServoEvent::OdometryFailed(e));
+                    }
+                    r.odometry_failed = true;
                 }
-                r.odometry_failed = true;
+            }
+            if let Some(reference) = self.imu {
+                let tilt_gain = (1.0 / self.config.drives.cycle_hz / TILT_TIME_CONSTANT_S).min(1.0);
+                r.odometry.level_toward(&reference, tilt_gain);
             }
         }
-        if let Some(reference) = self.imu {
-            let tilt_gain = (1.0 / self.config.drives.cycle_hz / TILT_TIME_CONSTANT_S).min(1.0);
-            r.odometry.level_toward(&reference, tilt_gain);
-        }
-        let body = r.odometry.body();
+        let (body, contacts) = match &r.stand_up {
+            Some(stand_up) => (stand_up.body(), stand_up.contacts()),
+            None => (r.odometry.body(), r.core.contacts()),
+        };
         let timestamp = Time::from_nanos(tick.stamp_ns);
         if r.core.step_index() != step_before {
             // The touchdown configuration, for the next plan.
@@ -964,10 +1083,10 @@ impl ServoLoop {
                 header: Header::new(timestamp, self.state_seq, GROUND_FRAME),
                 screws_m: r.screws_m,
                 feet_body_m,
-                contacts: r.core.contacts(),
+                contacts,
                 body_pose: body,
                 step_index: r.core.step_index(),
-                phase: r.core.phase(),
+                phase: self.phase_of(r),
             }));
         }
         if std::mem::take(&mut self.operator.status_owed)

@@ -76,6 +76,8 @@ struct Rig {
     emcy: Vec<(usize, usize, Emcy)>,
     /// Every target the loop sent, (leg, screw, metres).
     targets: Vec<(usize, usize, f64)>,
+    /// When the stand-up ended, on the rig's clock.
+    stood_up_ms: u64,
 }
 
 impl Rig {
@@ -119,12 +121,14 @@ impl Rig {
             events: Vec::new(),
             emcy: Vec::new(),
             targets: Vec::new(),
+            stood_up_ms: 0,
         }
     }
 
-    /// The stamp of the next tick: the rig's clock, from 1 s (the shipped plan's stamp).
+    /// The stamp of the next tick: the rig's clock, at 1 s (the shipped plan's stamp) when the
+    /// robot has stood up, the state the plan is made from.
     fn stamp_ns(&self) -> u64 {
-        1_000_000_000 + self.now_ms * 1_000_000
+        (1_000_000_000 + self.now_ms * 1_000_000).saturating_sub(self.stood_up_ms * 1_000_000)
     }
 
     /// The leg and screw of drive `k` of bus `b`.
@@ -203,8 +207,21 @@ impl Rig {
         }
     }
 
-    /// Boot the drives and run until the loop has brought every bus up.
+    /// Boot the drives, bring every bus up and stand up: the loop takes plans from then on.
     fn bring_up(&mut self) {
+        self.bring_up_buses();
+        for _ in 0..20_000 {
+            if self.servo.phase() == Some(StepPhase::Holding) {
+                self.stood_up_ms = self.now_ms;
+                return;
+            }
+            self.tick();
+        }
+        panic!("the stand-up did not finish: {:?}", self.events);
+    }
+
+    /// Boot the drives and run until the loop has brought every bus up.
+    fn bring_up_buses(&mut self) {
         for (b, drives) in self.buses.iter_mut().enumerate() {
             for d in drives.iter_mut() {
                 for f in d.boot(0) {
@@ -444,10 +461,19 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
     for _ in 0..10 {
         rig.tick();
     }
-    let states = rig.events_of(|e| match e {
-        ServoEvent::State(s) => Some(s),
-        _ => None,
-    });
+    // From the stand-up's end, where the rig's clock starts again at 1 s.
+    let stood_up = rig
+        .events
+        .iter()
+        .position(|e| matches!(e, ServoEvent::StoodUp { .. }))
+        .expect("stood up");
+    let states: Vec<_> = rig.events[stood_up..]
+        .iter()
+        .filter_map(|e| match e {
+            ServoEvent::State(s) => Some(s),
+            _ => None,
+        })
+        .collect();
     assert!(states.len() > 100, "{} states", states.len());
     for w in states.windows(2) {
         assert_eq!(w[1].header.seq, w[0].header.seq + 1);
@@ -465,6 +491,91 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
         odometry_off_m < 0.005,
         "odometry {odometry_off_m} m off the plan"
     );
+}
+
+#[test]
+fn the_loop_stands_up_onto_ground_below_its_feet_before_it_takes_a_plan() {
+    // The robot held on its stand with every foot 2 cm above flat ground.
+    let (robot, plan) = planned_step();
+    let mut rig = Rig::new(&robot, flat(|_, _| -0.02));
+    rig.bring_up_buses();
+    let stand = rig.servo.body().unwrap();
+    assert_eq!(rig.servo.phase(), Some(StepPhase::StandingUp));
+    rig.servo.plan(plan);
+    rig.tick();
+    assert!(
+        matches!(
+            rig.refusals()[..],
+            [PlanRejected::Busy(StepPhase::StandingUp)]
+        ),
+        "{:?}",
+        rig.refusals()
+    );
+    for _ in 0..10_000 {
+        if rig.servo.phase() == Some(StepPhase::Holding) {
+            break;
+        }
+        rig.tick();
+    }
+    assert_eq!(
+        rig.servo.phase(),
+        Some(StepPhase::Holding),
+        "{:?}",
+        rig.faults()
+    );
+    for _ in 0..50 {
+        rig.tick();
+    }
+    // Each foot found the ground 2 cm down (the rig loads a foot from a millimetre above it),
+    // within the debounce's travel.
+    let reaches: Vec<(u8, f64)> = rig
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            ServoEvent::StandUp(hexapod_servo::StandUpEvent::Touched { leg, reach_m }) => {
+                Some((*leg, *reach_m))
+            }
+            _ => None,
+        })
+        .collect();
+    assert_eq!(reaches.len(), 6, "{reaches:?}");
+    for (leg, reach_m) in &reaches {
+        assert!(
+            (0.019..0.0205).contains(reach_m),
+            "leg {leg} reached {reach_m} m"
+        );
+    }
+    // The state said so meanwhile, and the walk's core starts with the body levelled over
+    // the feet: 2 cm lower than the stand held it, level.
+    let phases: Vec<StepPhase> = rig
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            ServoEvent::State(s) => Some(s.phase),
+            _ => None,
+        })
+        .collect();
+    assert!(phases.len() > 100, "{} states", phases.len());
+    let standing_up = phases
+        .iter()
+        .take_while(|p| **p == StepPhase::StandingUp)
+        .count();
+    assert!(
+        standing_up > 100 && standing_up < phases.len(),
+        "{standing_up} of {} states standing up",
+        phases.len()
+    );
+    assert!(phases[standing_up..]
+        .iter()
+        .all(|p| *p == StepPhase::Holding));
+    let body = rig.core().planned_body();
+    let drop_m = stand.position().z - body.position().z;
+    assert!(
+        (drop_m - 0.02).abs() < 0.001,
+        "the body came down {drop_m} m"
+    );
+    assert!(body.orientation.roll_rad.abs() < 1e-3 && body.orientation.pitch_rad.abs() < 1e-3);
+    assert!(rig.faults().is_empty(), "{:?}", rig.faults());
 }
 
 #[test]

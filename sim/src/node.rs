@@ -128,15 +128,23 @@ pub fn main(args: Args) -> Result<()> {
     }
     let robot = TrueRobot::of(&model, &set)?;
     info!(truth = ?robot.summary(), "sim: the true robot");
-    let world = World::standing(robot, terrain, x, y, yaw, &[standstill; 6])
-        .context("placing the robot at its start")?;
+    let world = World::on_stand(
+        robot,
+        terrain,
+        x,
+        y,
+        yaw,
+        &[standstill; 6],
+        set.sim.stand.clearance_m,
+    )
+    .context("placing the robot on its stand at its start")?;
     let plant = Plant::new(drives, world, 1.0 / set.robot.drives.cycle_hz);
     info!(
         terrain = %terrain_spec,
         x, y, yaw_deg = yaw.to_degrees(),
         transport = %buses[0].transport.kind(),
         buses = buses.len(),
-        "sim: robot standing"
+        "sim: robot on its stand"
     );
 
     let stop = Arc::new(AtomicBool::new(false));

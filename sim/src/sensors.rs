@@ -125,6 +125,7 @@ impl Sensors {
                 } else {
                     -1.0
                 },
+                on_stand: o.on_stand,
                 screws_m: plant.screw_lengths(),
                 screw_loads_n: o.screw_loads_n,
                 collisions: o.checks.collisions.clone(),

@@ -93,6 +93,9 @@ pub struct Observation {
     /// Signed distance of the COG's ground projection inside the support polygon of the feet in
     /// contact (negative outside).
     pub stability_margin_m: f64,
+    /// The body is held on its stand (before the stand-up): the stand carries what the feet
+    /// do not, so the margin is not yet a support's.
+    pub on_stand: bool,
     pub checks: Checks,
 }
 
@@ -103,9 +106,37 @@ pub struct World {
     terrain: HeightField,
     contacts: [Option<Vector3<f64>>; 6],
     body: BodyPose,
+    /// Where the stand holds the body, until the feet carry it.
+    stand: Option<BodyPose>,
 }
 
 impl World {
+    /// The robot on its stand at `(x, y)` facing `yaw_rad`, on the drives' screw readings
+    /// given: level, its feet clear of the ground, the one nearest it `clearance_m` above.
+    /// The stand holds the body there until the feet carry its weight with the COG over them
+    /// (the stand-up), whatever the ground.
+    pub fn on_stand(
+        robot: TrueRobot,
+        terrain: HeightField,
+        x: f64,
+        y: f64,
+        yaw_rad: f64,
+        screws: &Screws,
+        clearance_m: f64,
+    ) -> Result<Self, WorldError> {
+        let (_, low) = lowest_level_pose(&robot, &terrain, x, y, yaw_rad, screws)?;
+        let stand = BodyPose::new(low.position() + Vector3::z() * clearance_m, low.orientation);
+        let mut world = Self {
+            robot,
+            terrain,
+            contacts: [None; 6],
+            body: stand,
+            stand: Some(stand),
+        };
+        world.observe(screws)?;
+        Ok(world)
+    }
+
     /// The robot standing at `(x, y)` facing `yaw_rad` on the drives' screw readings given:
     /// level, as low as its feet allow, every foot within a millimetre of the terrain in
     /// contact.
@@ -117,21 +148,7 @@ impl World {
         yaw_rad: f64,
         screws: &Screws,
     ) -> Result<Self, WorldError> {
-        let orientation = YawPitchRoll::new(yaw_rad, 0.0, 0.0);
-        let feet = feet_body(&robot, screws)?;
-        let level = BodyPose::new(Vector3::new(x, y, 0.0), orientation);
-        // Body height: the highest that puts no foot below the terrain is set by the foot that
-        // meets the terrain first.
-        let mut z = f64::NEG_INFINITY;
-        for f in &feet {
-            let g = level.body_to_ground(f);
-            let ground = height(&terrain, g.x, g.y);
-            if !ground.is_finite() {
-                return Err(WorldError::OffTerrain);
-            }
-            z = z.max(ground - g.z);
-        }
-        let body = BodyPose::new(Vector3::new(x, y, z), orientation);
+        let (feet, body) = lowest_level_pose(&robot, &terrain, x, y, yaw_rad, screws)?;
         let mut contacts = [None; 6];
         for (i, f) in feet.iter().enumerate() {
             let g = body.body_to_ground(f);
@@ -144,6 +161,7 @@ impl World {
             terrain,
             contacts,
             body,
+            stand: None,
         };
         world.observe(screws)?;
         Ok(world)
@@ -161,11 +179,21 @@ impl World {
         &self.body
     }
 
+    /// Whether the stand still holds the body.
+    pub fn is_on_stand(&self) -> bool {
+        self.stand.is_some()
+    }
+
     /// Update with the drives' screw readings: contacts, body pose, loads, checks.
     pub fn observe(&mut self, screws: &Screws) -> Result<Observation, WorldError> {
         let feet = feet_body(&self.robot, screws)?;
         // The COG in the body frame moves with the legs only: once for every pose tried.
         let cog_body = self.robot.cog_body(&feet);
+        if let Some(stand) = self.stand {
+            if let Some(observation) = self.observe_on_stand(stand, screws, &feet, &cog_body)? {
+                return Ok(observation);
+            }
+        }
         let mut touched = [false; 6];
         // Contacts change a few at a time; settle them against the refitted pose: touchdowns
         // count at once, and then one foot that carries nothing lifts off before the pose is
@@ -230,8 +258,75 @@ impl World {
             contacts,
             screw_loads_n,
             stability_margin_m,
+            on_stand: false,
             checks,
         })
+    }
+
+    /// The body held on its stand: feet touch down where they reach the ground and lift off
+    /// where they are pulled clear of it, each pressed one carrying its spring's load (the
+    /// stand the rest), no foot slides. The stand lets go, and `None` is returned for the
+    /// free robot's observation, once three feet or more carry the whole weight with the COG
+    /// over them.
+    fn observe_on_stand(
+        &mut self,
+        stand: BodyPose,
+        screws: &Screws,
+        feet: &[Vector3<f64>; 6],
+        cog_body: &Vector3<f64>,
+    ) -> Result<Option<Observation>, WorldError> {
+        self.body = stand;
+        let mut touched = [false; 6];
+        let mut forces_n = [0.0; 6];
+        for (i, f) in feet.iter().enumerate() {
+            let g = stand.body_to_ground(f);
+            match self.contacts[i] {
+                None => {
+                    let ground = height(&self.terrain, g.x, g.y);
+                    if g.z - ground <= TOUCHDOWN_M {
+                        self.contacts[i] = Some(Vector3::new(g.x, g.y, ground));
+                        touched[i] = true;
+                    }
+                }
+                Some(c) if g.z - c.z > UNLOADED_M => self.contacts[i] = None,
+                Some(_) => {}
+            }
+            if let Some(c) = self.contacts[i] {
+                forces_n[i] = FOOT_STIFFNESS_N_PER_M * (c.z - g.z).max(0.0);
+            }
+        }
+        let cog = stand.body_to_ground(cog_body);
+        let support: Vec<Vector2<f64>> = self
+            .contacts
+            .iter()
+            .flatten()
+            .map(|c| Vector2::new(c.x, c.y))
+            .collect();
+        let stability_margin_m = if support.len() >= 3 {
+            margin_in_hull(&Vector2::new(cog.x, cog.y), &support)
+        } else {
+            f64::NEG_INFINITY
+        };
+        let weight_n = self.robot.body.total_mass_kg * GRAVITY_M_S2;
+        if support.len() >= 3
+            && forces_n.iter().sum::<f64>() >= weight_n
+            && stability_margin_m > 0.0
+        {
+            self.stand = None;
+            return Ok(None);
+        }
+        let screw_loads_n = self.screw_loads(feet, &forces_n)?;
+        let feet_m = feet.map(|f| stand.body_to_ground(&f));
+        let checks = self.check(&self.robot.true_screws(screws), &feet_m, &touched)?;
+        Ok(Some(Observation {
+            body: stand,
+            feet_m,
+            contacts: self.contacts.map(|c| c.is_some()),
+            screw_loads_n,
+            stability_margin_m,
+            on_stand: true,
+            checks,
+        }))
     }
 
     /// A foot in contact that carries nothing, to lift off: the others (three at least) would
@@ -519,6 +614,31 @@ impl World {
         let min = heights.iter().copied().fold(f64::INFINITY, f64::min);
         max - min
     }
+}
+
+/// The robot's feet (body frame) on the screws given, and the body level at `(x, y)` facing
+/// `yaw_rad` as low as they allow: the foot nearest the terrain touches it.
+fn lowest_level_pose(
+    robot: &TrueRobot,
+    terrain: &HeightField,
+    x: f64,
+    y: f64,
+    yaw_rad: f64,
+    screws: &Screws,
+) -> Result<([Vector3<f64>; 6], BodyPose), WorldError> {
+    let orientation = YawPitchRoll::new(yaw_rad, 0.0, 0.0);
+    let feet = feet_body(robot, screws)?;
+    let level = BodyPose::new(Vector3::new(x, y, 0.0), orientation);
+    let mut z = f64::NEG_INFINITY;
+    for f in &feet {
+        let g = level.body_to_ground(f);
+        let ground = height(terrain, g.x, g.y);
+        if !ground.is_finite() {
+            return Err(WorldError::OffTerrain);
+        }
+        z = z.max(ground - g.z);
+    }
+    Ok((feet, BodyPose::new(Vector3::new(x, y, z), orientation)))
 }
 
 /// Terrain height, or minus infinity off the terrain (no ground there).
@@ -877,5 +997,75 @@ mod tests {
             matches!(world, Err(WorldError::Falling { feet: 1, .. })),
             "{world:?}"
         );
+    }
+
+    #[test]
+    fn on_its_stand_the_body_stays_put_until_its_feet_carry_the_weight() {
+        let m = model();
+        let screws = standstill(&m);
+        // A slope of 5 degrees up to the left with bumps of up to 3 cm.
+        let terrain = HeightField::from_fn(-2.0, -2.0, 0.01, 400, 400, |x, y| {
+            y * 5f64.to_radians().tan() + 0.03 * (6.0 * x).sin() * (4.0 * y).cos()
+        })
+        .unwrap();
+        let mut world =
+            World::on_stand(TrueRobot::exact(&m), terrain, 0.0, 0.0, 0.0, &screws, 0.03).unwrap();
+        let stand = *world.body();
+        // The feet as the stand holds them: clear of the ground, the nearest by 3 cm.
+        let start = world.observe(&screws).unwrap();
+        assert!(start.on_stand && start.contacts == [false; 6]);
+        let gaps: Vec<f64> = start
+            .feet_m
+            .iter()
+            .map(|f| f.z - height(world.terrain(), f.x, f.y))
+            .collect();
+        let nearest = gaps.iter().copied().fold(f64::INFINITY, f64::min);
+        let furthest = gaps.iter().copied().fold(0.0, f64::max);
+        assert!((nearest - 0.03).abs() < 1e-9, "{gaps:?}");
+        assert!(furthest > 0.05, "uneven enough: {gaps:?}");
+        // Each foot reaches straight down 0.1 mm a cycle until it touches, then all six press
+        // on together.
+        let feet_body = m.feet_body_from_screws(&screws).unwrap();
+        let mut reach_m = [0.0f64; 6];
+        let mut pressed_m = 0.0;
+        let mut released = None;
+        for _ in 0..2000 {
+            let command: Screws = std::array::from_fn(|i| {
+                let foot = feet_body[i] - Vector3::z() * reach_m[i];
+                m.screws_from_body(LegId::from_index(i), &foot).unwrap()
+            });
+            let o = world.observe(&command).unwrap();
+            if !o.on_stand {
+                released = Some(o);
+                break;
+            }
+            assert_eq!(o.body, stand, "the stand holds the body");
+            for (i, loads) in o.screw_loads_n.iter().enumerate() {
+                // A foot off the ground carries nothing.
+                if !o.contacts[i] {
+                    assert_eq!(*loads, [0.0; 3], "leg {}", i + 1);
+                }
+            }
+            let all_down = o.contacts.iter().all(|c| *c);
+            if all_down {
+                pressed_m += 1e-4;
+            }
+            for (reach, down) in reach_m.iter_mut().zip(o.contacts) {
+                if all_down || !down {
+                    *reach += 1e-4;
+                }
+            }
+        }
+        let o = released.expect("the feet took the weight");
+        // Let go once the six springs carry the 2550 N: a mean press of 0.43 mm past the
+        // ground, from feet that touched down up to the touchdown band's 0.5 mm above it.
+        assert!((0.0008..0.0011).contains(&pressed_m), "{pressed_m} m");
+        assert_eq!(o.contacts, [true; 6]);
+        assert!(o.stability_margin_m > 0.2, "{}", o.stability_margin_m);
+        // The feet hold the body where the stand did, less their give.
+        assert!((o.body.position() - stand.position()).norm() < 1e-3);
+        assert!(!world.is_on_stand());
+        let loads_n: f64 = o.screw_loads_n.iter().flatten().sum();
+        assert!(loads_n > 0.0);
     }
 }

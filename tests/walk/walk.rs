@@ -247,6 +247,24 @@ fn the_stack_climbs_the_paper_stairs() {
 }
 
 #[test]
+#[ignore = "minutes of walking; run by tests/walk/run"]
+fn the_stack_stands_up_on_rough_ground_and_walks_over_it() {
+    // Off the rough terrain's level start pad, at (2.5, 0.3): the ground under the six RCMKM
+    // feet spans 4.2 cm there (the robot could not be placed standing here before the
+    // stand-up). It starts on its stand, the nearest foot 3 cm above the ground.
+    let (report, stderr, code) = walk("rough", &["--start", "2.5,0.3,0"]);
+    assert_safe_walk(&report, &stderr, code);
+    // The stand let go once the feet carried the robot: not before the nearest foot had reached
+    // down the stand's 3 cm at the extension speed (1.5 s), and by the end of the lift (the
+    // furthest foot 7.2 cm down, 3.6 s, and the 1 cm lift), within seconds of the bring-up.
+    let stood_up_s = report["stood_up_s"].as_f64().unwrap();
+    assert!(
+        (1.5..10.0).contains(&stood_up_s),
+        "stood up after {stood_up_s} s: {stderr}"
+    );
+}
+
+#[test]
 #[ignore = "a walk of its own; run by tests/walk/run"]
 fn a_walk_at_twice_the_wall_clock_keeps_every_process_in_step() {
     // Every process on the simulated clock: the clouds' stamps must match the poses', the

@@ -18,6 +18,7 @@ pub struct RobotConfig {
     pub leg: LegConfig,
     pub drives: DrivesConfig,
     pub touchdown: TouchdownConfig,
+    pub stand_up: StandUpConfig,
     pub legs: Vec<HipConfig>,
 }
 
@@ -107,6 +108,21 @@ pub struct TouchdownConfig {
     pub approach_decel_m_s2: f64,
 }
 
+/// The stand-up before the first step: the robot, held on its stand, finds the ground with
+/// every foot (the touchdown settings' speed and detection), lifts itself off the stand and
+/// levels its body to its feet.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StandUpConfig {
+    /// How far below where it starts a foot may reach for the ground.
+    pub max_reach_m: f64,
+    /// How far the six feet press down together once all are down: the body comes off its
+    /// stand by this much less the feet's give.
+    pub lift_m: f64,
+    /// How far inside its bounds every screw of the stance stood on must stay.
+    pub screw_margin_m: f64,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HipConfig {
@@ -152,6 +168,11 @@ impl Validate for RobotConfig {
         p.positive(at.key("extension_speed_m_s"), t.extension_speed_m_s);
         p.non_negative(at.key("approach_band_m"), t.approach_band_m);
         p.positive(at.key("approach_decel_m_s2"), t.approach_decel_m_s2);
+        let at = root.key("stand_up");
+        let u = &self.stand_up;
+        p.positive(at.key("max_reach_m"), u.max_reach_m);
+        p.non_negative(at.key("lift_m"), u.lift_m);
+        p.non_negative(at.key("screw_margin_m"), u.screw_margin_m);
         self.validate_legs(&root.key("legs"), p);
     }
 }

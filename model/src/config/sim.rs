@@ -10,6 +10,7 @@ pub struct SimConfig {
     pub terrain: TerrainConfig,
     pub camera: CameraConfig,
     pub imu: ImuConfig,
+    pub stand: StandConfig,
     /// The true robot, which differs from robot.toml's model as real hardware does; only the
     /// simulator knows it. Absent: the model itself (`exact`).
     #[serde(default)]
@@ -46,6 +47,15 @@ pub struct CameraConfig {
     /// Fraction of pixels randomly invalid.
     pub dropout_fraction: f64,
     pub max_range_m: f64,
+}
+
+/// The stand the simulated robot starts on, before its stand-up.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StandConfig {
+    /// How far above the ground the stand holds the foot nearest it, the body level at the
+    /// RCMKM standstill: the others are as far above as the ground under them is uneven.
+    pub clearance_m: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -159,6 +169,7 @@ impl Validate for SimConfig {
                 "must name a generator or an .asc file",
             );
         }
+        p.non_negative(root.key("stand").key("clearance_m"), self.stand.clearance_m);
         let at = root.key("camera");
         let c = &self.camera;
         if !(1..=640).contains(&c.width_px) {
