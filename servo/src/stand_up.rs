@@ -2,8 +2,10 @@
 //! its feet not all touching, stands up on its six feet and levels its body to them.
 //!
 //! 1. **Reach.** Every leg extends its foot straight down at the touchdown extension speed
-//!    until its load shows (the walk's force estimation, the same debounce), then brakes to a
-//!    stop. A leg that reaches `max_reach_m` without ground is refused, naming it.
+//!    until its load shows (the walk's force estimation, the same debounce), brakes to a stop
+//!    and draws back to where the load began, so that no foot carries more than its touch
+//!    while the others still reach. A leg that reaches `max_reach_m` without ground is
+//!    refused, naming it.
 //! 2. **Lift.** With all six down, the six feet press down together by `lift_m`, lifting the
 //!    body off its stand onto them.
 //! 3. **Level.** The body moves to the rigid fit of the standing stance (the RCMKM footprint)
@@ -40,7 +42,7 @@ pub enum StandUpStage {
 /// Something that happened in a cycle, for the log.
 #[derive(Debug, Clone, PartialEq)]
 pub enum StandUpEvent {
-    /// A leg's load showed after it had reached this far down.
+    /// A leg's load showed; it began this far down, where the foot comes to rest.
     Touched { leg: u8, reach_m: f64 },
     /// All six feet down and stopped; the body is lifted off its stand.
     Lifting,
@@ -60,6 +62,8 @@ struct Reach {
     reach_m: f64,
     speed_m_s: f64,
     touched: bool,
+    /// How far down the foot's load began: where it comes to rest.
+    onset_m: f64,
     stopped: bool,
 }
 
@@ -240,21 +244,38 @@ impl StandUp {
                     self.debounce_cycles,
                 );
                 if reach.touched {
+                    // The load began a debounce ago.
+                    reach.onset_m = reach.reach_m
+                        - reach.speed_m_s * dt * f64::from(self.debounce_cycles.saturating_sub(1));
                     events.push(StandUpEvent::Touched {
                         leg: leg.number(),
-                        reach_m: reach.reach_m,
+                        reach_m: reach.onset_m,
                     });
                 }
             }
             // Up to the extension speed while reaching, down to rest once loaded, at the
-            // approach deceleration both ways.
-            reach.speed_m_s = if reach.touched {
-                (reach.speed_m_s - td.approach_decel_m_s2 * dt).max(0.0)
+            // approach deceleration both ways; then drawn back to where the load began, as in
+            // the walk. A foot left pressing on by its debounce and braking carries several
+            // hundred newtons: four such lift the body off its stand before the last feet are
+            // down, onto whatever support those four give.
+            let a = td.approach_decel_m_s2;
+            let wanted_m_s = if reach.touched {
+                // Toward the onset, as fast as it can still stop there.
+                let to_go_m = reach.onset_m - reach.reach_m;
+                to_go_m.signum() * td.extension_speed_m_s.min((2.0 * a * to_go_m.abs()).sqrt())
             } else {
-                (reach.speed_m_s + td.approach_decel_m_s2 * dt).min(td.extension_speed_m_s)
+                td.extension_speed_m_s
             };
-            reach.stopped = reach.touched && reach.speed_m_s == 0.0;
+            reach.speed_m_s += (wanted_m_s - reach.speed_m_s).clamp(-a * dt, a * dt);
             reach.reach_m += reach.speed_m_s * dt;
+            if reach.touched
+                && (reach.onset_m - reach.reach_m).abs() <= a * dt * dt
+                && reach.speed_m_s.abs() <= a * dt
+            {
+                reach.reach_m = reach.onset_m;
+                reach.speed_m_s = 0.0;
+                reach.stopped = true;
+            }
             // The ground is out of reach past `max_reach_m`, or past where the leg's screws
             // (less the margin) end.
             let foot = self.start_body_m[i] - Vector3::z() * reach.reach_m;
@@ -545,7 +566,7 @@ mod tests {
             assert!(start.z > ground, "leg {} starts on the ground", i + 1);
             let pressed_m = ground - down[i].z;
             assert!(
-                (0.0..0.001).contains(&pressed_m),
+                (0.0..0.0003).contains(&pressed_m),
                 "leg {} pressed {pressed_m} m",
                 i + 1
             );
