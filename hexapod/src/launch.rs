@@ -336,8 +336,10 @@ struct Tally {
     started_ns: u64,
     /// Touchdowns on an edge or a steep cell, by the sim's own check.
     edge_touchdowns: u64,
-    /// Feet that slipped, once per world observation each slipped in.
+    /// Slips: a foot sliding over its friction, counted once until a truth in which it did not.
     slips: u64,
+    /// The legs slipping by the newest truth.
+    slipping: Vec<u8>,
     /// The standing start (x, y, yaw): distance is measured along its heading.
     start: (f64, f64, f64),
     /// Where the body is, by the newest truth.
@@ -347,6 +349,9 @@ struct Tally {
     step_margin_m: Option<f64>,
     /// When the stand let go of the body (its feet carried it), from the first truth.
     stood_up_s: Option<f64>,
+    /// The feet on the ground, and whether the stand still held the body, by the newest truth.
+    final_contacts: Option<[bool; 6]>,
+    final_on_stand: bool,
     /// Where the walk last made headway: (step count, distance).
     headway: (u64, f64),
     /// When a step last completed, on the run's clock; `None` until the next look at the time.
@@ -365,6 +370,8 @@ impl Tally {
     fn truth(&mut self, t: &SimTruth) {
         let p = t.body_pose.position_m;
         self.body_position_m = Some(p);
+        self.final_contacts = Some(t.contacts);
+        self.final_on_stand = t.on_stand;
         let (x0, y0, yaw) = self.start;
         self.distance_m = (p[0] - x0) * yaw.cos() + (p[1] - y0) * yaw.sin();
         let stamp_ns = t.header.timestamp.as_nanos();
@@ -377,10 +384,20 @@ impl Tally {
                 .get_or_insert(stamp_ns.saturating_sub(self.started_ns) as f64 / 1e9);
             self.margin(t, stamp_ns);
         }
-        if !t.slips.is_empty() {
-            self.slips += t.slips.len() as u64;
-            eprintln!("sim: legs {:?} slipped (step {})", t.slips, self.steps);
+        // A foot sliding over several truths is one slip: counted at its onset.
+        let mut slipping: Vec<u8> = t.slips.clone();
+        slipping.sort_unstable();
+        slipping.dedup();
+        let onsets: Vec<u8> = slipping
+            .iter()
+            .copied()
+            .filter(|leg| !self.slipping.contains(leg))
+            .collect();
+        if !onsets.is_empty() {
+            self.slips += onsets.len() as u64;
+            eprintln!("sim: legs {onsets:?} slipped (step {})", self.steps);
         }
+        self.slipping = slipping;
         for leg in &t.edge_touchdowns {
             self.edge_touchdowns += 1;
             eprintln!(
@@ -1085,6 +1102,8 @@ fn report(
         "body_position_m": t.body_position_m,
         "duration_s": duration_s,
         "stood_up_s": t.stood_up_s,
+        "final_contacts": t.final_contacts,
+        "final_on_stand": t.final_on_stand,
         "min_stability_margin_m": t.min_margin_m,
         "min_planned_margin_m": t.min_planned_margin_m,
         "least_margin": t.least_margin,
@@ -1218,6 +1237,21 @@ mod tests {
         assert_eq!(least["time_s"], 3.0);
         assert_eq!(tally.stood_up_s, Some(1.0));
         assert_eq!(least["legs_in_contact"], json!([1, 2, 3]));
+    }
+
+    #[test]
+    fn a_foot_sliding_over_several_truths_is_one_slip() {
+        let mut tally = Tally::default();
+        for (k, slips) in [vec![1, 3, 1, 3], vec![3, 1], vec![], vec![1], vec![1, 5]]
+            .into_iter()
+            .enumerate()
+        {
+            let mut t = truth_with(0.2, [true; 6], k as u64);
+            t.slips = slips;
+            tally.truth(&t);
+        }
+        // Legs 1 and 3 from the first truth on, leg 1 again after a truth without, then leg 5.
+        assert_eq!(tally.slips, 4);
     }
 
     #[test]

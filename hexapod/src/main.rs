@@ -12,6 +12,7 @@ mod planning;
 mod plot;
 mod record;
 mod recording;
+mod suite;
 mod up;
 
 use std::process::ExitCode;
@@ -79,6 +80,17 @@ enum Command {
         config: ConfigArgs,
         #[command(flatten)]
         args: launch::SimArgs,
+    },
+    /// The whole stack walking many seeded terrains (stairs, obstacles, rough hills, slopes,
+    /// mixtures, ground hidden behind a ridge), one `hexapod sim` after another: a progress bar,
+    /// then a table and DIR/summary.json with the success rate, each failure cause counted and
+    /// every run's figures. Each terrain is written out (.asc) to be walked again alone. Exits
+    /// non-zero unless every run reached its goal with nothing violated.
+    Suite {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: suite::SuiteArgs,
     },
     /// Leg kinematics of the configured robot.
     ///
@@ -480,6 +492,19 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", serde_json::to_string_pretty(&report)?);
             if let Some(ended) = launch::WalkEnded::of(&report) {
                 return Err(ended.into());
+            }
+        }
+        Command::Suite { config, args } => {
+            let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
+            let summary = suite::run(&set, &config.config_dir, &args)?;
+            let successes = summary["totals"]["successes"].as_u64().unwrap_or(0);
+            let count = summary["totals"]["count"].as_u64().unwrap_or(0);
+            if successes < count {
+                return Err(launch::WalkEnded {
+                    code: 2,
+                    reason: format!("{} of {count} runs failed", count - successes),
+                }
+                .into());
             }
         }
         Command::Deploy {

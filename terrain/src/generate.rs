@@ -82,7 +82,7 @@ impl Default for GeneratorParams {
 
 /// An axis-aligned block of the obstacle field.
 #[derive(Debug, Clone, Copy)]
-struct Block {
+pub(crate) struct Block {
     x: (f64, f64),
     y: (f64, f64),
     height_m: f64,
@@ -116,7 +116,7 @@ fn value_noise(x: f64, y: f64, salt: u64) -> f64 {
 }
 
 impl GeneratorParams {
-    fn stairs_height(&self, x: f64) -> f64 {
+    pub(crate) fn stairs_height(&self, x: f64) -> f64 {
         let along = x - self.start_m;
         if along < 0.0 {
             return 0.0;
@@ -133,7 +133,7 @@ impl GeneratorParams {
         level * self.rise_m
     }
 
-    fn blocks(&self) -> Vec<Block> {
+    pub(crate) fn blocks(&self) -> Vec<Block> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         let mut blocks = Vec::new();
         let x_span = (
@@ -163,7 +163,16 @@ impl GeneratorParams {
         blocks
     }
 
-    fn rough_height(&self, x: f64, y: f64) -> f64 {
+    /// The height of the tallest of `blocks` at `(x, y)`, or the ground's 0.
+    pub(crate) fn block_height(&self, blocks: &[Block], x: f64, y: f64) -> f64 {
+        blocks
+            .iter()
+            .filter(|b| x >= b.x.0 && x < b.x.1 && y >= b.y.0 && y < b.y.1)
+            .map(|b| b.height_m)
+            .fold(0.0, f64::max)
+    }
+
+    pub(crate) fn rough_height(&self, x: f64, y: f64) -> f64 {
         // Five octaves from 0.8 m wavelength, halving amplitude; normalised to the amplitude.
         let mut sum = 0.0;
         let mut weight = 1.0;
@@ -245,11 +254,7 @@ impl GeneratorParams {
             Generator::Obstacles => {
                 let blocks = self.blocks();
                 HeightField::from_fn(x0, y0, self.cell_m, cols, rows, |x, y| {
-                    blocks
-                        .iter()
-                        .filter(|b| x >= b.x.0 && x < b.x.1 && y >= b.y.0 && y < b.y.1)
-                        .map(|b| b.height_m)
-                        .fold(0.0, f64::max)
+                    self.block_height(&blocks, x, y)
                 })
             }
             Generator::Rough => HeightField::from_fn(x0, y0, self.cell_m, cols, rows, |x, y| {

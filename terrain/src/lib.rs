@@ -7,6 +7,7 @@
 mod asc;
 mod generate;
 mod raycast;
+pub mod suite;
 
 pub use asc::AscError;
 pub use generate::{Generator, GeneratorParams};
