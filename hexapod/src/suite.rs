@@ -24,6 +24,7 @@ pub struct SuiteArgs {
     /// mixture, occluded), its parameters drawn from the seed and k.
     #[arg(long, default_value_t = 50)]
     pub count: usize,
+    /// The suite's seed: the same seed and case number make the same terrain.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Walk only the cases of these families (repeatable).
@@ -39,9 +40,10 @@ pub struct SuiteArgs {
     /// Where the terrains, the runs and summary.json go.
     #[arg(long, default_value = "suite")]
     pub out: PathBuf,
-    /// Passed to every `hexapod sim`.
+    /// The control cycle rate of every walk, as `hexapod sim --cycle-hz`.
     #[arg(long, default_value_t = 250.0)]
     pub cycle_hz: f64,
+    /// Simulated seconds per wall-clock second in every walk, as `hexapod sim --time-scale`.
     #[arg(long, default_value_t = 1.0)]
     pub time_scale: f64,
 }
