@@ -234,6 +234,7 @@ impl Planner {
             stability_margin_m: p.stability_margin_m + p.execution_margin_m,
             omega_leg: p.omega_leg,
             omega_body: p.omega_leg * p.omega_body_ratio,
+            omega_fit: p.omega_leg * p.omega_fit_ratio,
             workspace_margin_m: p.workspace_margin_m,
             shin_fraction,
         };
@@ -520,6 +521,7 @@ impl Planner {
             end_orientation,
             swing_references: [references[0], references[1], references[2]],
             shin_floor_m,
+            fitted_body_m,
         };
         let solution = self.program.solve(&input, model, &self.program_settings);
         self.last_input = Some(input.clone());

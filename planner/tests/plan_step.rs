@@ -9,6 +9,7 @@ use hexapod_model::geometry::triangle_margin_m;
 use hexapod_model::{LegId, RobotModel};
 use hexapod_planner::{PlanError, Planner, ReferencePath, RobotSnapshot, TerrainMap};
 use hexapod_terrain::{Generator, GeneratorParams, HeightField};
+use nalgebra::Vector3;
 
 fn config_dir() -> &'static Path {
     Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../config"))
@@ -281,7 +282,9 @@ fn every_row_of_the_solved_program_holds_in_clarabels_own_form() {
         }
     }
     assert_eq!(row, a.m);
-    // The objective reported is eq. (22) at x: recompute it from the configurations.
+    // The objective reported is eq. (22) at x plus the fit term: recompute it from the
+    // configurations. The fit's translation (eqs. 25-27, equal weights) carries the centroid of
+    // the RCMKM footprint, turned to the end orientation, onto the centroid of the feet.
     let t = &planner.plan_step(&robot, &map, &AHEAD).unwrap().trajectory;
     let w = &planner.program_settings;
     let mut j = 0.0;
@@ -292,6 +295,15 @@ fn every_row_of_the_solved_program_holds_in_clarabels_own_form() {
             j += w.omega_leg * (b.feet_m[leg] - a.feet_m[leg]).norm_squared();
         }
     }
+    let end = &t.configurations[3];
+    let feet_centroid = end.feet_m.iter().sum::<Vector3<f64>>() / 6.0;
+    let footprint_centroid = LegId::all()
+        .map(|l| model().rcmkm_body_m(l))
+        .sum::<Vector3<f64>>()
+        / 6.0;
+    let fitted = feet_centroid - t.end_orientation.rotation() * footprint_centroid;
+    assert!(w.omega_fit > 0.0);
+    j += w.omega_fit * (end.body_m - fitted).norm_squared();
     let reported = planner
         .program
         .last

@@ -55,6 +55,26 @@ fn assert_safe_walk(report: &Value, stderr: &str, code: Option<i32>) {
     assert_safe_walk_of(report, stderr, code, 2.5);
 }
 
+/// The sim-measured margin and every plan's validated margin at D_stab or more (the planner
+/// validates D_stab itself at each of its milliseconds), no dip below it, no touchdown on an
+/// edge, nothing in the terrain, every screw in its bounds, and none of `also_zero` either.
+fn assert_margins_held(report: &Value, context: &str, also_zero: &[&str]) {
+    let margin = report["min_stability_margin_m"].as_f64().unwrap();
+    assert!(margin >= d_stab_m(), "margin {margin}: {context}");
+    let planned = report["min_planned_margin_m"].as_f64().unwrap();
+    assert!(planned >= d_stab_m(), "planned margin {planned}: {context}");
+    let counts = [
+        "margin_dips",
+        "edge_touchdowns",
+        "collisions",
+        "penetrations",
+        "screw_violations",
+    ];
+    for count in counts.iter().chain(also_zero) {
+        assert_eq!(report[*count], 0, "{count}: {context}");
+    }
+}
+
 /// As [`assert_safe_walk`], for a walk of more than `min_distance_m`.
 fn assert_safe_walk_of(report: &Value, stderr: &str, code: Option<i32>, min_distance_m: f64) {
     let context = format!("report {report:#}\nstderr:\n{stderr}");
@@ -63,21 +83,7 @@ fn assert_safe_walk_of(report: &Value, stderr: &str, code: Option<i32>, min_dist
     assert!(report["failure"].is_null(), "{context}");
     let steps = report["steps"].as_u64().unwrap();
     assert!(steps >= 6, "{steps} steps: {context}");
-    let margin = report["min_stability_margin_m"].as_f64().unwrap();
-    assert!(margin >= d_stab_m(), "margin {margin}: {context}");
-    // Every plan held D_stab itself at each of its milliseconds, in the planner's own validation.
-    let planned = report["min_planned_margin_m"].as_f64().unwrap();
-    assert!(planned >= d_stab_m(), "planned margin {planned}: {context}");
-    for count in [
-        "margin_dips",
-        "edge_touchdowns",
-        "slips",
-        "collisions",
-        "penetrations",
-        "screw_violations",
-    ] {
-        assert_eq!(report[count], 0, "{count}: {context}");
-    }
+    assert_margins_held(report, &context, &["slips"]);
     // The sim's screw ranges against the configured bounds, independently of its own check.
     let robot: RobotConfig = load_file(&shipped_config().join("robot.toml")).unwrap();
     let (lo, hi) = (robot.leg.screw_min_m, robot.leg.screw_max_m);
@@ -262,6 +268,66 @@ fn the_stack_stands_up_on_rough_ground_and_walks_over_it() {
         (1.5..10.0).contains(&stood_up_s),
         "stood up after {stood_up_s} s: {stderr}"
     );
+}
+
+#[test]
+#[ignore = "six walks; run by tests/walk/run"]
+fn a_seeded_suite_of_six_terrains_is_walked_by_a_robot_that_is_not_its_model() {
+    // The gated subset of `hexapod suite`: one terrain of each family, 2 m each, with the
+    // paper's error levels in the true robot. Every run must succeed, and the summary must say
+    // what each run's own report says.
+    let out = scratch("suite");
+    let output = Command::new(binary("hexapod"))
+        .args(["suite", "--config-dir"])
+        .arg(shipped_config())
+        .args(["--count", "6", "--seed", "1", "--truth", "paper"])
+        .args(["--goal-distance", "2.0", "--out"])
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .output()
+        .expect("hexapod suite runs");
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    let text = std::fs::read_to_string(out.join("summary.json"))
+        .unwrap_or_else(|e| panic!("no summary ({e}); stderr:\n{stderr}"));
+    let summary: Value = serde_json::from_str(&text).unwrap();
+    let context = format!("summary {summary:#}\nstderr:\n{stderr}");
+    assert_eq!(output.status.code(), Some(0), "{context}");
+    assert_eq!(summary["success_rate"], 1.0, "{context}");
+    let runs = summary["runs"].as_array().unwrap();
+    let families: Vec<&str> = runs.iter().map(|r| r["family"].as_str().unwrap()).collect();
+    assert_eq!(
+        families,
+        [
+            "stairs",
+            "obstacles",
+            "rough-hills",
+            "slope",
+            "mixture",
+            "occluded"
+        ],
+        "{context}"
+    );
+    for (k, run) in runs.iter().enumerate() {
+        let name = format!("{k:02}-{}", families[k]);
+        let report: Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("runs").join(format!("{name}.json"))).unwrap(),
+        )
+        .unwrap();
+        let context = format!("{name}: report {report:#}");
+        assert_eq!(report["reached_goal"], true, "{context}");
+        assert_eq!(report["truth"]["preset"], "paper", "{context}");
+        // The true robot's feet may slip (they are counted); nothing else may give.
+        assert_margins_held(&report, &context, &[]);
+        assert!(
+            report["distance_m"].as_f64().unwrap() > 2.0 - 0.15 - 0.05,
+            "{context}"
+        );
+        for key in ["steps", "distance_m", "min_stability_margin_m", "slips"] {
+            assert_eq!(run[key], report[key], "{name} {key}: {context}");
+        }
+        assert!(out.join("terrains").join(format!("{name}.asc")).is_file());
+    }
 }
 
 #[test]

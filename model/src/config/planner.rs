@@ -69,6 +69,9 @@ pub struct ProgramConfig {
     pub omega_leg: f64,
     /// omega_body / omega_leg (10 in the paper).
     pub omega_body_ratio: f64,
+    /// omega_fit / omega_leg: the weight of the end body's squared distance from the eq. (25)
+    /// fit to its feet (0 is the paper's eq. 22 alone).
+    pub omega_fit_ratio: f64,
     /// Kinematic margin kept inside WS_convex.
     pub workspace_margin_m: f64,
     /// Height of the shin point of the collision model above the foot tip.
@@ -121,6 +124,7 @@ impl Validate for PlannerConfig {
         );
         p.positive(at.key("omega_leg"), self.program.omega_leg);
         p.positive(at.key("omega_body_ratio"), self.program.omega_body_ratio);
+        p.non_negative(at.key("omega_fit_ratio"), self.program.omega_fit_ratio);
         p.non_negative(
             at.key("workspace_margin_m"),
             self.program.workspace_margin_m,

@@ -65,6 +65,9 @@ pub struct ProgramInput {
     pub swing_references: [SwingReference; 3],
     /// Lowest height allowed for each leg's shin point (legs 1-6).
     pub shin_floor_m: [f64; 6],
+    /// `p̃_b` of eq. (25): the body position that fits the RCMKM footprint to the feet after the
+    /// step, which `p_b3` is drawn toward.
+    pub fitted_body_m: Vector3<f64>,
 }
 
 /// Fixed settings of the program.
@@ -74,6 +77,9 @@ pub struct ProgramSettings {
     pub stability_margin_m: f64,
     pub omega_leg: f64,
     pub omega_body: f64,
+    /// Weight of `|p_b3 - p̃_b|^2`, the body's distance at the end of the step from the eq. (25)
+    /// fit to its feet.
+    pub omega_fit: f64,
     /// Kept inside WS_convex (its ball and every face).
     pub workspace_margin_m: f64,
     /// Where the shin point sits on the foot-to-hip axis, as a fraction of its length at the

@@ -1,5 +1,14 @@
 //! The objective of eq. (22): the squared lengths of the body's and the swing feet's polylines,
-//! the body weighted `omega_body`, the legs `omega_leg` (the stance feet do not move).
+//! the body weighted `omega_body`, the legs `omega_leg` (the stance feet do not move); plus the
+//! end body's squared distance from the eq. (25) fit to the feet after the step, weighted
+//! `omega_fit`.
+//!
+//! Eq. (22) alone moves the body only as far as the stability and workspace constraints push
+//! it. Over a stride the feet reaching ahead do that, but as the path ends they stop reaching
+//! and the body is left behind its feet, steps after steps, short of a goal it never reaches;
+//! it also rides at the back of the workspace throughout. The fit term brings it over the
+//! footprint of largest kinematic margin, the position eq. (25) gives with the orientation the
+//! program already uses.
 
 use super::affine::AffinePoint;
 use super::{ProgramInput, ProgramSettings, VARIABLES};
@@ -62,5 +71,10 @@ pub fn objective(input: &ProgramInput, settings: &ProgramSettings) -> Quadratic 
             );
         }
     }
+    quadratic.add_squared_distance(
+        settings.omega_fit,
+        &input.body(3),
+        &AffinePoint::constant(&input.fitted_body_m),
+    );
     quadratic
 }
