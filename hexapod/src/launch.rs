@@ -340,6 +340,8 @@ struct Tally {
     slips: u64,
     /// The legs slipping by the newest truth.
     slipping: Vec<u8>,
+    /// How far each foot slid over the walk, metres: what tells a creep from a skid.
+    slid_m: [f64; 6],
     /// The standing start (x, y, yaw): distance is measured along its heading.
     start: (f64, f64, f64),
     /// Where the body is, by the newest truth.
@@ -398,6 +400,9 @@ impl Tally {
             eprintln!("sim: legs {onsets:?} slipped (step {})", self.steps);
         }
         self.slipping = slipping;
+        for (total, slid) in self.slid_m.iter_mut().zip(t.slid_m) {
+            *total += slid;
+        }
         for leg in &t.edge_touchdowns {
             self.edge_touchdowns += 1;
             eprintln!(
@@ -1110,6 +1115,7 @@ fn report(
         "margin_dips": t.margin_dips,
         "edge_touchdowns": t.edge_touchdowns,
         "slips": t.slips,
+        "slid_m": t.slid_m,
         "collisions": t.collisions,
         "penetrations": t.penetrations,
         "screw_violations": t.screw_violations,
@@ -1196,6 +1202,7 @@ mod tests {
             screw_violations: vec![],
             edge_touchdowns: vec![],
             slips: vec![],
+            slid_m: [0.0; 6],
             failure: None,
         }
     }
@@ -1247,11 +1254,30 @@ mod tests {
             .enumerate()
         {
             let mut t = truth_with(0.2, [true; 6], k as u64);
+            t.slid_m[0] = if slips.contains(&1) { 0.001 } else { 0.0 };
             t.slips = slips;
             tally.truth(&t);
         }
         // Legs 1 and 3 from the first truth on, leg 1 again after a truth without, then leg 5.
         assert_eq!(tally.slips, 4);
+        // The distance is every truth's: leg 1 slid in four of them.
+        assert!(
+            (tally.slid_m[0] - 0.004).abs() < 1e-15,
+            "{:?}",
+            tally.slid_m
+        );
+    }
+
+    #[test]
+    fn a_truth_with_a_foot_slid_a_negative_distance_is_refused_naming_the_leg() {
+        use hexapod_model::messages::Message;
+        let mut t = truth_with(0.2, [true; 6], 1);
+        assert!(t.validate().is_ok());
+        t.slid_m[2] = -0.001;
+        let e = t.validate().unwrap_err().to_string();
+        assert!(e.contains("slid_m") && e.contains("leg 3"), "{e}");
+        t.slid_m[2] = f64::NAN;
+        assert!(t.validate().unwrap_err().to_string().contains("slid_m[2]"));
     }
 
     #[test]

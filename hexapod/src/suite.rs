@@ -101,6 +101,9 @@ fn run_row(case: &Case, terrain: &Path, report: &Value, d_stab_m: f64) -> Value 
         .collect();
     let reached = report["reached_goal"] == Value::Bool(true);
     let min_margin_m = report["min_stability_margin_m"].as_f64();
+    let slid_m: Vec<f64> = report["slid_m"]
+        .as_array()
+        .map_or(vec![], |a| a.iter().filter_map(Value::as_f64).collect());
     // A run that cannot go on stops on six feet (or still on its stand, the stand-up refused),
     // never having tipped, and says why.
     let failed_safely = !reached
@@ -134,6 +137,8 @@ fn run_row(case: &Case, terrain: &Path, report: &Value, d_stab_m: f64) -> Value 
         "collisions": report["collisions"],
         "penetrations": report["penetrations"],
         "slips": report["slips"],
+        "slid_m": slid_m.iter().sum::<f64>(),
+        "most_slid_by_a_foot_m": slid_m.iter().copied().fold(0.0, f64::max),
         "edge_touchdowns": report["edge_touchdowns"],
         "margin_dips": report["margin_dips"],
         "screw_violations": report["screw_violations"],
@@ -196,6 +201,11 @@ fn totals(runs: &[Value]) -> Value {
         "collisions": sum("collisions"),
         "penetrations": sum("penetrations"),
         "slips": sum("slips"),
+        "slid_m": runs.iter().filter_map(|r| r["slid_m"].as_f64()).sum::<f64>(),
+        "most_slid_by_a_foot_m": runs
+            .iter()
+            .filter_map(|r| r["most_slid_by_a_foot_m"].as_f64())
+            .fold(0.0, f64::max),
         "edge_touchdowns": sum("edge_touchdowns"),
         "margin_dips": sum("margin_dips"),
         "screw_violations": sum("screw_violations"),
@@ -205,7 +215,7 @@ fn totals(runs: &[Value]) -> Value {
 /// The table printed at the end, a row per run and the totals.
 fn table(runs: &[Value], totals: &Value) -> String {
     let mut out = format!(
-        "{:>3} {:<12} {:<7} {:>5} {:>6} {:>7} {:>7} {:>4} {:>4} {:>5}  {}\n",
+        "{:>3} {:<12} {:<7} {:>5} {:>6} {:>7} {:>7} {:>4} {:>4} {:>5} {:>7}  {}\n",
         "#",
         "family",
         "result",
@@ -216,6 +226,7 @@ fn table(runs: &[Value], totals: &Value) -> String {
         "coll",
         "pen",
         "slips",
+        "slid_mm",
         "terrain; failure"
     );
     let f = |v: &Value| v.as_f64().map_or("-".into(), |x| format!("{x:.3}"));
@@ -232,7 +243,7 @@ fn table(runs: &[Value], totals: &Value) -> String {
             .map(|f| format!("; {f}"))
             .unwrap_or_default();
         out += &format!(
-            "{:>3} {:<12} {:<7} {:>5} {:>6.2} {:>7} {:>7} {:>4} {:>4} {:>5}  {}{}\n",
+            "{:>3} {:<12} {:<7} {:>5} {:>6.2} {:>7} {:>7} {:>4} {:>4} {:>5} {:>7.1}  {}{}\n",
             r["index"],
             r["family"].as_str().unwrap_or("?"),
             result,
@@ -243,6 +254,7 @@ fn table(runs: &[Value], totals: &Value) -> String {
             r["collisions"].as_u64().unwrap_or(0),
             r["penetrations"].as_u64().unwrap_or(0),
             r["slips"].as_u64().unwrap_or(0),
+            1e3 * r["slid_m"].as_f64().unwrap_or(0.0),
             r["terrain"].as_str().unwrap_or(""),
             failure
         );
@@ -399,7 +411,8 @@ mod tests {
         let file = Path::new("t.asc");
         let ok = json!({"reached_goal": true, "failure": null, "min_stability_margin_m": 0.134,
             "margin_dips": 0, "collisions": 0, "penetrations": 0, "edge_touchdowns": 0,
-            "screw_violations": 0, "slips": 3, "final_contacts": [true, true, true, true, true, true]});
+            "screw_violations": 0, "slips": 3, "slid_m": [0.001, 0.0, 0.004, 0.0, 0.0, 0.002],
+            "final_contacts": [true, true, true, true, true, true]});
         let mut dipped = ok.clone();
         dipped["margin_dips"] = json!(1);
         let stalled = json!({"reached_goal": false, "failure": "no step completed for 90 s",
@@ -428,6 +441,9 @@ mod tests {
         assert_eq!(t["unsafe_failures"], 1);
         assert_eq!(t["least_measured_margin_m"], -0.2);
         assert_eq!(t["slips"], 6);
+        // Two runs slid 7 mm each, the most by one foot 4 mm.
+        assert!((t["slid_m"].as_f64().unwrap() - 0.014).abs() < 1e-12, "{t}");
+        assert_eq!(t["most_slid_by_a_foot_m"], 0.004);
         let text = table(&runs, &t);
         assert!(text.contains("1 of 5 reached their goal"), "{text}");
         assert!(runs[0]["replay"]

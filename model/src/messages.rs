@@ -946,6 +946,9 @@ pub struct SimTruth {
     /// in: a foot over its friction, `mu N`, slides).
     #[serde(default)]
     pub slips: Vec<u8>,
+    /// How far each foot slid since the last truth, horizontally, metres (legs 1-6).
+    #[serde(default)]
+    pub slid_m: [f64; 6],
     /// Why the world stopped (the robot fell, left the terrain), if it did.
     pub failure: Option<String>,
 }
@@ -968,6 +971,13 @@ impl Message for SimTruth {
             "stability_margin_m and penetration_m",
             &[self.stability_margin_m, self.penetration_m],
         )?;
+        finite("slid_m", &self.slid_m)?;
+        if let Some(leg) = self.slid_m.iter().position(|d| *d < 0.0) {
+            return Err(Invalid::OutOfRange {
+                what: "slid_m",
+                detail: format!("leg {} slid a negative {} m", leg + 1, self.slid_m[leg]),
+            });
+        }
         for (field, legs) in [
             ("edge_touchdowns", &self.edge_touchdowns),
             ("slips", &self.slips),

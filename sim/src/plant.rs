@@ -41,6 +41,8 @@ pub struct WorldEvents {
     pub edge_touchdowns: Vec<u8>,
     /// Legs whose foot slipped.
     pub slips: Vec<u8>,
+    /// How far each foot slid, metres.
+    pub slid_m: [f64; 6],
 }
 
 /// What one call of [`Plant::cycle`] sends and how many SYNC periods it replayed.
@@ -226,6 +228,9 @@ impl Plant {
                     .edge_touchdowns
                     .extend(&o.checks.edge_touchdowns);
                 self.events.slips.extend(&o.checks.slips);
+                for (total, slid) in self.events.slid_m.iter_mut().zip(o.checks.slid_m) {
+                    *total += slid;
+                }
                 self.observation = Some(o);
             }
             Err(e) => self.failure = Some(e),

@@ -133,6 +133,7 @@ impl Sensors {
                 screw_violations: o.checks.screw_violations.clone(),
                 edge_touchdowns: events.edge_touchdowns,
                 slips: events.slips,
+                slid_m: events.slid_m,
                 failure: plant.failure().map(|e| e.to_string()),
             }));
         }

@@ -79,6 +79,8 @@ pub struct Checks {
     /// Legs whose foot slipped this observation: its tangential load was over μ times its
     /// normal load.
     pub slips: Vec<u8>,
+    /// How far each foot's contact point slid this observation, horizontally, metres.
+    pub slid_m: [f64; 6],
 }
 
 /// The world as observed after one update.
@@ -226,10 +228,14 @@ impl World {
         // Feet over their friction slide, the one most over first, and the body settles on
         // them again: a foot that gave way takes the strain off the others.
         let mut slips = Vec::new();
+        let mut slid_m = [0.0; 6];
         for _ in 0..20 {
             let Some((i, contact)) = self.slipping_foot(&feet, &cog_body) else {
                 break;
             };
+            if let Some(before) = self.contacts[i] {
+                slid_m[i] += (contact - before).xy().norm();
+            }
             self.contacts[i] = Some(contact);
             if !slips.contains(&(i as u8 + 1)) {
                 slips.push(i as u8 + 1);
@@ -252,6 +258,7 @@ impl World {
         let screw_loads_n = self.screw_loads(&feet, &forces_n)?;
         let mut checks = self.check(&self.robot.true_screws(screws), &feet_m, &touched)?;
         checks.slips = slips;
+        checks.slid_m = slid_m;
         Ok(Observation {
             body,
             feet_m,
@@ -945,6 +952,7 @@ mod tests {
         // A millimetre: 200 N of shear under 0.6 of some 425 N (a sixth of the weight).
         let (o, r, load_n, moved, _, _) = pushed(0.001, mu);
         assert!(o.checks.slips.is_empty(), "{:?}", o.checks.slips);
+        assert_eq!(o.checks.slid_m, [0.0; 6]);
         assert!(
             FOOT_SHEAR_STIFFNESS_N_PER_M * r < mu * load_n,
             "{r} m {load_n} N"
@@ -963,6 +971,15 @@ mod tests {
             "left {left_m} m, load {load_n} N"
         );
         assert!(moved > 0.5 * r && moved < r, "{moved} of {r}");
+        // The distance slid is the path of the slide, rounds of it in nearly one direction:
+        // no shorter than where the contact ended up, and not much longer.
+        let slid_m = o.checks.slid_m[0];
+        assert!(
+            slid_m >= moved - 1e-12 && slid_m <= 1.01 * moved,
+            "{:?}, moved {moved}",
+            o.checks.slid_m
+        );
+        assert!(o.checks.slid_m[1..].iter().all(|d| *d == 0.0));
         // Held still, it has slipped already: it does not slip again.
         let mut s = screws;
         let mut foot = m.rcmkm_leg_m;

@@ -326,6 +326,19 @@ fn a_seeded_suite_of_six_terrains_is_walked_by_a_robot_that_is_not_its_model() {
         for key in ["steps", "distance_m", "min_stability_margin_m", "slips"] {
             assert_eq!(run[key], report[key], "{name} {key}: {context}");
         }
+        let slid_m: Vec<f64> = report["slid_m"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| d.as_f64().unwrap())
+            .collect();
+        assert_eq!(slid_m.len(), 6, "{context}");
+        assert!(slid_m.iter().all(|d| *d >= 0.0), "{context}");
+        let total_m = run["slid_m"].as_f64().unwrap();
+        assert!(
+            (total_m - slid_m.iter().sum::<f64>()).abs() < 1e-12,
+            "{context}"
+        );
         assert!(out.join("terrains").join(format!("{name}.asc")).is_file());
     }
 }
