@@ -305,7 +305,7 @@ impl Planner {
                 if failures.iter().any(|f| {
                     matches!(
                         f.reason,
-                        AttemptReason::Program(ProgramError::Infeasible(_))
+                        AttemptReason::Program(ProgramError::Infeasible { .. })
                     )
                 }) =>
             {

@@ -601,8 +601,15 @@ fn a_stance_landed_too_tight_for_the_execution_margin_is_planned_at_d_stab() {
     );
     let first_pass = planner.step_lengths().len() * 2;
     assert!(outcome.failed_attempts.len() >= first_pass);
+    // Each says why: the solver's certificate rests first on the stance triangle at a
+    // configuration of the step, which the landing drew too tight.
     for failure in &outcome.failed_attempts[..first_pass] {
-        assert!(failure.to_string().contains("infeasible"), "{failure}");
+        let text = failure.to_string();
+        assert!(text.contains("infeasible"), "{text}");
+        assert!(
+            text.contains("its certificate rests on stability Cf"),
+            "{text}"
+        );
     }
     // The margin is put back for the next step: from the standstill, with the cushion.
     let standstill = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();

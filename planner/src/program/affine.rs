@@ -113,17 +113,25 @@ pub struct Rows {
     pub zero: Vec<Affine>,
     pub nonneg: Vec<Affine>,
     pub second_order: Vec<Vec<Affine>>,
-    /// What each nonnegative row is, for reports: `(family, index)` ranges.
+    /// What each nonnegative row is, for reports: `(family, index)` ranges, the innermost
+    /// label of a row first.
     pub labels: Vec<(String, std::ops::Range<usize>)>,
+    /// What each second-order cone is.
+    pub cone_labels: Vec<String>,
 }
 
 impl Rows {
-    /// Record that the nonnegative rows added by `f` belong to `family`.
+    /// Record that the nonnegative rows and the cones added by `f` belong to `family`; labels
+    /// nest, e.g. a leg's rows inside its family's.
     pub fn labelled(&mut self, family: &str, f: impl FnOnce(&mut Rows)) {
         let start = self.nonneg.len();
         f(self);
         let end = self.nonneg.len();
         self.labels.push((family.to_string(), start..end));
+        // Cones an inner label has named keep its name.
+        while self.cone_labels.len() < self.second_order.len() {
+            self.cone_labels.push(family.to_string());
+        }
     }
 
     pub fn row_count(&self) -> usize {

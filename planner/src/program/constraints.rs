@@ -44,9 +44,13 @@ impl ConstraintSet for Stability<'_> {
                 let cog = input
                     .body(j)
                     .add_constant(&(o.rotation() * self.model.body.cog_offset_m));
-                self.add_triangle(&stance, &cog, rows);
+                rows.labelled(&format!("stability Cf{j}"), |rows| {
+                    self.add_triangle(&stance, &cog, rows)
+                });
                 if j == 3 {
-                    self.add_triangle(&input.footholds_m, &cog, rows);
+                    rows.labelled("stability Cf3 in the new stance", |rows| {
+                        self.add_triangle(&input.footholds_m, &cog, rows)
+                    });
                 }
             }
         }
@@ -67,29 +71,37 @@ impl ConstraintSet for Workspace<'_> {
     }
 
     fn add_rows(&self, input: &ProgramInput, rows: &mut Rows) {
+        for leg in input.legs_by_role() {
+            rows.labelled(&format!("workspace leg {}", leg.number()), |rows| {
+                self.add_leg_rows(input, leg, rows)
+            });
+        }
+    }
+}
+
+impl Workspace<'_> {
+    fn add_leg_rows(&self, input: &ProgramInput, leg: LegId, rows: &mut Rows) {
         let ws = &self.model.workspace;
         let margin = self.settings.workspace_margin_m;
-        for leg in input.legs_by_role() {
-            for j in 1..=3 {
-                for o in input.orientations(j) {
-                    let map = self.model.leg_frame_map(leg, &o);
-                    let q = input
-                        .foot(leg, j)
-                        .sub(&input.body(j))
-                        .transform(&map.matrix)
-                        .add_constant(&map.offset_m);
-                    for face in &ws.half_spaces {
-                        // offset - margin - n . q >= 0
-                        rows.nonneg.push(
-                            q.dot(&face.normal)
-                                .scaled(-1.0)
-                                .plus(face.offset_m - margin),
-                        );
-                    }
-                    let mut cone = vec![Affine::constant(ws.ball_radius_m - margin)];
-                    cone.extend(q.0.iter().cloned());
-                    rows.second_order.push(cone);
+        for j in 1..=3 {
+            for o in input.orientations(j) {
+                let map = self.model.leg_frame_map(leg, &o);
+                let q = input
+                    .foot(leg, j)
+                    .sub(&input.body(j))
+                    .transform(&map.matrix)
+                    .add_constant(&map.offset_m);
+                for face in &ws.half_spaces {
+                    // offset - margin - n . q >= 0
+                    rows.nonneg.push(
+                        q.dot(&face.normal)
+                            .scaled(-1.0)
+                            .plus(face.offset_m - margin),
+                    );
                 }
+                let mut cone = vec![Affine::constant(ws.ball_radius_m - margin)];
+                cone.extend(q.0.iter().cloned());
+                rows.second_order.push(cone);
             }
         }
     }
@@ -114,21 +126,23 @@ impl ConstraintSet for SwingClearance {
                     .add_constant(&-r.start_m)
                     .dot(&r.direction)
             };
-            for (w, regions) in [(1, [0, 1]), (2, [1, 2])] {
-                let foot = input.foot(*leg, w);
-                let s = along(w);
-                for k in regions {
-                    let bound = &r.regions[k];
-                    // z - (z0 + slope s) >= 0
-                    rows.nonneg
-                        .push(foot.z().combine(1.0, &s, -bound.slope).plus(-bound.z0_m));
+            rows.labelled(&format!("swing leg {}", leg.number()), |rows| {
+                for (w, regions) in [(1, [0, 1]), (2, [1, 2])] {
+                    let foot = input.foot(*leg, w);
+                    let s = along(w);
+                    for k in regions {
+                        let bound = &r.regions[k];
+                        // z - (z0 + slope s) >= 0
+                        rows.nonneg
+                            .push(foot.z().combine(1.0, &s, -bound.slope).plus(-bound.z0_m));
+                    }
+                    rows.zero.push(foot.add_constant(&-r.start_m).dot(&lateral));
                 }
-                rows.zero.push(foot.add_constant(&-r.start_m).dot(&lateral));
-            }
-            // 0 <= s1 <= s2 <= length
-            rows.nonneg.push(along(1));
-            rows.nonneg.push(along(2).combine(1.0, &along(1), -1.0));
-            rows.nonneg.push(along(2).scaled(-1.0).plus(r.length_m));
+                // 0 <= s1 <= s2 <= length
+                rows.nonneg.push(along(1));
+                rows.nonneg.push(along(2).combine(1.0, &along(1), -1.0));
+                rows.nonneg.push(along(2).scaled(-1.0).plus(r.length_m));
+            });
         }
     }
 }
@@ -148,15 +162,17 @@ impl ConstraintSet for ShinClearance<'_> {
     fn add_rows(&self, input: &ProgramInput, rows: &mut Rows) {
         let lambda = self.settings.shin_fraction;
         for leg in input.legs_by_role() {
-            for j in 1..=3 {
-                for o in input.orientations(j) {
-                    let hip_offset = o.rotation() * self.model.hip(leg).position_m;
-                    let hip_z = input.body(j).z().plus(hip_offset.z);
-                    // (1 - lambda) z_f + lambda z_hip - floor >= 0
-                    let z = input.foot(leg, j).z().combine(1.0 - lambda, &hip_z, lambda);
-                    rows.nonneg.push(z.plus(-input.shin_floor_m[leg.index()]));
+            rows.labelled(&format!("shin leg {}", leg.number()), |rows| {
+                for j in 1..=3 {
+                    for o in input.orientations(j) {
+                        let hip_offset = o.rotation() * self.model.hip(leg).position_m;
+                        let hip_z = input.body(j).z().plus(hip_offset.z);
+                        // (1 - lambda) z_f + lambda z_hip - floor >= 0
+                        let z = input.foot(leg, j).z().combine(1.0 - lambda, &hip_z, lambda);
+                        rows.nonneg.push(z.plus(-input.shin_floor_m[leg.index()]));
+                    }
                 }
-            }
+            });
         }
     }
 }

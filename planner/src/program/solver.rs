@@ -18,8 +18,12 @@ use super::{ProgramInput, ProgramSettings, VARIABLES};
 
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ProgramError {
-    #[error("the step program is infeasible (solver status {0})")]
-    Infeasible(String),
+    #[error("the step program is infeasible (solver status {status}; {conflict})")]
+    Infeasible {
+        status: String,
+        /// The constraints the solver's certificate of infeasibility rests on.
+        conflict: String,
+    },
     #[error("the solver failed: {0}")]
     Solver(String),
     #[error("constraint `{family}` row {row} is violated by {violation:.3e} at the solution")]
@@ -149,6 +153,54 @@ impl Assembled {
             note(tail - s[0], "workspace_ball", k);
         }
         worst
+    }
+}
+
+impl Assembled {
+    /// What a certificate of primal infeasibility `z` (Clarabel's dual variables at a
+    /// PrimalInfeasible status: `A'z = 0`, `b'z < 0`, `z` in the dual cones) rests on: the
+    /// labelled groups of rows carrying 5 % or more of its weight, largest first. Only those
+    /// rows together contradict each other, so they name what made the step impossible.
+    pub fn conflict(&self, z: &[f64]) -> String {
+        let mut weight: Vec<(String, f64)> = Vec::new();
+        let mut add = |label: &str, w: f64| match weight.iter_mut().find(|(l, _)| l == label) {
+            Some((_, total)) => *total += w,
+            None => weight.push((label.to_string(), w)),
+        };
+        let (zero, nonneg) = (self.rows.zero.len(), self.rows.nonneg.len());
+        for w in z.iter().take(zero) {
+            add("swing plane", w.abs());
+        }
+        for (k, w) in z.iter().skip(zero).take(nonneg).enumerate() {
+            add(self.rows.label_of(k), w.abs());
+        }
+        let mut row = zero + nonneg;
+        for (k, cone) in self.rows.second_order.iter().enumerate() {
+            let w: f64 = z
+                .iter()
+                .skip(row)
+                .take(cone.len())
+                .map(|v| v * v)
+                .sum::<f64>();
+            let label = self
+                .rows
+                .cone_labels
+                .get(k)
+                .map_or("unlabelled", String::as_str);
+            add(&format!("{label} ball"), w.sqrt());
+            row += cone.len();
+        }
+        let total: f64 = weight.iter().map(|(_, w)| w).sum();
+        if total <= 0.0 || !total.is_finite() {
+            return "no certificate".into();
+        }
+        weight.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let named: Vec<String> = weight
+            .iter()
+            .filter(|(_, w)| *w >= 0.05 * total)
+            .map(|(l, w)| format!("{l} {:.0} %", 100.0 * w / total))
+            .collect();
+        format!("its certificate rests on {}", named.join(", "))
     }
 }
 
@@ -286,11 +338,17 @@ impl StepProgram {
                     })
                 }
             }
-            SolverStatus::PrimalInfeasible
-            | SolverStatus::AlmostPrimalInfeasible
-            | SolverStatus::DualInfeasible
-            | SolverStatus::AlmostDualInfeasible => {
-                Err(ProgramError::Infeasible(status_name.clone()))
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                Err(ProgramError::Infeasible {
+                    status: status_name.clone(),
+                    conflict: assembled.conflict(&solver.solution.z),
+                })
+            }
+            SolverStatus::DualInfeasible | SolverStatus::AlmostDualInfeasible => {
+                Err(ProgramError::Infeasible {
+                    status: status_name.clone(),
+                    conflict: "the objective is unbounded below".into(),
+                })
             }
             _ => Err(ProgramError::Solver(format!(
                 "status {status_name} after {iterations} iterations"
