@@ -295,8 +295,8 @@ fn a_seeded_suite_of_six_terrains_is_walked_by_a_robot_that_is_not_its_model() {
     let context = format!("summary {summary:#}\nstderr:\n{stderr}");
     let runs = summary["runs"].as_array().unwrap();
     let all_succeeded = runs.iter().all(|r| r["success"] == true);
-    // The suite exits 0 exactly when every run succeeded.
-    let code = if all_succeeded { 0 } else { 1 };
+    // The suite exits 0 exactly when every run succeeded, 2 when one did not.
+    let code = if all_succeeded { 0 } else { 2 };
     assert_eq!(output.status.code(), Some(code), "{context}");
     assert_eq!(summary["totals"]["unsafe_failures"], 0, "{context}");
     let families: Vec<&str> = runs.iter().map(|r| r["family"].as_str().unwrap()).collect();
