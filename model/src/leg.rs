@@ -18,6 +18,50 @@ use thiserror::Error;
 
 use crate::interval::Scalar;
 
+/// How far up the shin from the foot tip the foot assembly reaches. It touches the ground with
+/// the foot, so a shin's clearance is counted from here up.
+pub const FOOT_ASSEMBLY_M: f64 = 0.06;
+
+/// A part of a leg that must stay clear of the ground: a cylinder of the shin's radius about the
+/// segment from `upper_m` down to `lower_m`, its last `spare_m` at the lower end left out (the
+/// foot assembly).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LegPart {
+    pub name: &'static str,
+    pub upper_m: Vector3<f64>,
+    pub lower_m: Vector3<f64>,
+    pub spare_m: f64,
+}
+
+impl LegPart {
+    /// The parts of a leg from its joint centres as [`LegGeometry::joint_points`] orders them (in
+    /// any one frame): the shin from the hip to the foot tip, and each UPS screw from its
+    /// universal joint to its spherical joint.
+    pub fn of_joints(joints: &[Vector3<f64>; 6]) -> [LegPart; 3] {
+        let part = |name, upper: usize, lower: usize, spare_m| LegPart {
+            name,
+            upper_m: joints[upper],
+            lower_m: joints[lower],
+            spare_m,
+        };
+        [
+            part("shin", 0, 5, FOOT_ASSEMBLY_M),
+            part("actuator 2", 1, 3, 0.0),
+            part("actuator 3", 2, 4, 0.0),
+        ]
+    }
+
+    /// Points on the axis from the upper end to where the spared end begins, both included, no
+    /// more than `spacing_m` apart.
+    pub fn axis_points(&self, spacing_m: f64) -> impl Iterator<Item = Vector3<f64>> + '_ {
+        let length = (self.lower_m - self.upper_m).norm();
+        let usable = (length - self.spare_m).max(0.0);
+        let count = (usable / spacing_m).ceil().max(1.0) as usize;
+        let step = (self.lower_m - self.upper_m) * (usable / length.max(1e-9) / count as f64);
+        (0..=count).map(move |k| self.upper_m + step * k as f64)
+    }
+}
+
 /// Joint centres and screw bounds of one leg. All six legs share it (the robot is symmetric and
 /// each leg is symmetric about its own x-z plane).
 #[derive(Debug, Clone, PartialEq)]
@@ -392,6 +436,34 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_part_is_sampled_from_its_upper_end_to_its_foot_assembly() {
+        let joints = [
+            Vector3::zeros(),
+            Vector3::new(-0.65, 0.12, 0.25),
+            Vector3::new(-0.65, -0.12, 0.25),
+            Vector3::new(0.1, 0.04, -0.45),
+            Vector3::new(0.1, -0.04, -0.45),
+            Vector3::new(0.1, 0.0, -0.7),
+        ];
+        let [shin, a2, a3] = LegPart::of_joints(&joints);
+        assert_eq!(
+            (shin.name, a2.name, a3.name),
+            ("shin", "actuator 2", "actuator 3")
+        );
+        let points: Vec<Vector3<f64>> = shin.axis_points(0.02).collect();
+        assert_eq!(points[0], joints[0]);
+        // The last point is the foot assembly's length short of the foot tip, on the axis.
+        let last = points.last().unwrap();
+        assert!(((joints[5] - last).norm() - FOOT_ASSEMBLY_M).abs() < 1e-12);
+        for pair in points.windows(2) {
+            assert!((pair[1] - pair[0]).norm() <= 0.02 + 1e-12);
+        }
+        // A screw is sampled to its spherical joint.
+        let last = a2.axis_points(0.02).last().unwrap();
+        assert!((last - joints[3]).norm() < 1e-12);
     }
 
     #[test]

@@ -103,6 +103,50 @@ fn check_featured(planner: &Planner, outcome: &hexapod_planner::StepOutcome) {
     }
 }
 
+/// Check a plan's featured configurations against its legs' regions (Fig. 8), vertex by vertex
+/// from the model rather than from the program's rows: each leg polyhedron's lower vertex above
+/// the lines of its configuration's regions, its hip and both UPS universal joints above the
+/// floor, under every orientation the configuration is planned at.
+fn check_leg_regions(planner: &Planner, outcome: &hexapod_planner::StepOutcome) {
+    use hexapod_planner::program::LegRegions;
+    let m = model();
+    let input = planner.last_input.as_ref().unwrap();
+    let lambda = planner.program_settings.shin_fraction;
+    let t = &outcome.trajectory;
+    for (j, c) in t.configurations.iter().enumerate().skip(1) {
+        for o in input.orientations(j) {
+            let r = o.rotation();
+            for leg in LegId::all() {
+                let regions = &input.legs[leg.index()];
+                let hip = c.body_m + r * m.hip(leg).position_m;
+                let foot = c.feet_m[leg.index()];
+                let lower = foot + (hip - foot) * lambda;
+                let s = (lower - regions.origin_m).dot(&regions.direction);
+                for &k in LegRegions::of_configuration(j) {
+                    let bound = regions.lower[k].at(s);
+                    assert!(
+                        lower.z >= bound - 1e-6,
+                        "Cf{j} leg {}: lower vertex {lower:?} below C{} ({bound})",
+                        leg.number(),
+                        k + 1
+                    );
+                }
+                for a in m.leg.ups_hip_joints_m {
+                    let joint = c.body_m + r * m.hip(leg).leg_to_body(&a);
+                    for (name, p) in [("hip", hip), ("UPS joint", joint)] {
+                        assert!(
+                            p.z >= regions.upper_floor_m - 1e-6,
+                            "Cf{j} leg {}: {name} {p:?} below the floor {}",
+                            leg.number(),
+                            regions.upper_floor_m
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn a_step_on_flat_ground_advances_and_passes_every_check() {
     let mut planner = planner();
@@ -150,6 +194,7 @@ fn a_sequence_of_steps_climbs_the_paper_stairs() {
             .plan_step(&robot, &map, &AHEAD)
             .unwrap_or_else(|e| panic!("step {step} at x = {x:.2}: {e}"));
         check_featured(&planner, &outcome);
+        check_leg_regions(&planner, &outcome);
         // The next step starts where this one ended, with the end orientation.
         let end = outcome.trajectory.configurations[3];
         robot.feet_m = end.feet_m;
@@ -241,8 +286,8 @@ fn a_gap_wider_than_the_reach_gives_no_foothold() {
 fn every_row_of_the_solved_program_holds_in_clarabels_own_form() {
     let mut planner = planner();
     let stairs = terrain(Generator::Stairs, 1.6);
-    let map = true_map(&stairs, 1.3);
-    let robot = RobotSnapshot::standstill(model(), &map, 1.3, 0.0, 0.0, 0).unwrap();
+    let map = true_map(&stairs, 1.0);
+    let robot = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
     planner.plan_step(&robot, &map, &AHEAD).unwrap();
     let (assembled, solution) = planner.program.last.as_ref().unwrap();
     let x = &solution.as_ref().unwrap().x;
@@ -415,6 +460,55 @@ fn validation_catches_injected_violations() {
             &planner.validation
         )
     );
+    // A post under a stance leg's UPS screw, well clear of its shin, reaching 2 cm below the
+    // screw's axis at its middle: the screw (its radius counted) is in it.
+    let leg = LegId::from_index(1);
+    let start = &outcome.trajectory.configurations[0];
+    let pose = hexapod_model::BodyPose::new(start.body_m, outcome.trajectory.start_orientation);
+    let joints = model()
+        .joint_points_body(
+            leg,
+            &model()
+                .hip(leg)
+                .body_to_leg(&pose.ground_to_body(&start.feet_m[leg.index()])),
+        )
+        .unwrap()
+        .map(|p| pose.body_to_ground(&p));
+    let middle = (joints[1] + joints[3]) / 2.0;
+    let [shin, ..] = hexapod_model::LegPart::of_joints(&joints);
+    let post_radius = 0.03;
+    assert!(
+        shin.axis_points(0.01)
+            .all(|p| (p - middle).xy().norm() > post_radius + 0.1),
+        "the post would touch the shin too"
+    );
+    let post = HeightField::from_fn(-1.0, -2.0, 0.025, 160, 160, |x, y| {
+        if (x - middle.x).hypot(y - middle.y) < post_radius {
+            middle.z - 0.02
+        } else {
+            0.0
+        }
+    })
+    .unwrap();
+    let post_map = true_map(&post, 1.0);
+    let result = validate(
+        &outcome.trajectory,
+        &swing,
+        model(),
+        &post_map,
+        &planner.validation,
+    );
+    assert!(
+        matches!(
+            result,
+            Err(ValidationError::Collision {
+                part: "actuator 2" | "actuator 3",
+                leg: 2,
+                ..
+            })
+        ),
+        "{result:?}"
+    );
     // A third of the durations triples the screw speeds.
     let mut t = outcome.trajectory.clone();
     t.durations_s = t.durations_s.map(|d| d / 3.0);
@@ -477,7 +571,7 @@ fn assert_validations_agree(
                 && a.min_screw_slack_m <= b.min_screw_slack_m + tol
                 && a.max_screw_speed_m_s >= b.max_screw_speed_m_s - tol
                 && a.min_swing_clearance_m <= b.min_swing_clearance_m + tol
-                && a.min_shin_clearance_m <= true_shin_clearance(trajectory, map) + tol;
+                && a.min_leg_clearance_m <= true_leg_clearance(trajectory, map) + tol;
             if no_better {
                 Ok(Some(a))
             } else {
@@ -488,24 +582,30 @@ fn assert_validations_agree(
     }
 }
 
-/// The least clearance over the map of any shin point at any sample, looked up cell by cell
-/// (both validations report lower bounds of it, reached in different ways).
-fn true_shin_clearance(
+/// The least clearance over the map of any part of any leg (its radius taken off) at any
+/// sample, from the model's joint centres, looked up cell by cell (both validations report
+/// lower bounds of it, reached in different ways).
+fn true_leg_clearance(
     trajectory: &hexapod_model::trajectory::StepTrajectory,
     map: &TerrainMap,
 ) -> f64 {
     let planner = planner();
     let mut least = f64::INFINITY;
     for sample in trajectory.samples(planner.validation.dt_s) {
-        let rotation = sample.orientation.rotation();
+        let pose = hexapod_model::BodyPose::new(sample.body_m, sample.orientation);
         for leg in LegId::all() {
-            let foot = sample.feet_m[leg.index()];
-            let hip = sample.body_m + rotation * model().hip(leg).position_m;
-            let axis = (hip - foot).normalize();
-            for d in &planner.validation.shin_check_distances_m {
-                let p = foot + axis * *d;
-                if let Some(h) = map.height_at(p.x, p.y) {
-                    least = least.min(p.z - h);
+            let foot_leg = model()
+                .hip(leg)
+                .body_to_leg(&pose.ground_to_body(&sample.feet_m[leg.index()]));
+            let joints = model()
+                .joint_points_body(leg, &foot_leg)
+                .unwrap()
+                .map(|p| pose.body_to_ground(&p));
+            for part in hexapod_model::LegPart::of_joints(&joints) {
+                for p in part.axis_points(planner.validation.part_spacing_m) {
+                    if let Some(h) = map.height_at(p.x, p.y) {
+                        least = least.min(p.z - model().shin_radius_m - h);
+                    }
                 }
             }
         }
@@ -615,4 +715,46 @@ fn a_stance_landed_too_tight_for_the_execution_margin_is_planned_at_d_stab() {
     let standstill = RobotSnapshot::standstill(model(), &map, 1.0, 0.0, 0.0, 0).unwrap();
     let next = planner.plan_step(&standstill, &map, &AHEAD).unwrap();
     assert_eq!(next.planned_margin_m, d_stab + cushion);
+}
+
+#[test]
+fn a_stance_shin_before_a_riser_keeps_the_body_from_moving_into_it() {
+    // From standstill at 1.3 m on the paper's stairs the front feet (legs 1 and 6) stand on the
+    // first tread 2.5 cm before the next 0.15 m riser. Moving the body forward leans their shins
+    // forward into that riser; leg 6 stands through the first step, so no step exists.
+    let mut planner = planner();
+    let stairs = terrain(Generator::Stairs, 1.6);
+    let map = true_map(&stairs, 1.3);
+    let robot = RobotSnapshot::standstill(model(), &map, 1.3, 0.0, 0.0, 0).unwrap();
+    let foot = robot.feet_m[LegId::new(6).unwrap().index()];
+    let riser_x = foot.x + 0.025;
+    assert!(map.height_at(riser_x + 0.005, foot.y).unwrap() > foot.z + 0.14);
+    // The model's own shin, with the body the shortest step (0.10 m) forward: a point of it
+    // within its radius of the riser's face, below the tread above.
+    let mut body = robot.body;
+    body.position_m[0] += 0.10;
+    let leg6 = LegId::new(6).unwrap();
+    let joints = model()
+        .joint_points_body(
+            leg6,
+            &model().hip(leg6).body_to_leg(&body.ground_to_body(&foot)),
+        )
+        .unwrap()
+        .map(|p| body.body_to_ground(&p));
+    let [shin, ..] = hexapod_model::LegPart::of_joints(&joints);
+    let into_riser = shin.axis_points(0.005).any(|p| {
+        p.x + model().shin_radius_m > riser_x && p.z < map.height_at(riser_x + 0.005, p.y).unwrap()
+    });
+    assert!(
+        into_riser,
+        "the shin clears the riser with the body 0.10 m on"
+    );
+    match planner.plan_step(&robot, &map, &AHEAD) {
+        Err(PlanError::Exhausted(failures)) => {
+            for f in &failures {
+                assert!(f.to_string().contains("shin leg 6"), "{f}");
+            }
+        }
+        other => panic!("expected no plan, got {other:?}"),
+    }
 }

@@ -14,7 +14,7 @@
 
 use hexapod_model::geometry::margin_in_hull;
 use hexapod_model::pose::fit_rigid;
-use hexapod_model::{BodyPose, KinematicsError, LegId, Screws, YawPitchRoll};
+use hexapod_model::{BodyPose, KinematicsError, LegId, LegPart, Screws, YawPitchRoll};
 use hexapod_terrain::HeightField;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use thiserror::Error;
@@ -43,8 +43,6 @@ pub const FOOT_SHEAR_STIFFNESS_N_PER_M: f64 = 2.0e5;
 pub const EDGE_SPREAD_M: f64 = 0.02;
 /// Leg segments are sampled at this spacing for collisions.
 const SAMPLE_SPACING_M: f64 = 0.02;
-/// The lowest part of the shin, next to the foot tip, touches the ground with the foot.
-const SHIN_FOOT_CLEARANCE_M: f64 = 0.06;
 /// Depth below the terrain tolerated before a body part counts as colliding (the terrain
 /// model's own interpolation).
 const COLLISION_TOLERANCE_M: f64 = 0.005;
@@ -551,25 +549,25 @@ impl World {
             if touched[i] && self.spread_under(&foot) > EDGE_SPREAD_M {
                 checks.edge_touchdowns.push(n);
             }
-            // The true leg: the shin (hip universal joint to the foot) and the two actuators
-            // (their hip joints to their shin joints), as the true robot's joint centres give them.
+            // The true leg: the shin and the two actuators, as the true robot's joint centres
+            // give them.
             let joints = self
                 .robot
                 .joint_points_body(leg, &self.body.ground_to_body(&foot))
                 .map_err(|source| WorldError::Kinematics { leg: n, source })?
                 .map(|p| self.body.body_to_ground(&p));
             let radius = self.robot.shin_radius_m;
-            let segments = [
-                ("shin", joints[0], joints[5], SHIN_FOOT_CLEARANCE_M),
-                ("actuator 2", joints[1], joints[3], 0.0),
-                ("actuator 3", joints[2], joints[4], 0.0),
-            ];
-            for (part, from, to, spare_end) in segments {
-                let depth = self.deepest_on_segment(&from, &to, spare_end) + radius;
+            for part in LegPart::of_joints(&joints) {
+                let depth = part
+                    .axis_points(SAMPLE_SPACING_M)
+                    .map(|p| height(&self.terrain, p.x, p.y) - p.z)
+                    .fold(f64::NEG_INFINITY, f64::max)
+                    + radius;
                 if depth > COLLISION_TOLERANCE_M {
-                    checks
-                        .collisions
-                        .push(format!("leg {n} {part} {depth:.3} m into the terrain"));
+                    checks.collisions.push(format!(
+                        "leg {n} {} {depth:.3} m into the terrain",
+                        part.name
+                    ));
                 }
             }
         }
@@ -593,21 +591,6 @@ impl World {
                 .push(format!("body {deepest:.3} m into the terrain"));
         }
         Ok(checks)
-    }
-
-    /// How deep a segment reaches below the terrain (negative: clear), ignoring its last
-    /// `spare_end` metres.
-    fn deepest_on_segment(&self, from: &Vector3<f64>, to: &Vector3<f64>, spare_end: f64) -> f64 {
-        let length = (to - from).norm();
-        let usable = (length - spare_end).max(0.0);
-        let samples = (usable / SAMPLE_SPACING_M).ceil().max(1.0) as usize;
-        let mut deepest = f64::NEG_INFINITY;
-        for k in 0..=samples {
-            let t = usable * k as f64 / samples as f64 / length.max(1e-9);
-            let p = from + (to - from) * t;
-            deepest = deepest.max(height(&self.terrain, p.x, p.y) - p.z);
-        }
-        deepest
     }
 
     /// Height spread of the terrain under a foot tip.

@@ -105,43 +105,13 @@ impl Prepared<'_> {
             }
             bounds.min_swing_clearance_m = bounds.min_swing_clearance_m.min(clearance);
         }
-        // Shins.
+        // Every part of every leg.
         for (i, foot) in feet.iter().enumerate() {
-            if let Some(bound) = self.shin_clear_all_step[i] {
-                bounds.min_shin_clearance_m = bounds.min_shin_clearance_m.min(bound);
-                continue;
-            }
-            let h = &self.hip_position[i];
-            let axis: [Interval; 3] = std::array::from_fn(|r| {
-                body[r]
-                    + rotation[r][0].scale(h.x)
-                    + rotation[r][1].scale(h.y)
-                    + rotation[r][2].scale(h.z)
-                    - foot[r]
-            });
-            let inverse_length = (axis[0].square() + axis[1].square() + axis[2].square())
-                .sqrt()
-                .recip();
-            for &d in &self.settings.shin_check_distances_m {
-                let p: [Interval; 3] =
-                    std::array::from_fn(|r| foot[r] + (axis[r] * inverse_length).scale(d));
-                if !p.iter().all(|c| c.lo.is_finite() && c.hi.is_finite()) {
-                    return false;
+            match self.leg_clearance_bound(i, foot, &body, &rotation, margin) {
+                Some(clearance) => {
+                    bounds.min_leg_clearance_m = bounds.min_leg_clearance_m.min(clearance)
                 }
-                let clearance = match self.shin_ceiling[i] {
-                    Some(ceiling) if p[2].lo >= ceiling => p[2].lo - ceiling,
-                    _ => match self
-                        .map
-                        .max_height_in_box(p[0].lo, p[1].lo, p[0].hi, p[1].hi, 16)
-                    {
-                        Ok(terrain) => p[2].lo - terrain,
-                        Err(_) => return false,
-                    },
-                };
-                if short_of(clearance, margin) {
-                    return false;
-                }
-                bounds.min_shin_clearance_m = bounds.min_shin_clearance_m.min(clearance);
+                None => return false,
             }
         }
         true

@@ -2,16 +2,19 @@
 //! every sampled configuration checked, not only the featured ones (section 4.3 admits small
 //! violations between them): screw lengths within their true bounds through the inverse
 //! kinematics, screw speeds and accelerations within the drives' limits, the stability margin,
-//! and clearance of the swing feet and of every shin above the mapped terrain.
+//! and clearance of the swing feet and of every part of every leg (the shin and both UPS screws)
+//! above the mapped terrain.
 
-use hexapod_model::{LegId, RobotModel, Screws, YawPitchRoll};
+use hexapod_model::{KinematicsError, LegId, LegPart, RobotModel, Screws, YawPitchRoll};
 use nalgebra::{Matrix3, Vector3};
 use thiserror::Error;
 
 mod bounds;
+mod leg;
 mod samples;
 mod strip;
 
+use leg::LegReach;
 use samples::{Carry, Chunk};
 use strip::FootStrip;
 
@@ -30,8 +33,8 @@ pub struct ValidationSettings {
     pub stability_margin_m: f64,
     /// Radius of the foot tip (its cells must lie below the swing foot).
     pub foot_radius_m: f64,
-    /// Distances along each shin from the foot tip towards the hip that must clear the terrain.
-    pub shin_check_distances_m: Vec<f64>,
+    /// Points checked along each part of a leg (the shin, the screws) are this close together.
+    pub part_spacing_m: f64,
 }
 
 /// Why a plan failed validation (the first failure met, in time order).
@@ -65,7 +68,7 @@ pub enum ValidationError {
         margin_m: f64,
         required_m: f64,
     },
-    #[error("t = {t_s:.3} s: leg {leg} {part} {clearance_m:.4} m below the mapped terrain at ({x_m:.3}, {y_m:.3})")]
+    #[error("t = {t_s:.3} s: leg {leg} {part} {depth:.4} m into the mapped terrain at ({x_m:.3}, {y_m:.3})", depth = -.clearance_m)]
     Collision {
         t_s: f64,
         leg: u8,
@@ -96,8 +99,9 @@ pub struct ValidationReport {
     pub min_screw_slack_m: f64,
     pub max_screw_speed_m_s: f64,
     pub min_swing_clearance_m: f64,
-    /// A lower bound: shin points above all terrain near the leg are not looked up.
-    pub min_shin_clearance_m: f64,
+    /// Of every part of every leg, less its radius. A lower bound: points above all terrain
+    /// near the leg are not looked up.
+    pub min_leg_clearance_m: f64,
 }
 
 /// `value >= bound` failed, NaN included.
@@ -124,10 +128,10 @@ struct Prepared<'a> {
     hip_position: [Vector3<f64>; 6],
     edges: [(nalgebra::Vector2<f64>, nalgebra::Vector2<f64>); 3],
     strips: Vec<FootStrip>,
-    shin_ceiling: [Option<f64>; 6],
-    /// A lower bound on the clearance of every shin point of a leg over the whole step, where
-    /// it is positive: that leg's shins need no check sample by sample.
-    shin_clear_all_step: [Option<f64>; 6],
+    legs: LegReach,
+    /// A lower bound on the clearance of every part of a leg over the whole step, where it is
+    /// positive: that leg needs no check sample by sample.
+    leg_clear_all_step: [Option<f64>; 6],
     required_margin_m: f64,
     total_s: f64,
     /// When each segment starts, summed as [`StepTrajectory::sample`] sums them.
@@ -203,7 +207,7 @@ impl ValidationReport {
             min_screw_slack_m: f64::INFINITY,
             max_screw_speed_m_s: 0.0,
             min_swing_clearance_m: f64::INFINITY,
-            min_shin_clearance_m: f64::INFINITY,
+            min_leg_clearance_m: f64::INFINITY,
         }
     }
 }
@@ -221,10 +225,6 @@ impl<'a> Prepared<'a> {
             .collect();
         let stance_corners =
             [0, 1, 2].map(|k| trajectory.configurations[0].feet_m[stance[k].index()]);
-        let shin_reach = settings
-            .shin_check_distances_m
-            .iter()
-            .fold(0.0f64, |a, d| a.max(*d));
         let (start, end) = (&trajectory.start_orientation, &trajectory.end_orientation);
         let mut segment_start_s = [0.0; 3];
         for k in 1..3 {
@@ -245,19 +245,8 @@ impl<'a> Prepared<'a> {
                 .iter()
                 .map(|(_, profile)| FootStrip::new(map, profile, settings.foot_radius_m))
                 .collect(),
-            // The highest terrain any shin point of a leg can be over during the step: a shin
-            // point above it needs no lookup.
-            shin_ceiling: std::array::from_fn(|i| {
-                let feet = trajectory.configurations.map(|c| c.feet_m[i]);
-                let centre = feet.iter().sum::<Vector3<f64>>() / 4.0;
-                let radius = feet
-                    .iter()
-                    .map(|f| (f - centre).xy().norm())
-                    .fold(0.0f64, f64::max)
-                    + shin_reach;
-                map.max_height_in_disc(centre.x, centre.y, radius).ok()
-            }),
-            shin_clear_all_step: [None; 6],
+            legs: LegReach::new(trajectory, model, map),
+            leg_clear_all_step: [None; 6],
             required_margin_m: settings.stability_margin_m,
             total_s: trajectory.duration_s(),
             segment_start_s,
@@ -267,7 +256,7 @@ impl<'a> Prepared<'a> {
                 (start.roll_rad, end.roll_rad - start.roll_rad),
             ],
         };
-        prepared.shin_clear_all_step = std::array::from_fn(|i| prepared.shin_bound_over_step(i));
+        prepared.leg_clear_all_step = std::array::from_fn(|i| prepared.leg_bound_over_step(i));
         prepared
     }
 

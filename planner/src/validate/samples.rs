@@ -1,6 +1,7 @@
 //! The sample checks: each 1 ms sample computed and checked, in chunks whose screws are
 //! computed as columns; the reference the bounds are held to, and where the bounds do not clear.
 
+use super::leg::LegCheckError;
 use super::*;
 
 /// The screws and rates of the sample before a chunk.
@@ -135,15 +136,12 @@ impl Prepared<'_> {
                     None => {}
                 }
             }
-            let n = self.settings.shin_check_distances_m.len();
-            let mut clearances = [0.0f64; 8];
             for i in 0..6 {
-                match self.shin_clearances(sample, rotation, i, &mut clearances[..n.min(8)]) {
-                    Ok(()) => {
-                        for &c in &clearances[..n.min(8)] {
-                            report.min_shin_clearance_m = report.min_shin_clearance_m.min(c);
-                            ok &= c >= 0.0;
-                        }
+                match self.leg_clearance(sample, rotation, i) {
+                    Ok(least) => {
+                        report.min_leg_clearance_m =
+                            report.min_leg_clearance_m.min(least.clearance_m);
+                        ok &= least.clearance_m >= 0.0;
                     }
                     Err(_) => ok = false,
                 }
@@ -180,60 +178,6 @@ impl Prepared<'_> {
             return None;
         }
         Some(self.strips[k].at(s).map(|terrain| foot.z - terrain))
-    }
-
-    /// A lower bound on the height of leg `i`'s shin points above everything near it over the
-    /// whole step, if positive. Feet and body move linearly between the featured
-    /// configurations, so their heights are bounded by the configurations'; the hip is at most
-    /// `|hip offset|` below the body; the hip-foot distance is at most the radius of the
-    /// workspace ball (a sample beyond it fails the screw bounds anyway). So the shin axis rises
-    /// at least `(hip_min - foot_max) / radius` per metre.
-    pub(super) fn shin_bound_over_step(&self, i: usize) -> Option<f64> {
-        let ceiling = self.shin_ceiling[i]?;
-        let c = &self.trajectory.configurations;
-        let foot_z = c.map(|c| c.feet_m[i].z);
-        let foot_min = foot_z.iter().fold(f64::INFINITY, |a, &b| a.min(b));
-        let foot_max = foot_z.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
-        let body_min = c.iter().map(|c| c.body_m.z).fold(f64::INFINITY, f64::min);
-        let hip_min = body_min - self.hip_position[i].norm();
-        let rise = (hip_min - foot_max) / self.model.workspace.ball_radius_m;
-        let d_min = self
-            .settings
-            .shin_check_distances_m
-            .iter()
-            .fold(f64::INFINITY, |a, &b| a.min(b));
-        let lowest = foot_min + d_min * rise;
-        (rise >= 0.0 && lowest > ceiling).then_some(lowest - ceiling)
-    }
-
-    /// Clearances of the shin points of leg `i` (at the check distances along its shin) over
-    /// the mapped terrain, each a lower bound where the point is above everything near the leg;
-    /// `Err` with the first unknown cell.
-    fn shin_clearances(
-        &self,
-        sample: &hexapod_model::trajectory::Sample,
-        rotation: &Matrix3<f64>,
-        i: usize,
-        out: &mut [f64],
-    ) -> Result<(), (f64, f64)> {
-        if let Some(bound) = self.shin_clear_all_step[i] {
-            out.fill(bound);
-            return Ok(());
-        }
-        let foot = sample.feet_m[i];
-        let hip = sample.body_m + rotation * self.hip_position[i];
-        let axis = (hip - foot).normalize();
-        for (o, &d) in out.iter_mut().zip(&self.settings.shin_check_distances_m) {
-            let p = foot + axis * d;
-            *o = match self.shin_ceiling[i] {
-                Some(ceiling) if p.z >= ceiling => p.z - ceiling,
-                _ => {
-                    let terrain = self.map.height_at(p.x, p.y).ok_or((p.x, p.y))?;
-                    p.z - terrain
-                }
-            };
-        }
-        Ok(())
     }
 
     /// Every check sample by sample, in time order: the first failure.
@@ -340,31 +284,32 @@ impl Prepared<'_> {
                     _ => {}
                 }
             }
-            let n = self.settings.shin_check_distances_m.len().min(8);
-            let mut clearances = [0.0f64; 8];
             for i in 0..6 {
                 let leg = LegId::from_index(i).number();
-                if let Err((x_m, y_m)) =
-                    self.shin_clearances(sample, rotation, i, &mut clearances[..n])
-                {
-                    return Err(ValidationError::UnknownTerrain {
-                        t_s,
-                        leg,
-                        part: "shin",
-                        x_m,
-                        y_m,
-                    });
-                }
-                if let Some(&clearance) = clearances[..n].iter().find(|c| short_of(**c, 0.0)) {
-                    let foot = sample.feet_m[i];
-                    return Err(ValidationError::Collision {
-                        t_s,
-                        leg,
-                        part: "shin",
-                        clearance_m: clearance,
-                        x_m: foot.x,
-                        y_m: foot.y,
-                    });
+                match self.leg_clearance(sample, rotation, i) {
+                    Ok(least) if short_of(least.clearance_m, 0.0) => {
+                        return Err(ValidationError::Collision {
+                            t_s,
+                            leg,
+                            part: least.part,
+                            clearance_m: least.clearance_m,
+                            x_m: least.at_m.x,
+                            y_m: least.at_m.y,
+                        })
+                    }
+                    Ok(_) => {}
+                    Err(LegCheckError::Unknown { part, x_m, y_m }) => {
+                        return Err(ValidationError::UnknownTerrain {
+                            t_s,
+                            leg,
+                            part,
+                            x_m,
+                            y_m,
+                        })
+                    }
+                    Err(LegCheckError::Kinematics(reason)) => {
+                        return Err(ValidationError::Kinematics { t_s, leg, reason })
+                    }
                 }
             }
         }
