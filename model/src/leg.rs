@@ -22,6 +22,10 @@ use crate::interval::Scalar;
 /// the foot, so a shin's clearance is counted from here up.
 pub const FOOT_ASSEMBLY_M: f64 = 0.06;
 
+/// How far a part of a leg may reach into the terrain (its radius counted) before it counts as
+/// touching it: the terrain's own interpolation between its samples.
+pub const CONTACT_TOLERANCE_M: f64 = 0.005;
+
 /// A part of a leg that must stay clear of the ground: a cylinder of the shin's radius about the
 /// segment from `upper_m` down to `lower_m`, its last `spare_m` at the lower end left out (the
 /// foot assembly).

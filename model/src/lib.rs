@@ -15,7 +15,7 @@ pub mod trajectory;
 #[cfg(feature = "workspace")]
 pub mod workspace;
 
-pub use leg::{KinematicsError, LegGeometry, LegPart, FOOT_ASSEMBLY_M};
+pub use leg::{KinematicsError, LegGeometry, LegPart, CONTACT_TOLERANCE_M, FOOT_ASSEMBLY_M};
 pub use pose::{BodyPose, HipPose, LegFrameMap, YawPitchRoll};
 pub use robot::{Body, LegId, RobotKinematics, Screws};
 #[cfg(feature = "workspace")]

@@ -287,6 +287,29 @@ impl TerrainMap {
         Ok((first_m, heights))
     }
 
+    /// The highest known cell near the hull of `points` (as [`Self::max_height_near_hull`]),
+    /// unknown cells left out; `None` when none is known.
+    pub fn max_known_height_near_hull(
+        &self,
+        points: &[Vector2<f64>],
+        radius_m: f64,
+    ) -> Option<f64> {
+        let hull = ConvexPolygon::hull_of(points);
+        self.max_known_height_of(self.geometry.cells_near_hull(&hull, points, radius_m))
+    }
+
+    /// The highest known cell within `radius_m` of `(x, y)`; `None` when none is known.
+    pub fn max_known_height_in_disc(&self, x: f64, y: f64, radius_m: f64) -> Option<f64> {
+        self.max_known_height_of(self.geometry.cells_in_disc((x, y), radius_m))
+    }
+
+    fn max_known_height_of(&self, cells: impl Iterator<Item = Cell>) -> Option<f64> {
+        let best = cells
+            .filter_map(|cell| self.height(cell.0, cell.1))
+            .fold(f64::NEG_INFINITY, f64::max);
+        best.is_finite().then_some(best)
+    }
+
     /// Highest cell whose centre lies within `radius_m` of `(x, y)` (the cell holding the point
     /// always counts). `Err` with the first unknown cell's centre if any cell there is unknown.
     pub fn max_height_in_disc(&self, x: f64, y: f64, radius_m: f64) -> Result<f64, (f64, f64)> {

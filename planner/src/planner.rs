@@ -487,9 +487,13 @@ impl Planner {
             upper_points.push(now(&a).xy());
             upper_points.push(after(&a).xy());
         }
+        // The upper vertices are high above the ground (the hip stands 0.6-0.8 m over its
+        // foot), often over cells the camera, looking ahead, has not seen: unseen ground there
+        // is taken to be no higher than the highest seen near it (as the validation takes it).
         let upper_floor_m = map
-            .max_height_near_hull(&upper_points, model.shin_radius_m + SHIN_BODY_ALLOWANCE_M)
-            .map_err(unknown)?
+            .max_known_height_near_hull(&upper_points, model.shin_radius_m + SHIN_BODY_ALLOWANCE_M)
+            .unwrap_or(start.z)
+            .max(start.z)
             + tr.clearance_m;
         Ok(LegRegions {
             origin_m: direction * first_m,

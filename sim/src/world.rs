@@ -44,8 +44,8 @@ pub const EDGE_SPREAD_M: f64 = 0.02;
 /// Leg segments are sampled at this spacing for collisions.
 const SAMPLE_SPACING_M: f64 = 0.02;
 /// Depth below the terrain tolerated before a body part counts as colliding (the terrain
-/// model's own interpolation).
-const COLLISION_TOLERANCE_M: f64 = 0.005;
+/// model's own interpolation), as the planner's validation counts it.
+const COLLISION_TOLERANCE_M: f64 = hexapod_model::CONTACT_TOLERANCE_M;
 
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum WorldError {

@@ -3,7 +3,7 @@
 //! cylinder of the shin's radius) above the mapped terrain, as the simulator checks the true leg
 //! against the true ground.
 
-use hexapod_model::FOOT_ASSEMBLY_M;
+use hexapod_model::{CONTACT_TOLERANCE_M, FOOT_ASSEMBLY_M};
 
 use super::*;
 
@@ -36,7 +36,11 @@ pub(super) struct LegReach {
     pub(super) strut_joint_offset_m: [f64; 2],
     /// How far up the shin from the foot tip the spherical joints sit.
     pub(super) strut_joint_height_m: [f64; 2],
-    /// The highest terrain under any shin point of a leg during the step (`None`: unknown).
+    /// The highest known terrain under any shin point of a leg during the step (`None`: none
+    /// known). A part above it passes there without looking the map up: unseen ground (the
+    /// camera looks ahead, and the screws and hips are high, often over cells it has not seen)
+    /// is taken to be no higher than the highest seen near it. Below it, a part over an unknown
+    /// cell fails.
     pub(super) shin_ceiling: [Option<f64>; 6],
     /// The same under any point of its screws.
     pub(super) strut_ceiling: [Option<f64>; 6],
@@ -65,8 +69,7 @@ impl LegReach {
                 .iter()
                 .map(|f| (f - centre).xy().norm())
                 .fold(0.0f64, f64::max);
-            map.max_height_in_disc(centre.x, centre.y, spread + reach + radius)
-                .ok()
+            map.max_known_height_in_disc(centre.x, centre.y, spread + reach + radius)
         };
         Self {
             strut_anchors_body,
@@ -241,7 +244,7 @@ impl Prepared<'_> {
                 },
             };
             least = least.min(clearance);
-            !short_of(clearance, margin)
+            !short_of(clearance, margin - CONTACT_TOLERANCE_M)
         };
         // Pieces of each axis, each enclosed whole, so that the points the samples check
         // (wherever they fall on it) are in them. The shin, from its foot assembly to the hip:

@@ -3,6 +3,7 @@
 
 use super::leg::LegCheckError;
 use super::*;
+use hexapod_model::CONTACT_TOLERANCE_M;
 
 /// The screws and rates of the sample before a chunk.
 pub(super) type Carry = Option<(Screws, Option<Screws>)>;
@@ -141,7 +142,7 @@ impl Prepared<'_> {
                     Ok(least) => {
                         report.min_leg_clearance_m =
                             report.min_leg_clearance_m.min(least.clearance_m);
-                        ok &= least.clearance_m >= 0.0;
+                        ok &= least.clearance_m >= -CONTACT_TOLERANCE_M;
                     }
                     Err(_) => ok = false,
                 }
@@ -287,7 +288,7 @@ impl Prepared<'_> {
             for i in 0..6 {
                 let leg = LegId::from_index(i).number();
                 match self.leg_clearance(sample, rotation, i) {
-                    Ok(least) if short_of(least.clearance_m, 0.0) => {
+                    Ok(least) if short_of(least.clearance_m, -CONTACT_TOLERANCE_M) => {
                         return Err(ValidationError::Collision {
                             t_s,
                             leg,
