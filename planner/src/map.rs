@@ -241,63 +241,6 @@ impl TerrainMap {
         self.max_height_of(self.geometry.cells_near_hull(&hull, points, radius_m))
     }
 
-    /// The terrain under a region along a horizontal direction: the highest cell near the hull
-    /// of `points` (within `radius_m`, as [`Self::max_height_near_hull`]) in each slice
-    /// `step_m` wide across `direction`, from the region's rearmost extent. A cell counts in
-    /// every slice any part of it reaches. Returns where the first slice begins (`s` along
-    /// `direction` from the origin) and each slice's height (minus infinity over no cell);
-    /// `Err` with the first unknown cell's centre.
-    pub fn heights_along(
-        &self,
-        points: &[Vector2<f64>],
-        radius_m: f64,
-        direction: &Vector2<f64>,
-        step_m: f64,
-    ) -> Result<(f64, Vec<f64>), (f64, f64)> {
-        let along = |x: f64, y: f64| x * direction.x + y * direction.y;
-        let (lo, hi) = points
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-                let s = along(p.x, p.y);
-                (lo.min(s), hi.max(s))
-            });
-        if !(lo.is_finite() && hi.is_finite() && step_m > 0.0) {
-            return Ok((0.0, Vec::new()));
-        }
-        // A cell reaches half its diagonal either side of its centre.
-        let half_cell = self.cell_m() * std::f64::consts::FRAC_1_SQRT_2;
-        let first_m = lo - radius_m - half_cell;
-        let count = (((hi + radius_m + half_cell) - first_m) / step_m)
-            .ceil()
-            .max(1.0) as usize;
-        let mut heights = vec![f64::NEG_INFINITY; count];
-        let hull = ConvexPolygon::hull_of(points);
-        for cell in self.geometry.cells_near_hull(&hull, points, radius_m) {
-            let (cx, cy) = self.cell_centre_m(cell.0, cell.1);
-            let Some(h) = self.height(cell.0, cell.1) else {
-                return Err((cx, cy));
-            };
-            let s = along(cx, cy) - first_m;
-            let from = ((s - half_cell) / step_m).floor().max(0.0) as usize;
-            let to = (((s + half_cell) / step_m).floor().max(0.0) as usize).min(count - 1);
-            for slice in &mut heights[from.min(count - 1)..=to] {
-                *slice = slice.max(h);
-            }
-        }
-        Ok((first_m, heights))
-    }
-
-    /// The highest known cell near the hull of `points` (as [`Self::max_height_near_hull`]),
-    /// unknown cells left out; `None` when none is known.
-    pub fn max_known_height_near_hull(
-        &self,
-        points: &[Vector2<f64>],
-        radius_m: f64,
-    ) -> Option<f64> {
-        let hull = ConvexPolygon::hull_of(points);
-        self.max_known_height_of(self.geometry.cells_near_hull(&hull, points, radius_m))
-    }
-
     /// The highest known cell within `radius_m` of `(x, y)`; `None` when none is known.
     pub fn max_known_height_in_disc(&self, x: f64, y: f64, radius_m: f64) -> Option<f64> {
         self.max_known_height_of(self.geometry.cells_in_disc((x, y), radius_m))

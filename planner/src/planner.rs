@@ -15,9 +15,9 @@ use thiserror::Error;
 use crate::cost::FootstepCost;
 use crate::map::TerrainMap;
 use crate::orientation::fit_rigid;
-use crate::profile::{vertex_regions, ProfileError, TerrainProfile, Trapezoid};
+use crate::profile::{ProfileError, TerrainProfile, Trapezoid};
 use crate::program::solver::{ProgramError, Solution, StepProgram};
-use crate::program::{LegRegions, ProgramInput, ProgramSettings, SwingReference};
+use crate::program::{ProgramInput, ProgramSettings, SwingReference};
 use crate::search::{search_box, search_centre, step_target, ReferencePath, SearchResult};
 use crate::timing::segment_durations;
 use crate::validate::{validate, ValidationError, ValidationReport, ValidationSettings};
@@ -160,10 +160,6 @@ pub enum PlanError {
 /// before the shin floors stop bounding the terrain under the shin (the validation still checks).
 const SHIN_BODY_ALLOWANCE_M: f64 = 0.10;
 
-/// How far below the RCMKM fit's a leg polyhedron's lower vertex may end a step (the solved
-/// body's height differs from the fit's, and the vertex moves with a sixth of it).
-const EXPECTED_VERTEX_SLACK_M: f64 = 0.01;
-
 /// Why one attempt (a step length and a choice of footholds) failed.
 #[derive(Debug, Clone, PartialEq, Error)]
 #[error("step {length_m:.2} m, {choice}: {reason}")]
@@ -233,8 +229,7 @@ const RATE_SAFETY: f64 = 0.9;
 impl Planner {
     pub fn new(model: RobotModel, config: PlannerConfig) -> Self {
         let p = &config.program;
-        let shortest_shin_m = model.leg.screw_min_m[0] - model.leg.up_screw_offset_m;
-        let shin_fraction = hexapod_model::FOOT_ASSEMBLY_M / shortest_shin_m;
+        let shin_fraction = p.shin_point_height_m / model.rcmkm_leg_m.norm();
         let program_settings = ProgramSettings {
             stability_margin_m: p.stability_margin_m + p.execution_margin_m,
             omega_leg: p.omega_leg,
@@ -424,85 +419,6 @@ impl Planner {
         Err(PlanError::Exhausted(failures))
     }
 
-    /// The regions of one leg's polyhedron over a step (see [`LegRegions`]): its lower vertex
-    /// in [`vertex_regions`] over the terrain under it along `direction` (plus the clearance),
-    /// holding it where it is now and where it is expected after the step; its upper vertices
-    /// above the highest terrain under them (plus the clearance). `end` is where the foot ends
-    /// the step.
-    #[allow(clippy::too_many_arguments)]
-    fn leg_regions(
-        &self,
-        robot: &RobotSnapshot,
-        map: &TerrainMap,
-        leg: LegId,
-        end: &Vector3<f64>,
-        rotation: &nalgebra::Matrix3<f64>,
-        fitted_body_m: &Vector3<f64>,
-        direction: &Vector2<f64>,
-    ) -> Result<LegRegions, AttemptReason> {
-        let model = &self.model;
-        let tr = &self.config.terrain_reference;
-        let lambda = self.program_settings.shin_fraction;
-        let hip = model.hip(leg);
-        let now = |p: &Vector3<f64>| robot.body.body_to_ground(p);
-        let after = |p: &Vector3<f64>| rotation * p + fitted_body_m;
-        let hip_body = hip.position_m;
-        let (hip_now, hip_after) = (now(&hip_body), after(&hip_body));
-        let (start, end) = (robot.feet_m[leg.index()], *end);
-        let lower = |foot: &Vector3<f64>, hip: &Vector3<f64>| (foot + (hip - foot) * lambda).xy();
-        let lower_hull = [
-            lower(&start, &hip_now),
-            lower(&end, &hip_now),
-            lower(&start, &hip_after),
-            lower(&end, &hip_after),
-        ];
-        let unknown = |(x_m, y_m)| AttemptReason::ShinTerrain {
-            leg: leg.number(),
-            x_m,
-            y_m,
-            foot_m: start.xy().into(),
-            hip_m: hip_now.xy().into(),
-        };
-        let widening_m = model.shin_radius_m + lambda * SHIN_BODY_ALLOWANCE_M;
-        let (first_m, heights) = map
-            .heights_along(&lower_hull, widening_m, direction, tr.profile_step_m)
-            .map_err(unknown)?;
-        let slices: Vec<f64> = heights.iter().map(|h| h + tr.clearance_m).collect();
-        // The lower vertex now (Cf0) and where it is expected after the step (Cf3), along the
-        // band and in height, less a centimetre for the solved body's difference from the fit.
-        let along = |v: Vector3<f64>| [v.xy().dot(direction) - first_m, v.z];
-        let vertex_now = along(start + (hip_now - start) * lambda);
-        let [s3, z3] = along(end + (hip_after - end) * lambda);
-        let reach_m = widening_m + map.cell_m() * std::f64::consts::FRAC_1_SQRT_2;
-        let lower = vertex_regions(
-            &slices,
-            tr.profile_step_m,
-            vertex_now,
-            [s3, z3 - EXPECTED_VERTEX_SLACK_M],
-            reach_m,
-        );
-        let direction = Vector3::new(direction.x, direction.y, 0.0);
-        let mut upper_points = vec![hip_now.xy(), hip_after.xy()];
-        for a in model.leg.ups_hip_joints_m.map(|a| hip.leg_to_body(&a)) {
-            upper_points.push(now(&a).xy());
-            upper_points.push(after(&a).xy());
-        }
-        // The upper vertices are high above the ground (the hip stands 0.6-0.8 m over its
-        // foot), often over cells the camera, looking ahead, has not seen: unseen ground there
-        // is taken to be no higher than the highest seen near it (as the validation takes it).
-        let upper_floor_m = map
-            .max_known_height_near_hull(&upper_points, model.shin_radius_m + SHIN_BODY_ALLOWANCE_M)
-            .unwrap_or(start.z)
-            .max(start.z)
-            + tr.clearance_m;
-        Ok(LegRegions {
-            origin_m: direction * first_m,
-            direction,
-            lower,
-            upper_floor_m,
-        })
-    }
-
     /// One attempt with chosen footholds.
     fn attempt(
         &mut self,
@@ -555,29 +471,44 @@ impl Planner {
             profiles.push(profile);
             trapezoids.push(trapezoid);
         }
-        // The leg polyhedra's regions (Fig. 8): each vertex's over the terrain it can be over
-        // during the step, with the clearance. The lower vertex lies over the hull of where it
-        // is now and where it would be with the foot at either end of its path and the hip now
-        // or where the RCMKM fit puts it after the step; the upper vertices over the hull of
-        // theirs now and after. Each hull is widened by the shin's radius and by how far the
-        // solved body may stray from that fit (for the lower vertex, its share of it).
-        let body_move = (fitted_body_m - robot.body.position()).xy();
-        let body_direction = if body_move.norm() > 1e-6 {
-            body_move.normalize()
-        } else {
-            Vector2::new(heading_rad.cos(), heading_rad.sin())
-        };
-        let legs = LegId::all()
-            .map(|leg| {
-                let slot = swing.iter().position(|l| *l == leg);
-                let start = robot.feet_m[leg.index()];
-                let (direction, end) = match slot {
-                    Some(k) => (references[k].direction.xy(), footholds[k]),
-                    None => (body_direction, start),
-                };
-                self.leg_regions(robot, map, leg, &end, &rotation, &fitted_body_m, &direction)
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+        // Shin floors: the highest terrain the shin point can be over, plus the clearance. The
+        // shin point is the shin fraction of the way from the foot to the hip, so it lies over
+        // the hull of the foot's path and the shin points with the hip where it is now and where
+        // the RCMKM fit puts it after the step, widened by the shin's radius and by how far the
+        // solved body may stray from that fit. Terrain outward of the foot, where the shin never
+        // goes, does not count. The 1 ms validation checks the shin itself afterwards.
+        let lambda = self.program_settings.shin_fraction;
+        let widening_m = model.shin_radius_m + lambda * SHIN_BODY_ALLOWANCE_M;
+        let mut shin_floor_m = [0.0; 6];
+        for leg in LegId::all() {
+            let hip_body = model.hip(leg).position_m;
+            let hip_now = robot.body.body_to_ground(&hip_body).xy();
+            let hip_after = (rotation * hip_body + fitted_body_m).xy();
+            let start = robot.feet_m[leg.index()].xy();
+            let end = match swing.iter().position(|l| *l == leg) {
+                Some(k) => footholds[k].xy(),
+                None => start,
+            };
+            let shin_over = |foot: Vector2<f64>, hip: Vector2<f64>| foot + (hip - foot) * lambda;
+            let region = [
+                start,
+                end,
+                shin_over(start, hip_now),
+                shin_over(end, hip_now),
+                shin_over(start, hip_after),
+                shin_over(end, hip_after),
+            ];
+            let floor = map
+                .max_height_near_hull(&region, widening_m)
+                .map_err(|(x_m, y_m)| AttemptReason::ShinTerrain {
+                    leg: leg.number(),
+                    x_m,
+                    y_m,
+                    foot_m: start.into(),
+                    hip_m: hip_now.into(),
+                })?;
+            shin_floor_m[leg.index()] = floor + tr.clearance_m;
+        }
 
         let input = ProgramInput {
             swing,
@@ -588,7 +519,7 @@ impl Planner {
             start_orientation,
             end_orientation,
             swing_references: [references[0], references[1], references[2]],
-            legs: std::array::from_fn(|i| legs[i]),
+            shin_floor_m,
             fitted_body_m,
         };
         let solution = self.program.solve(&input, model, &self.program_settings);

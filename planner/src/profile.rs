@@ -166,26 +166,6 @@ impl Trapezoid {
         top.min(up).min(down)
     }
 
-    /// The trapezoid's own sides as lower bounds `z >= a + g s`: C1 the ascent, C2 the top, C3
-    /// the descent. Each lies on or above the profile and both footholds over the whole length,
-    /// so each is a region above the terrain there (the leg polyhedra's regions, Fig. 8).
-    pub fn sides(&self) -> [HeightBound; 3] {
-        [
-            HeightBound {
-                z0_m: self.start_z_m,
-                slope: self.k1,
-            },
-            HeightBound {
-                z0_m: self.top_m(),
-                slope: 0.0,
-            },
-            HeightBound {
-                z0_m: self.end_z_m + self.k2 * self.length_m,
-                slope: -self.k2,
-            },
-        ]
-    }
-
     /// The collision regions C1, C2, C3 of the swing foot (Fig. 8, eqs. 19-21) as lower bounds
     /// `z >= a + g s` on its height: C1 above the line from the start foothold to the top of the
     /// ascent raised by the clearance, C2 above the top raised by the clearance, C3 above the line
@@ -215,99 +195,6 @@ impl Trapezoid {
             },
         ]
     }
-}
-
-/// The regions C1, C2, C3 of a leg polyhedron's lower vertex (Fig. 8, eqs. 19-21) over the
-/// terrain under it: `slices` are the highest terrain (plus the clearance) in slices `step_m`
-/// wide from `s = 0` (minus infinity over none), `now` and `after` the vertex's `(s, z)` at Cf0
-/// and where it is expected at Cf3, `reach_m` how far about a vertex the slices hold terrain it
-/// must clear.
-///
-/// As the trapezoid's sides pass through the convex edge points of the profile seen from each
-/// foothold (Fig. 6), C1 is the line through the vertex now that rises as steeply as the
-/// steepest terrain ahead seen from it (the most lenient line that is above all of it), and C3
-/// the line through where it is expected after the step falling from the terrain behind as
-/// seen from there; C2 is the top, the highest slice. Each also clears the terrain within reach
-/// on its other side (behind the vertex now, ahead of it after), raised as far as that takes.
-pub fn vertex_regions(
-    slices: &[f64],
-    step_m: f64,
-    now: [f64; 2],
-    after: [f64; 2],
-    reach_m: f64,
-) -> [HeightBound; 3] {
-    let top = slices.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    // Each slice's height holds at both its ends.
-    let ends: Vec<[f64; 2]> = slices
-        .iter()
-        .enumerate()
-        .filter(|(_, h)| h.is_finite())
-        .flat_map(|(k, &h)| [[k as f64 * step_m, h], [(k + 1) as f64 * step_m, h]])
-        .collect();
-    let flat = HeightBound {
-        z0_m: top,
-        slope: 0.0,
-    };
-    [
-        line_through(&ends, now, Side::Ahead, reach_m).unwrap_or(flat),
-        flat,
-        line_through(&ends, after, Side::Behind, reach_m).unwrap_or(flat),
-    ]
-}
-
-/// Which side of its point a region's line clears all the terrain on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Side {
-    Ahead,
-    Behind,
-}
-
-/// The line through `point` (raised above the terrain under it if need be) above every point
-/// of `terrain` on side `side` and as low as that allows there, and above the terrain within
-/// `reach_m` on the other side, raised if that needs it. `None` over no terrain.
-fn line_through(
-    terrain: &[[f64; 2]],
-    point: [f64; 2],
-    side: Side,
-    reach_m: f64,
-) -> Option<HeightBound> {
-    const AT_POINT_M: f64 = 1e-9;
-    let [s0, z] = point;
-    // The terrain at the point itself, and beyond it on either side.
-    let at = terrain
-        .iter()
-        .filter(|[s, _]| (s - s0).abs() <= AT_POINT_M)
-        .fold(f64::NEG_INFINITY, |a, [_, h]| a.max(*h));
-    let z0 = z.max(at);
-    let (far, near): (Vec<[f64; 2]>, Vec<[f64; 2]>) = terrain
-        .iter()
-        .filter(|[s, _]| (s - s0).abs() > AT_POINT_M)
-        .partition(|[s, _]| (*s > s0) == (side == Side::Ahead));
-    let near: Vec<[f64; 2]> = near
-        .into_iter()
-        .filter(|[s, _]| (s - s0).abs() <= reach_m)
-        .collect();
-    if far.is_empty() && near.is_empty() {
-        return None;
-    }
-    // z0 + g (s - s0) >= h on the far side: ahead a lower bound on g (the steepest rise seen
-    // from the point), behind an upper one (the steepest fall toward it).
-    let needed = |[s, h]: &[f64; 2]| (h - z0) / (s - s0);
-    let g = match side {
-        Side::Ahead => far.iter().map(needed).fold(f64::NEG_INFINITY, f64::max),
-        Side::Behind => far.iter().map(needed).fold(f64::INFINITY, f64::min),
-    };
-    let g = if g.is_finite() { g } else { 0.0 };
-    // The near side: raise the line over what it cuts there.
-    let raise = near
-        .iter()
-        .map(|[s, h]| h - (z0 + g * (s - s0)))
-        .fold(0.0f64, f64::max);
-    let a = z0 + raise;
-    Some(HeightBound {
-        z0_m: a - g * s0,
-        slope: g,
-    })
 }
 
 /// A lower bound `z >= z0 + slope * s` on a height along the advancing plane.
@@ -360,70 +247,7 @@ mod tests {
         assert!((c3.at(0.5) - 0.15).abs() < 1e-12 && (c3.at(0.45) - 0.2).abs() < 1e-12);
     }
 
-    #[test]
-    fn a_vertex_stepping_down_a_ridge_has_a_descent_region_through_its_landing() {
-        // 0.2 m of ridge (plus clearance 0.25) for 0.2 m, then ground at 0.05: the vertex
-        // starts on top at 0.3 and is expected 0.2 m past the edge at 0.1.
-        let slices: Vec<f64> = (0..20).map(|k| if k < 8 { 0.25 } else { 0.05 }).collect();
-        let [c1, c2, c3] = vertex_regions(&slices, 0.025, [0.05, 0.3], [0.4, 0.1], 0.05);
-        // Through the vertex now, falling toward the ground ahead, no lower than the ridge.
-        assert!(
-            (c1.at(0.05) - 0.3).abs() < 1e-12 && c1.at(0.2) >= 0.25 - 1e-12,
-            "{c1:?}"
-        );
-        assert_eq!(c2.at(0.3), 0.25);
-        // Through the ridge's edge (0.2, 0.25) and the landing (0.4, 0.1).
-        assert!((c3.at(0.2) - 0.25).abs() < 1e-12 && (c3.at(0.4) - 0.1).abs() < 1e-12);
-        // A landing too low for the ground in reach: raised to clear it.
-        let [.., c3] = vertex_regions(&slices, 0.025, [0.05, 0.3], [0.4, 0.0], 0.05);
-        assert!(
-            c3.at(0.45) >= 0.05 - 1e-12 && c3.at(0.2) >= 0.25 - 1e-12,
-            "{c3:?}"
-        );
-    }
-
-    #[test]
-    fn a_vertex_before_a_rise_has_an_ascent_region_through_where_it_stands() {
-        let slices: Vec<f64> = (0..20).map(|k| if k < 8 { 0.05 } else { 0.2 }).collect();
-        let [c1, ..] = vertex_regions(&slices, 0.025, [0.1, 0.12], [0.45, 0.3], 0.05);
-        assert!((c1.at(0.1) - 0.12).abs() < 1e-12 && (c1.at(0.2) - 0.2).abs() < 1e-12);
-        // Past the rise it is above the top (the region C1 and C2 share).
-        assert!(c1.at(0.3) > 0.2);
-    }
-
     proptest! {
-        #[test]
-        fn a_vertex_region_never_cuts_the_terrain_in_reach(
-            slices in proptest::collection::vec(-0.2f64..0.3, 2..40),
-            now in (0.0f64..1.0, -0.3f64..0.5),
-            after in (0.0f64..1.0, -0.3f64..0.5),
-        ) {
-            let step = 0.025;
-            let length = slices.len() as f64 * step;
-            let (now, after) = ([now.0 * length, now.1], [after.0 * length, after.1]);
-            let reach = 0.05;
-            let [c1, c2, c3] = vertex_regions(&slices, step, now, after, reach);
-            for (k, &h) in slices.iter().enumerate() {
-                for s in [k as f64 * step, (k + 1) as f64 * step] {
-                    prop_assert!(c2.at(s) >= h - 1e-12);
-                    if s >= now[0] - reach {
-                        prop_assert!(c1.at(s) >= h - 1e-9, "C1 {c1:?} below slice {k}");
-                    }
-                    if s <= after[0] + reach {
-                        prop_assert!(c3.at(s) >= h - 1e-9, "C3 {c3:?} below slice {k}");
-                    }
-                }
-            }
-            // Each holds its vertex where the terrain allows it (above the top, it does).
-            let top = slices.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            if now[1] >= top {
-                prop_assert!(c1.at(now[0]) <= now[1] + 1e-9, "{c1:?}");
-            }
-            if after[1] >= top {
-                prop_assert!(c3.at(after[0]) <= after[1] + 1e-9, "{c3:?}");
-            }
-        }
-
         #[test]
         fn the_trapezoid_and_its_regions_never_cut_the_terrain(
             heights in proptest::collection::vec(-0.2f64..0.3, 3..40),
@@ -439,17 +263,11 @@ mod tests {
                 .collect();
             let t = Trapezoid::envelope(&profile(start_z, end_z, samples.clone(), length), 0.05);
             let regions = t.swing_regions(0.05);
-            for &[s, z] in &samples {
+            for [s, z] in samples {
                 prop_assert!(t.height_at(s) >= z - 1e-12, "trapezoid below {s} {z}");
                 for r in &regions {
                     prop_assert!(r.at(s) >= t.height_at(s) - 1e-12, "region below at {s}");
                 }
-            }
-            for side in t.sides() {
-                for [s, z] in &samples {
-                    prop_assert!(side.at(*s) >= z - 1e-12, "side below at {s}");
-                }
-                prop_assert!(side.at(0.0) >= start_z - 1e-12 && side.at(length) >= end_z - 1e-9);
             }
             // The footholds lie in their regions.
             prop_assert!((regions[0].at(0.0) - start_z).abs() < 1e-12);

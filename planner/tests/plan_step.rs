@@ -103,50 +103,6 @@ fn check_featured(planner: &Planner, outcome: &hexapod_planner::StepOutcome) {
     }
 }
 
-/// Check a plan's featured configurations against its legs' regions (Fig. 8), vertex by vertex
-/// from the model rather than from the program's rows: each leg polyhedron's lower vertex above
-/// the lines of its configuration's regions, its hip and both UPS universal joints above the
-/// floor, under every orientation the configuration is planned at.
-fn check_leg_regions(planner: &Planner, outcome: &hexapod_planner::StepOutcome) {
-    use hexapod_planner::program::LegRegions;
-    let m = model();
-    let input = planner.last_input.as_ref().unwrap();
-    let lambda = planner.program_settings.shin_fraction;
-    let t = &outcome.trajectory;
-    for (j, c) in t.configurations.iter().enumerate().skip(1) {
-        for o in input.orientations(j) {
-            let r = o.rotation();
-            for leg in LegId::all() {
-                let regions = &input.legs[leg.index()];
-                let hip = c.body_m + r * m.hip(leg).position_m;
-                let foot = c.feet_m[leg.index()];
-                let lower = foot + (hip - foot) * lambda;
-                let s = (lower - regions.origin_m).dot(&regions.direction);
-                for &k in LegRegions::of_configuration(j) {
-                    let bound = regions.lower[k].at(s);
-                    assert!(
-                        lower.z >= bound - 1e-6,
-                        "Cf{j} leg {}: lower vertex {lower:?} below C{} ({bound})",
-                        leg.number(),
-                        k + 1
-                    );
-                }
-                for a in m.leg.ups_hip_joints_m {
-                    let joint = c.body_m + r * m.hip(leg).leg_to_body(&a);
-                    for (name, p) in [("hip", hip), ("UPS joint", joint)] {
-                        assert!(
-                            p.z >= regions.upper_floor_m - 1e-6,
-                            "Cf{j} leg {}: {name} {p:?} below the floor {}",
-                            leg.number(),
-                            regions.upper_floor_m
-                        );
-                    }
-                }
-            }
-        }
-    }
-}
-
 #[test]
 fn a_step_on_flat_ground_advances_and_passes_every_check() {
     let mut planner = planner();
@@ -194,7 +150,6 @@ fn a_sequence_of_steps_climbs_the_paper_stairs() {
             .plan_step(&robot, &map, &AHEAD)
             .unwrap_or_else(|e| panic!("step {step} at x = {x:.2}: {e}"));
         check_featured(&planner, &outcome);
-        check_leg_regions(&planner, &outcome);
         // The next step starts where this one ended, with the end orientation.
         let end = outcome.trajectory.configurations[3];
         robot.feet_m = end.feet_m;
@@ -718,42 +673,34 @@ fn a_stance_landed_too_tight_for_the_execution_margin_is_planned_at_d_stab() {
 }
 
 #[test]
-fn a_stance_shin_before_a_riser_keeps_the_body_from_moving_into_it() {
+fn a_step_whose_shin_would_enter_a_riser_is_refused_by_the_whole_leg_checks() {
     // From standstill at 1.3 m on the paper's stairs the front feet (legs 1 and 6) stand on the
-    // first tread 2.5 cm before the next 0.15 m riser. Moving the body forward leans their shins
-    // forward into that riser; leg 6 stands through the first step, so no step exists.
+    // first tread 2.5 cm before the next 0.15 m riser. The program holds one point 0.30 m up
+    // each shin above its floor; swinging leg 1 up the riser, its shin lower down goes into the
+    // riser's face, which the validation, checking the whole shin with its radius, refuses.
     let mut planner = planner();
     let stairs = terrain(Generator::Stairs, 1.6);
     let map = true_map(&stairs, 1.3);
     let robot = RobotSnapshot::standstill(model(), &map, 1.3, 0.0, 0.0, 0).unwrap();
-    let foot = robot.feet_m[LegId::new(6).unwrap().index()];
+    let foot = robot.feet_m[LegId::new(1).unwrap().index()];
     let riser_x = foot.x + 0.025;
     assert!(map.height_at(riser_x + 0.005, foot.y).unwrap() > foot.z + 0.14);
-    // The model's own shin, with the body the shortest step (0.10 m) forward: a point of it
-    // within its radius of the riser's face, below the tread above.
-    let mut body = robot.body;
-    body.position_m[0] += 0.10;
-    let leg6 = LegId::new(6).unwrap();
-    let joints = model()
-        .joint_points_body(
-            leg6,
-            &model().hip(leg6).body_to_leg(&body.ground_to_body(&foot)),
-        )
-        .unwrap()
-        .map(|p| body.body_to_ground(&p));
-    let [shin, ..] = hexapod_model::LegPart::of_joints(&joints);
-    let into_riser = shin.axis_points(0.005).any(|p| {
-        p.x + model().shin_radius_m > riser_x && p.z < map.height_at(riser_x + 0.005, p.y).unwrap()
-    });
-    assert!(
-        into_riser,
-        "the shin clears the riser with the body 0.10 m on"
-    );
     match planner.plan_step(&robot, &map, &AHEAD) {
         Err(PlanError::Exhausted(failures)) => {
+            let mut refused = 0;
             for f in &failures {
-                assert!(f.to_string().contains("shin leg 6"), "{f}");
+                let text = f.to_string();
+                if text.contains("validation") {
+                    assert!(
+                        text.contains("leg 1 shin") && text.contains("into the mapped terrain"),
+                        "{text}"
+                    );
+                    refused += 1;
+                } else {
+                    assert!(text.contains("infeasible"), "{text}");
+                }
             }
+            assert!(refused > 0, "{failures:?}");
         }
         other => panic!("expected no plan, got {other:?}"),
     }

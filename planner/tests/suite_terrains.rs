@@ -75,7 +75,8 @@ fn shipped() -> (RobotModel, PlannerConfig) {
 
 #[test]
 fn the_planner_alone_walks_two_of_each_suite_family_to_the_goal() {
-    // Seed 1's cases 0-11.
+    // Seed 1's cases 0-11. Case 10 (rough ground over 8.7 cm stairs) is the one eq. (22) alone
+    // left 0.164 m from its goal for good, the body behind feet that had nowhere further to go.
     let (model, config) = shipped();
     for index in 0..12 {
         let to_goal_m = walk_case(&model, &config, 1, index).unwrap_or_else(|e| panic!("{e}"));
@@ -85,20 +86,17 @@ fn the_planner_alone_walks_two_of_each_suite_family_to_the_goal() {
 
 #[test]
 fn without_the_fit_term_the_body_is_left_short_of_the_goal() {
-    // With omega_fit 0, the paper's eq. (22) alone, case 40 (rough ground over 7.9 cm stairs)
-    // is left 0.18 m from its goal for good, the body behind feet that have nowhere further to
-    // go: the failure the term mends (with it, the case reaches its goal in the tally below).
+    // The same case with omega_fit 0, the paper's eq. (22) alone: the failure the term mends.
     let (model, mut config) = shipped();
     config.program.omega_fit_ratio = 0.0;
-    let error = walk_case(&model, &config, 1, 40).unwrap_err();
+    let error = walk_case(&model, &config, 1, 10).unwrap_err();
     assert!(error.contains("no headway"), "{error}");
 }
 
 /// The planner alone over seed 1's first 60 cases: how many reach the goal, and why the others
 /// stop (`cargo test -p hexapod-planner --test suite_terrains -- --ignored --nocapture`; a few
-/// minutes). With the leg polyhedra 57 of 60 reach (the others, 13, 25 and 55, obstacle fields
-/// with no feasible foothold within Table I's box for a leg), and no fewer may; with eq. (22)
-/// alone (no fit term) 55.
+/// minutes). 58 of 60 reach (the two others, 25 and 55, obstacle fields with no feasible
+/// foothold within Table I's box for a leg), and no fewer may.
 #[test]
 #[ignore = "a few minutes: the full tally"]
 fn the_planner_alone_over_sixty_suite_cases() {
@@ -114,5 +112,5 @@ fn the_planner_alone_over_sixty_suite_cases() {
         }
     }
     println!("{} of 60 reached", 60 - failures.len());
-    assert!(failures.len() <= 3, "{failures:#?}");
+    assert!(failures.len() <= 2, "{failures:#?}");
 }

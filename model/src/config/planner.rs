@@ -74,6 +74,8 @@ pub struct ProgramConfig {
     pub omega_fit_ratio: f64,
     /// Kinematic margin kept inside WS_convex.
     pub workspace_margin_m: f64,
+    /// Height of the shin point of the collision model above the foot tip.
+    pub shin_point_height_m: f64,
 }
 
 impl Validate for PlannerConfig {
@@ -126,6 +128,10 @@ impl Validate for PlannerConfig {
         p.non_negative(
             at.key("workspace_margin_m"),
             self.program.workspace_margin_m,
+        );
+        p.positive(
+            at.key("shin_point_height_m"),
+            self.program.shin_point_height_m,
         );
     }
 }

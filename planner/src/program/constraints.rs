@@ -5,7 +5,7 @@ use hexapod_model::{LegId, RobotModel};
 use nalgebra::Vector3;
 
 use super::affine::{Affine, AffinePoint, Rows};
-use super::{LegRegions, ProgramInput, ProgramSettings};
+use super::{ProgramInput, ProgramSettings};
 
 /// A family of constraints: adds its rows.
 pub trait ConstraintSet {
@@ -147,55 +147,29 @@ impl ConstraintSet for SwingClearance {
     }
 }
 
-/// Eqs. (19)-(21), legs: every vertex of every leg's polyhedron (see [`super::LegRegions`]) in
-/// the regions of its configuration at Cf1..Cf3 (Cf0 is given).
-pub struct LegClearance<'a> {
+/// Eqs. (19)-(21), shins: the shin point of every leg (on the foot-to-hip axis, affine in the
+/// body and foot positions at fixed orientation) above its floor at Cf1..Cf3.
+pub struct ShinClearance<'a> {
     pub model: &'a RobotModel,
     pub settings: &'a ProgramSettings,
 }
 
-impl ConstraintSet for LegClearance<'_> {
+impl ConstraintSet for ShinClearance<'_> {
     fn name(&self) -> &'static str {
-        "leg_clearance"
+        "shin_clearance"
     }
 
     fn add_rows(&self, input: &ProgramInput, rows: &mut Rows) {
         let lambda = self.settings.shin_fraction;
         for leg in input.legs_by_role() {
-            let regions = &input.legs[leg.index()];
-            let anchors = self
-                .model
-                .leg
-                .ups_hip_joints_m
-                .map(|a| self.model.hip(leg).leg_to_body(&a));
             rows.labelled(&format!("shin leg {}", leg.number()), |rows| {
                 for j in 1..=3 {
                     for o in input.orientations(j) {
-                        let hip = input
-                            .body(j)
-                            .add_constant(&(o.rotation() * self.model.hip(leg).position_m));
-                        let lower = lower_vertex(&input.foot(leg, j), &hip, lambda);
-                        let s = lower
-                            .add_constant(&-regions.origin_m)
-                            .dot(&regions.direction);
-                        for &k in LegRegions::of_configuration(j) {
-                            let bound = &regions.lower[k];
-                            // z - (z0 + slope s) >= 0
-                            rows.nonneg
-                                .push(lower.z().combine(1.0, &s, -bound.slope).plus(-bound.z0_m));
-                        }
-                    }
-                }
-            });
-            rows.labelled(&format!("upper joints leg {}", leg.number()), |rows| {
-                for j in 1..=3 {
-                    for o in input.orientations(j) {
-                        let r = o.rotation();
-                        let hip = r * self.model.hip(leg).position_m;
-                        for vertex in [hip, r * anchors[0], r * anchors[1]] {
-                            let z = input.body(j).z().plus(vertex.z);
-                            rows.nonneg.push(z.plus(-regions.upper_floor_m));
-                        }
+                        let hip_offset = o.rotation() * self.model.hip(leg).position_m;
+                        let hip_z = input.body(j).z().plus(hip_offset.z);
+                        // (1 - lambda) z_f + lambda z_hip - floor >= 0
+                        let z = input.foot(leg, j).z().combine(1.0 - lambda, &hip_z, lambda);
+                        rows.nonneg.push(z.plus(-input.shin_floor_m[leg.index()]));
                     }
                 }
             });
@@ -203,15 +177,8 @@ impl ConstraintSet for LegClearance<'_> {
     }
 }
 
-/// The lower vertex of a leg's polyhedron: `(1 - lambda) p_f + lambda p_hip`.
-fn lower_vertex(foot: &AffinePoint, hip: &AffinePoint, lambda: f64) -> AffinePoint {
-    AffinePoint(std::array::from_fn(|r| {
-        foot.0[r].combine(1.0 - lambda, &hip.0[r], lambda)
-    }))
-}
-
-/// The lower vertex of a leg's polyhedron (see [`super::LegRegions`]), ground frame.
-pub fn lower_vertex_m(
+/// The shin point of a leg (see [`ShinClearance`]), ground frame.
+pub fn shin_point_m(
     model: &RobotModel,
     leg: LegId,
     foot: &Vector3<f64>,

@@ -48,36 +48,6 @@ pub struct SwingReference {
     pub regions: [HeightBound; 3],
 }
 
-/// The constraint spaces of one leg's configurations (Fig. 8, eqs. 19-21). A leg configuration
-/// is the convex polyhedron of its lower vertex on the shin (the shin fraction of the way from
-/// the foot to the hip, affine in the foot and body positions at a fixed orientation) and its
-/// upper vertices (the hip's universal joint and the two UPS screws' universal joints, affine in
-/// the body position). Cf_{k-1} and Cf_k share region C_k: the lower vertex is above the side k
-/// of the trapezoid enveloping the terrain it can be over during the step, the upper vertices
-/// above everything under them.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LegRegions {
-    /// The origin of the advancing coordinate `s` (horizontal) and its direction.
-    pub origin_m: Vector3<f64>,
-    pub direction: Vector3<f64>,
-    /// C1, C2, C3 of the lower vertex: lower bounds on its height along `s`.
-    pub lower: [HeightBound; 3],
-    /// The lowest height allowed for the upper vertices in every region.
-    pub upper_floor_m: f64,
-}
-
-impl LegRegions {
-    /// The regions `Cf_j` lies in: C1 for Cf0, C1 and C2 for Cf1, C2 and C3 for Cf2, C3 for Cf3.
-    pub fn of_configuration(j: usize) -> &'static [usize] {
-        match j {
-            0 => &[0],
-            1 => &[0, 1],
-            2 => &[1, 2],
-            _ => &[2],
-        }
-    }
-}
-
 /// Everything the program of one step needs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ProgramInput {
@@ -93,8 +63,8 @@ pub struct ProgramInput {
     pub start_orientation: YawPitchRoll,
     pub end_orientation: YawPitchRoll,
     pub swing_references: [SwingReference; 3],
-    /// Where each leg's polyhedron must stay (legs 1-6).
-    pub legs: [LegRegions; 6],
+    /// Lowest height allowed for each leg's shin point (legs 1-6).
+    pub shin_floor_m: [f64; 6],
     /// `p̃_b` of eq. (25): the body position that fits the RCMKM footprint to the feet after the
     /// step, which `p_b3` is drawn toward.
     pub fitted_body_m: Vector3<f64>,
@@ -112,9 +82,8 @@ pub struct ProgramSettings {
     pub omega_fit: f64,
     /// Kept inside WS_convex (its ball and every face).
     pub workspace_margin_m: f64,
-    /// Where the lower vertex of a leg's polyhedron sits on the foot-to-hip axis, as a fraction
-    /// of its length: the top of the foot assembly at the shortest shin, so that at any length
-    /// it is at or above it.
+    /// Where the shin point sits on the foot-to-hip axis, as a fraction of its length at the
+    /// RCMKM (the affine shin model of Fig. 8).
     pub shin_fraction: f64,
 }
 

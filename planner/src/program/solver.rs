@@ -12,7 +12,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::affine::Rows;
-use super::constraints::{ConstraintSet, LegClearance, Stability, SwingClearance, Workspace};
+use super::constraints::{ConstraintSet, ShinClearance, Stability, SwingClearance, Workspace};
 use super::objective::{objective, Quadratic};
 use super::{ProgramInput, ProgramSettings, VARIABLES};
 
@@ -53,7 +53,7 @@ pub fn build_rows(input: &ProgramInput, model: &RobotModel, settings: &ProgramSe
         &Stability { model, settings },
         &Workspace { model, settings },
         &SwingClearance,
-        &LegClearance { model, settings },
+        &ShinClearance { model, settings },
     ];
     let mut rows = Rows::default();
     for set in sets {
