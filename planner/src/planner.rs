@@ -237,6 +237,7 @@ impl Planner {
             omega_fit: p.omega_leg * p.omega_fit_ratio,
             workspace_margin_m: p.workspace_margin_m,
             shin_fraction,
+            lift_reserve_m: config.terrain_reference.clearance_m,
         };
         let foot_radius_m = model.foot_tip_diameter_m / 2.0;
         let validation = ValidationSettings {

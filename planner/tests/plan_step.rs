@@ -705,3 +705,130 @@ fn a_step_whose_shin_would_enter_a_riser_is_refused_by_the_whole_leg_checks() {
         other => panic!("expected no plan, got {other:?}"),
     }
 }
+
+/// The obstacle walk's robot holding before `step`, as its recording has it (body pose, feet in
+/// the body frame), moved up onto the true terrain: the servo's frame there lies 2.8 cm below it,
+/// where the perceived map lies too.
+fn recorded_obstacle_walk_state(step: u64) -> (RobotSnapshot, TerrainMap) {
+    let (position, orientation, feet_body) = match step {
+        6 => (
+            [2.298335, 0.061101, 0.699128],
+            [0.000383, -0.086241, -0.104338],
+            [
+                [0.598513, 0.256690, -0.759580],
+                [0.026200, 0.376020, -0.696933],
+                [-0.571852, 0.221785, -0.661654],
+                [-0.546961, -0.225702, -0.710599],
+                [-0.049075, -0.345815, -0.766497],
+                [0.615968, -0.236529, -0.611214],
+            ],
+        ),
+        7 => (
+            [2.485561, 0.041266, 0.699379],
+            [-0.043679, -0.082971, -0.108150],
+            [
+                [0.858307, 0.221679, -0.781807],
+                [-0.172043, 0.391567, -0.677735],
+                [-0.438200, 0.203284, -0.675579],
+                [-0.718488, -0.234270, -0.699976],
+                [0.211293, -0.384420, -0.793724],
+                [0.443017, -0.195485, -0.591355],
+            ],
+        ),
+        _ => unreachable!("recorded: steps 6 and 7"),
+    };
+    let ground = hexapod_terrain::named_or_file("obstacles", 1).unwrap();
+    let map = TerrainMap::from_height_field(&ground, (position[0], 0.0), 4.0, 0.025).unwrap();
+    let mut robot = RobotSnapshot::standstill(model(), &map, position[0], 0.0, 0.0, 0).unwrap();
+    let [yaw, pitch, roll] = orientation;
+    let body = hexapod_model::BodyPose::new(
+        Vector3::from(position) + Vector3::new(0.0, 0.0, 0.0282),
+        hexapod_model::YawPitchRoll::new(yaw, pitch, roll),
+    );
+    robot.body = body;
+    robot.feet_m = feet_body.map(|f| body.body_to_ground(&Vector3::from(f)));
+    robot.step_index = step;
+    (robot, map)
+}
+
+/// Whether every stance foot of a step, raised by the swing clearance, is inside WS_convex less
+/// the program's margin at the step's end (from the model, not the program's rows): the reach
+/// the planner has to lift it with in the next step.
+fn stance_feet_can_lift(
+    planner: &Planner,
+    stance: &[LegId],
+    body: &hexapod_model::BodyPose,
+    feet_m: &[Vector3<f64>; 6],
+) -> Result<(), String> {
+    let lift_m = planner.config.terrain_reference.clearance_m;
+    for leg in stance {
+        let raised = feet_m[leg.index()] + Vector3::new(0.0, 0.0, lift_m);
+        let q = model()
+            .leg_frame_map(*leg, &body.orientation)
+            .apply(&raised, &body.position());
+        let margin_m = model().workspace.margin_m(&q);
+        if margin_m < planner.config.program.workspace_margin_m - 1e-6 {
+            return Err(format!(
+                "leg {} raised {lift_m} m is {margin_m:.4} m inside WS_convex",
+                leg.number()
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn the_obstacle_walks_dead_end_is_a_stance_foot_that_cannot_lift() {
+    // Where the obstacle walk stood for good before the lift reserve: holding before step 7,
+    // leg 6 on a 0.2 m block with its screws near their shortest, leg 1 0.92 m ahead of the
+    // body near its longest. Leg 6 swings in step 7 and cannot rise by the clearance: no
+    // length and no foothold is feasible, and the solver's certificate says so.
+    let mut planner = planner();
+    let (robot, map) = recorded_obstacle_walk_state(7);
+    let path = ReferencePath::Waypoints {
+        points_m: vec![[1.0, 0.0], [5.0, 0.0]],
+    };
+    let error = planner
+        .plan_step(&robot, &map, &path)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("infeasible")
+            && error.contains("workspace leg 6")
+            && error.contains("swing leg 6"),
+        "{error}"
+    );
+    let lifted = stance_feet_can_lift(&planner, &robot.swing_legs(), &robot.body, &robot.feet_m);
+    assert!(
+        lifted.as_ref().is_err_and(|e| e.starts_with("leg 6")),
+        "{lifted:?}"
+    );
+}
+
+#[test]
+fn every_step_ends_where_the_tripod_that_swings_next_can_lift_its_feet() {
+    // From the obstacle walk's state before step 6 (leg 6 on the block), three steps on.
+    let mut planner = planner();
+    let (mut robot, map) = recorded_obstacle_walk_state(6);
+    let path = ReferencePath::Waypoints {
+        points_m: vec![[1.0, 0.0], [5.0, 0.0]],
+    };
+    for step in 6..=8 {
+        let outcome = planner
+            .plan_step(&robot, &map, &path)
+            .unwrap_or_else(|e| panic!("step {step}: {e}"));
+        check_featured(&planner, &outcome);
+        let t = &outcome.trajectory;
+        let end = t.configurations[3];
+        let body = hexapod_model::BodyPose::new(end.body_m, t.end_orientation);
+        let stance: Vec<LegId> = LegId::all()
+            .filter(|l| !outcome.swing.contains(l))
+            .collect();
+        if let Err(e) = stance_feet_can_lift(&planner, &stance, &body, &end.feet_m) {
+            panic!("step {step} ends where {e}");
+        }
+        robot.feet_m = end.feet_m;
+        robot.body = body;
+        robot.step_index += 1;
+    }
+}

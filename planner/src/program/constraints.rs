@@ -1,7 +1,7 @@
 //! The constraint families of Table III, each its own type.
 
 use hexapod_model::geometry::triangle_edges;
-use hexapod_model::{LegId, RobotModel};
+use hexapod_model::{LegId, RobotModel, YawPitchRoll};
 use nalgebra::Vector3;
 
 use super::affine::{Affine, AffinePoint, Rows};
@@ -81,28 +81,67 @@ impl ConstraintSet for Workspace<'_> {
 
 impl Workspace<'_> {
     fn add_leg_rows(&self, input: &ProgramInput, leg: LegId, rows: &mut Rows) {
-        let ws = &self.model.workspace;
-        let margin = self.settings.workspace_margin_m;
         for j in 1..=3 {
             for o in input.orientations(j) {
-                let map = self.model.leg_frame_map(leg, &o);
-                let q = input
-                    .foot(leg, j)
-                    .sub(&input.body(j))
-                    .transform(&map.matrix)
-                    .add_constant(&map.offset_m);
-                for face in &ws.half_spaces {
-                    // offset - margin - n . q >= 0
-                    rows.nonneg.push(
-                        q.dot(&face.normal)
-                            .scaled(-1.0)
-                            .plus(face.offset_m - margin),
-                    );
-                }
-                let mut cone = vec![Affine::constant(ws.ball_radius_m - margin)];
-                cone.extend(q.0.iter().cloned());
-                rows.second_order.push(cone);
+                self.add_point_rows(input, leg, j, &o, &input.foot(leg, j), rows);
             }
+        }
+    }
+
+    /// `foot` (ground frame) of `leg` inside WS_convex less the margin at configuration `j`
+    /// under orientation `o`.
+    fn add_point_rows(
+        &self,
+        input: &ProgramInput,
+        leg: LegId,
+        j: usize,
+        o: &YawPitchRoll,
+        foot: &AffinePoint,
+        rows: &mut Rows,
+    ) {
+        let ws = &self.model.workspace;
+        let margin = self.settings.workspace_margin_m;
+        let map = self.model.leg_frame_map(leg, o);
+        let q = foot
+            .sub(&input.body(j))
+            .transform(&map.matrix)
+            .add_constant(&map.offset_m);
+        for face in &ws.half_spaces {
+            // offset - margin - n . q >= 0
+            rows.nonneg.push(
+                q.dot(&face.normal)
+                    .scaled(-1.0)
+                    .plus(face.offset_m - margin),
+            );
+        }
+        let mut cone = vec![Affine::constant(ws.ball_radius_m - margin)];
+        cone.extend(q.0.iter().cloned());
+        rows.second_order.push(cone);
+    }
+}
+
+/// The next step's lift-off, kept possible: at Cf3 each stance foot raised by the swing
+/// clearance is still inside WS_convex less the margin. The stance legs swing next, and their
+/// feet must first rise at least that far above where they stand (the trapezoid's top, C2, is
+/// the clearance above the highest terrain on the way). Without it a step could end with a
+/// stance leg on a block, its screws near their shortest, and the other legs too extended to
+/// raise the body: no later step is then feasible (the obstacle walk stood for good at step 7,
+/// leg 6 on a 0.2 m block, leg 1 at full stretch).
+pub struct LiftReserve<'a>(pub Workspace<'a>);
+
+impl ConstraintSet for LiftReserve<'_> {
+    fn name(&self) -> &'static str {
+        "lift_reserve"
+    }
+
+    fn add_rows(&self, input: &ProgramInput, rows: &mut Rows) {
+        let lift = Vector3::new(0.0, 0.0, self.0.settings.lift_reserve_m);
+        for leg in input.stance {
+            rows.labelled(&format!("lift reserve leg {}", leg.number()), |rows| {
+                let raised = input.foot(leg, 3).add_constant(&lift);
+                self.0
+                    .add_point_rows(input, leg, 3, &input.end_orientation, &raised, rows);
+            });
         }
     }
 }

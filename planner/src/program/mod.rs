@@ -85,6 +85,9 @@ pub struct ProgramSettings {
     /// Where the shin point sits on the foot-to-hip axis, as a fraction of its length at the
     /// RCMKM (the affine shin model of Fig. 8).
     pub shin_fraction: f64,
+    /// How far each stance foot must still be able to rise at the step's end: the swing
+    /// clearance of the next step, in which these legs swing.
+    pub lift_reserve_m: f64,
 }
 
 impl ProgramInput {

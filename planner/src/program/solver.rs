@@ -12,7 +12,9 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::affine::Rows;
-use super::constraints::{ConstraintSet, ShinClearance, Stability, SwingClearance, Workspace};
+use super::constraints::{
+    ConstraintSet, LiftReserve, ShinClearance, Stability, SwingClearance, Workspace,
+};
 use super::objective::{objective, Quadratic};
 use super::{ProgramInput, ProgramSettings, VARIABLES};
 
@@ -49,9 +51,10 @@ pub struct Assembled {
 
 /// Every constraint family, in row order.
 pub fn build_rows(input: &ProgramInput, model: &RobotModel, settings: &ProgramSettings) -> Rows {
-    let sets: [&dyn ConstraintSet; 4] = [
+    let sets: [&dyn ConstraintSet; 5] = [
         &Stability { model, settings },
         &Workspace { model, settings },
+        &LiftReserve(Workspace { model, settings }),
         &SwingClearance,
         &ShinClearance { model, settings },
     ];
