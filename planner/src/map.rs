@@ -187,6 +187,20 @@ impl TerrainMap {
             .then(|| row as usize * self.cols + col as usize)
     }
 
+    /// Lowers the cell holding `(x, y)` to `height_m` where it is mapped higher; how far it
+    /// was lowered (0 for a cell not higher, unknown or off the grid).
+    pub fn lower_cell_at(&mut self, x: f64, y: f64, height_m: f64) -> f64 {
+        let (col, row) = self.index_of(x, y);
+        match self.slot(col, row) {
+            Some(i) if self.heights_m[i] > height_m => {
+                let lowered = self.heights_m[i] - height_m;
+                self.heights_m[i] = height_m;
+                lowered
+            }
+            _ => 0.0,
+        }
+    }
+
     /// Height of a cell; `None` off the grid or unknown.
     #[inline]
     pub fn height(&self, col: i64, row: i64) -> Option<f64> {

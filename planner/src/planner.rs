@@ -8,7 +8,7 @@ use hexapod_model::messages::{
     FeaturedConfiguration, LegFootholds, RobotState, StepPlan, Time, Trapezoid as TrapezoidMsg,
 };
 use hexapod_model::messages::{Header, Invalid, Message, GROUND_FRAME};
-use hexapod_model::{BodyPose, KinematicsError, LegId, RobotModel, YawPitchRoll};
+use hexapod_model::{BodyPose, KinematicsError, LegId, LegPart, RobotModel, YawPitchRoll};
 use nalgebra::{Vector2, Vector3};
 use thiserror::Error;
 
@@ -210,6 +210,13 @@ pub struct StepOutcome {
     pub planned_margin_m: f64,
 }
 
+/// What carving the robot's own legs out of the map lowered: how many cells, by how much at most.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct OwnLegsCarved {
+    pub cells: usize,
+    pub deepest_m: f64,
+}
+
 /// The planner: model, settings and the persistent program.
 pub struct Planner {
     pub model: RobotModel,
@@ -219,6 +226,8 @@ pub struct Planner {
     pub program: StepProgram,
     /// The program input of the last attempt (for benchmarks and `--export-qp`).
     pub last_input: Option<ProgramInput>,
+    /// What the last plan carved out of its map (see [`Planner::carve_own_legs`]).
+    pub last_carved: OwnLegsCarved,
 }
 
 /// The shortest segment of a step.
@@ -254,6 +263,7 @@ impl Planner {
             validation,
             program: StepProgram::new(),
             last_input: None,
+            last_carved: OwnLegsCarved::default(),
         }
     }
 
@@ -288,6 +298,51 @@ impl Planner {
         lengths
     }
 
+    /// The map with the robot's own legs, as they stand now, carved out of it: a mapped cell
+    /// under any point of a leg's parts (the validation's, every `part_spacing_m`) is lowered
+    /// to that part's underside there; `None` when none lies higher. The robot stands there,
+    /// so the ground does not: a map a centimetre high beside a stance shin (depth noise fused
+    /// near the leg, a hill's flank) otherwise fails every plan at its first sample, and the
+    /// robot stands for good (the gated suite's rough hills at step 2: "t = 0.000 s: leg 4
+    /// shin 0.0154 m into the mapped terrain"). A leg out of reach is left to the validation.
+    pub fn carve_own_legs(
+        &self,
+        robot: &RobotSnapshot,
+        map: &TerrainMap,
+    ) -> (Option<TerrainMap>, OwnLegsCarved) {
+        let radius = self.model.shin_radius_m;
+        let mut lowered = Vec::new();
+        for leg in LegId::all() {
+            let foot_body = robot.body.ground_to_body(&robot.feet_m[leg.index()]);
+            let foot_leg = self.model.hip(leg).body_to_leg(&foot_body);
+            let Ok(joints) = self.model.joint_points_body(leg, &foot_leg) else {
+                continue;
+            };
+            let joints = joints.map(|p| robot.body.body_to_ground(&p));
+            for part in LegPart::of_joints(&joints) {
+                for p in part.axis_points(self.validation.part_spacing_m) {
+                    let underside = p.z - radius;
+                    if map.height_at(p.x, p.y).is_some_and(|h| h > underside) {
+                        lowered.push((p.x, p.y, underside));
+                    }
+                }
+            }
+        }
+        if lowered.is_empty() {
+            return (None, OwnLegsCarved::default());
+        }
+        let mut carved = map.clone();
+        let mut counts = OwnLegsCarved::default();
+        for (x, y, underside) in lowered {
+            let by = carved.lower_cell_at(x, y, underside);
+            if by > 0.0 {
+                counts.cells += 1;
+                counts.deepest_m = counts.deepest_m.max(by);
+            }
+        }
+        (Some(carved), counts)
+    }
+
     /// Plan the next step. The program plans D_stab plus the execution margin at the featured
     /// configurations; when that leaves every attempt infeasible, the attempts are made once
     /// more at D_stab itself (the 1 ms validation holds D_stab either way). The stance the
@@ -300,6 +355,9 @@ impl Planner {
         map: &TerrainMap,
         path: &ReferencePath,
     ) -> Result<StepOutcome, PlanError> {
+        let (carved, counts) = self.carve_own_legs(robot, map);
+        self.last_carved = counts;
+        let map = carved.as_ref().unwrap_or(map);
         let failures = match self.plan_step_with_margin(robot, map, path) {
             Err(PlanError::Exhausted(failures))
                 if failures.iter().any(|f| {

@@ -234,6 +234,16 @@ impl PlanningLoop {
         };
         let started = Instant::now();
         let result = self.planner.plan_step(r, m, p);
+        let carved = self.planner.last_carved;
+        if carved.cells > 0 {
+            // The map had the robot's own legs in it: worth knowing how often and how deep.
+            info!(
+                step = r.step_index,
+                cells = carved.cells,
+                deepest_m = carved.deepest_m,
+                "own legs carved out of the map"
+            );
+        }
         let plan_ms = started.elapsed().as_secs_f64() * 1e3;
         let status = &mut self.status;
         status.header.seq += 1;

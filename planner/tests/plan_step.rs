@@ -832,3 +832,73 @@ fn every_step_ends_where_the_tripod_that_swings_next_can_lift_its_feet() {
         robot.step_index += 1;
     }
 }
+
+#[test]
+fn a_map_with_the_robots_own_shin_in_it_is_carved_and_the_step_is_planned() {
+    // A spike of depth noise beside leg 4 at standstill, 1.5 cm above the underside of its
+    // shin or a screw where it stands: the robot is there, so the ground is not, and the first 1 ms
+    // sample of every plan would fail on it for good.
+    let leg = LegId::from_index(3);
+    let flat = terrain(Generator::Flat, 2.0);
+    let robot =
+        RobotSnapshot::standstill(model(), &true_map(&flat, 1.0), 1.0, 0.0, 0.0, 0).unwrap();
+    let foot = robot.feet_m[leg.index()];
+    let foot_leg = model()
+        .hip(leg)
+        .body_to_leg(&robot.body.ground_to_body(&foot));
+    let joints = model()
+        .joint_points_body(leg, &foot_leg)
+        .unwrap()
+        .map(|p| robot.body.body_to_ground(&p));
+    // The lowest point of its parts' axes 4 cm or more from the foot across the ground, clear
+    // of the foot's own map cell.
+    let parts = hexapod_model::LegPart::of_joints(&joints);
+    let point = parts
+        .iter()
+        .flat_map(|part| part.axis_points(0.02).collect::<Vec<_>>())
+        .filter(|p| (p.xy() - foot.xy()).norm() >= 0.04)
+        .min_by(|a, b| a.z.total_cmp(&b.z))
+        .unwrap();
+    let spike_m = point.z - model().shin_radius_m + 0.015;
+    // Over the whole map cell holding that point.
+    let flat_map = true_map(&flat, 1.0);
+    let (col, row) = flat_map.index_of(point.x, point.y);
+    let (cx, cy) = flat_map.cell_centre_m(col, row);
+    let half_m = flat_map.cell_m() / 2.0 - 1e-6;
+    let spiked = HeightField::from_fn(-1.0, -2.0, 0.005, 1401, 801, |x, y| {
+        if (x - cx).abs() < half_m && (y - cy).abs() < half_m {
+            spike_m
+        } else {
+            0.0
+        }
+    })
+    .unwrap();
+    let map = true_map(&spiked, 1.0);
+    assert!(map.height_at(point.x, point.y).unwrap() > spike_m - 1e-9);
+    let mut planner = planner();
+    let (carved, counts) = planner.carve_own_legs(&robot, &map);
+    let carved = carved.expect("the spike is under the shin");
+    assert!(counts.cells >= 1, "{counts:?}");
+    assert!((counts.deepest_m - 0.015).abs() < 0.005, "{counts:?}");
+    // Carved to the shin's underside, nothing left to carve; the rest of the map as it was.
+    assert!(planner.carve_own_legs(&robot, &carved).0.is_none());
+    let far = (point.x + 0.5, point.y);
+    assert_eq!(carved.height_at(far.0, far.1), map.height_at(far.0, far.1));
+    let outcome = planner.plan_step(&robot, &map, &AHEAD).unwrap();
+    assert_eq!(planner.last_carved, counts);
+    check_featured(&planner, &outcome);
+    // The same step, planned with carving undone, fails at its first sample on that shin.
+    let error = hexapod_planner::validate::validate(
+        &outcome.trajectory,
+        &swing_profiles(&outcome),
+        model(),
+        &map,
+        &planner.validation,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        error.contains("t = 0.000 s") && error.contains("leg 4 "),
+        "{error}"
+    );
+}
