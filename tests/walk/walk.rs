@@ -52,7 +52,7 @@ fn d_stab_m() -> f64 {
 /// sim-measured margin at D_stab or more throughout (never a dip below it), no touchdown on an
 /// edge, no foot slipped, nothing in the terrain, every screw in its bounds.
 fn assert_safe_walk(report: &Value, stderr: &str, code: Option<i32>) {
-    assert_safe_walk_of(report, stderr, code, 2.5);
+    assert_safe_walk_of(report, stderr, code, 2.5, 6);
 }
 
 /// The sim-measured margin and every plan's validated margin at D_stab or more (the planner
@@ -75,14 +75,20 @@ fn assert_margins_held(report: &Value, context: &str, also_zero: &[&str]) {
     }
 }
 
-/// As [`assert_safe_walk`], for a walk of more than `min_distance_m`.
-fn assert_safe_walk_of(report: &Value, stderr: &str, code: Option<i32>, min_distance_m: f64) {
+/// As [`assert_safe_walk`], for a walk of more than `min_distance_m` in `min_steps` or more.
+fn assert_safe_walk_of(
+    report: &Value,
+    stderr: &str,
+    code: Option<i32>,
+    min_distance_m: f64,
+    min_steps: u64,
+) {
     let context = format!("report {report:#}\nstderr:\n{stderr}");
     assert_eq!(code, Some(0), "{context}");
     assert_eq!(report["reached_goal"], true, "{context}");
     assert!(report["failure"].is_null(), "{context}");
     let steps = report["steps"].as_u64().unwrap();
-    assert!(steps >= 6, "{steps} steps: {context}");
+    assert!(steps >= min_steps, "{steps} steps: {context}");
     assert_margins_held(report, &context, &["slips"]);
     // The sim's screw ranges against the configured bounds, independently of its own check.
     let robot: RobotConfig = load_file(&shipped_config().join("robot.toml")).unwrap();
@@ -726,7 +732,9 @@ fn the_stack_walks_behind_mutual_tls_and_a_client_without_a_certificate_gets_not
         String::from_utf8_lossy(&refused.stderr)
     );
     let (code, report, log) = run.finish();
-    assert_safe_walk_of(&report, &log, code, 1.4);
+    // 1.6 m less the goal tolerance (0.15 m) at about 0.30 m a step: 5 steps at the fewest (5
+    // in one run on 4244bda, reaching the goal at 1.55 m; 6 in the runs before).
+    assert_safe_walk_of(&report, &log, code, 1.4, 5);
 }
 
 /// An operator command against the run's hub; its exit code and output.
