@@ -311,7 +311,8 @@ impl Planner {
         map: &TerrainMap,
     ) -> (Option<TerrainMap>, OwnLegsCarved) {
         let radius = self.model.shin_radius_m;
-        let mut lowered = Vec::new();
+        let mut carved: Option<TerrainMap> = None;
+        let mut counts = OwnLegsCarved::default();
         for leg in LegId::all() {
             let foot_body = robot.body.ground_to_body(&robot.feet_m[leg.index()]);
             let foot_leg = self.model.hip(leg).body_to_leg(&foot_body);
@@ -322,25 +323,18 @@ impl Planner {
             for part in LegPart::of_joints(&joints) {
                 for p in part.axis_points(self.validation.part_spacing_m) {
                     let underside = p.z - radius;
-                    if map.height_at(p.x, p.y).is_some_and(|h| h > underside) {
-                        lowered.push((p.x, p.y, underside));
+                    let current = carved.as_ref().unwrap_or(map);
+                    if current.height_at(p.x, p.y).is_some_and(|h| h > underside) {
+                        let by = carved
+                            .get_or_insert_with(|| map.clone())
+                            .lower_cell_at(p.x, p.y, underside);
+                        counts.cells += 1;
+                        counts.deepest_m = counts.deepest_m.max(by);
                     }
                 }
             }
         }
-        if lowered.is_empty() {
-            return (None, OwnLegsCarved::default());
-        }
-        let mut carved = map.clone();
-        let mut counts = OwnLegsCarved::default();
-        for (x, y, underside) in lowered {
-            let by = carved.lower_cell_at(x, y, underside);
-            if by > 0.0 {
-                counts.cells += 1;
-                counts.deepest_m = counts.deepest_m.max(by);
-            }
-        }
-        (Some(carved), counts)
+        (carved, counts)
     }
 
     /// Plan the next step. The program plans D_stab plus the execution margin at the featured
