@@ -565,7 +565,11 @@ pub fn run(set: &ConfigSet, args: &SimArgs) -> Result<Value> {
     if !(args.goal_distance.is_finite() && args.goal_distance > 0.0) {
         bail!("--goal-distance must be a positive number of metres");
     }
-    let terrain = hexapod_terrain::named_or_file(&args.terrain, set.sim.terrain.seed)?;
+    let terrain = hexapod_terrain::named_or_file(
+        &args.terrain,
+        set.sim.terrain.seed,
+        &hexapod_terrain::AscLimits::configured(set.sim.terrain.max_cells),
+    )?;
     let start = hexapod_sim::node::start_pose(args.start.as_deref(), &terrain)?;
     let goal = (
         start.0 + args.goal_distance * start.2.cos(),

@@ -335,12 +335,12 @@ impl TerrainParams {
     }
 }
 
-/// Read an .asc terrain file, naming the file and line of any problem.
-pub(crate) fn read_terrain(path: &std::path::Path) -> Result<hexapod_terrain::HeightField> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    hexapod_terrain::HeightField::from_asc(&text)
-        .map_err(|e| anyhow::anyhow!("{}:{e}", path.display()))
+/// Read an .asc terrain file within `limits`, naming the file and line of any problem.
+pub(crate) fn read_terrain(
+    path: &std::path::Path,
+    limits: &hexapod_terrain::AscLimits,
+) -> Result<hexapod_terrain::HeightField> {
+    Ok(hexapod_terrain::read_asc_file(path, limits)?)
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -449,7 +449,7 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
             TerrainCommand::Info { file } => {
-                let t = read_terrain(&file)?;
+                let t = read_terrain(&file, &hexapod_terrain::AscLimits::default())?;
                 let (x0, x1, y0, y1) = t.extent_m();
                 let known: Vec<f64> = t
                     .heights_m()
@@ -477,7 +477,10 @@ fn run(cli: Cli) -> Result<()> {
         },
         Command::Map { config, args } => {
             let set = ConfigSet::load(&config.config_dir).map_err(anyhow::Error::new)?;
-            let terrain = read_terrain(&args.terrain)?;
+            let terrain = read_terrain(
+                &args.terrain,
+                &hexapod_terrain::AscLimits::configured(set.sim.terrain.max_cells),
+            )?;
             let report = mapping::run(&set, &terrain, &args)?;
             println!("{report}");
         }

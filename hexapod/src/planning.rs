@@ -48,7 +48,11 @@ pub struct PlanArgs {
 
 /// The terrain named by `--terrain`.
 pub fn terrain_from_arg(set: &ConfigSet, name: &str) -> Result<HeightField> {
-    Ok(hexapod_terrain::named_or_file(name, set.sim.terrain.seed)?)
+    Ok(hexapod_terrain::named_or_file(
+        name,
+        set.sim.terrain.seed,
+        &hexapod_terrain::AscLimits::configured(set.sim.terrain.max_cells),
+    )?)
 }
 
 /// Plan one step; returns the JSON summary printed on stdout.

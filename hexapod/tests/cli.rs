@@ -170,6 +170,39 @@ fn terrain_gen_writes_a_file_that_info_reads_back() {
 }
 
 #[test]
+fn a_terrain_header_claiming_too_many_cells_is_refused_before_it_is_read() {
+    // A header claiming 10^16 cells over one value aborted `terrain info` allocating 80 PB.
+    let dir = tempdir("huge-terrain");
+    let file = dir.join("huge.asc");
+    std::fs::write(
+        &file,
+        "ncols 100000000\nnrows 100000000\nxllcorner 0\nyllcorner 0\ncellsize 1\n0\n",
+    )
+    .unwrap();
+    let out = hexapod(&["terrain", "info", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("huge.asc:line 2")
+            && err.contains("more than the 16777216 cells allowed (the built-in default)"),
+        "{err}"
+    );
+    // Through the configuration: sim.toml's cap, named.
+    let plan = dir.join("plan.json");
+    let out = hexapod(&[
+        "plan",
+        "--terrain",
+        file.to_str().unwrap(),
+        "--out",
+        plan.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("(sim.toml [terrain] max_cells)"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn map_over_generated_stairs_reports_its_errors() {
     let dir = std::env::temp_dir().join(format!("hexapod-cli-map-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

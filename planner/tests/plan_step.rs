@@ -737,7 +737,7 @@ fn recorded_obstacle_walk_state(step: u64) -> (RobotSnapshot, TerrainMap) {
         ),
         _ => unreachable!("recorded: steps 6 and 7"),
     };
-    let ground = hexapod_terrain::named_or_file("obstacles", 1).unwrap();
+    let ground = hexapod_terrain::named_or_file("obstacles", 1, &Default::default()).unwrap();
     let map = TerrainMap::from_height_field(&ground, (position[0], 0.0), 4.0, 0.025).unwrap();
     let mut robot = RobotSnapshot::standstill(model(), &map, position[0], 0.0, 0.0, 0).unwrap();
     let [yaw, pitch, roll] = orientation;

@@ -90,7 +90,11 @@ pub fn main(args: Args) -> Result<()> {
     let (set, session, keys) = (node.set.clone(), node.session.clone(), node.keys.clone());
     let model = RobotModel::from_config(&set.robot).context("robot model")?;
     let terrain_spec = args.terrain.clone().unwrap_or(set.sim.terrain.kind.clone());
-    let terrain = hexapod_terrain::named_or_file(&terrain_spec, set.sim.terrain.seed)?;
+    let terrain = hexapod_terrain::named_or_file(
+        &terrain_spec,
+        set.sim.terrain.seed,
+        &hexapod_terrain::AscLimits::configured(set.sim.terrain.max_cells),
+    )?;
     let (x, y, yaw) = start_pose(args.start.as_deref(), &terrain)?;
 
     // The drives, at the RCMKM standstill, on their buses.

@@ -16,6 +16,49 @@ pub struct AscError {
     pub message: String,
 }
 
+/// How large a grid a reader accepts: the header is checked against it, and against what the
+/// file's text can hold, before anything is allocated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AscLimits {
+    /// The most cells (`ncols` x `nrows`) a grid may have.
+    pub max_cells: usize,
+    /// Where the cap is configured, named in the error that enforces it.
+    pub source: &'static str,
+}
+
+/// The cap when none is configured: 4096 x 4096 cells (128 MiB of heights), a 41 m square at
+/// the suite's 1 cm cells.
+pub const DEFAULT_MAX_CELLS: usize = 4096 * 4096;
+
+impl Default for AscLimits {
+    fn default() -> Self {
+        Self {
+            max_cells: DEFAULT_MAX_CELLS,
+            source: "the built-in default",
+        }
+    }
+}
+
+impl AscLimits {
+    /// The cap sim.toml's `[terrain] max_cells` sets.
+    pub fn configured(max_cells: usize) -> Self {
+        Self {
+            max_cells,
+            source: "sim.toml [terrain] max_cells",
+        }
+    }
+
+    /// The most bytes a file within these limits is read from: every value written out in
+    /// full (`f64`'s longest, with its separator) and a generous header.
+    pub fn max_file_bytes(&self) -> u64 {
+        const VALUE_BYTES: u64 = 32;
+        const HEADER_BYTES: u64 = 64 * 1024;
+        (self.max_cells as u64)
+            .saturating_mul(VALUE_BYTES)
+            .saturating_add(HEADER_BYTES)
+    }
+}
+
 fn err(line: usize, message: impl Into<String>) -> AscError {
     AscError {
         line,
@@ -24,8 +67,13 @@ fn err(line: usize, message: impl Into<String>) -> AscError {
 }
 
 impl HeightField {
-    /// Parse an ESRI ASCII grid.
+    /// Parse an ESRI ASCII grid within the default [`AscLimits`].
     pub fn from_asc(text: &str) -> Result<Self, AscError> {
+        Self::from_asc_within(text, &AscLimits::default())
+    }
+
+    /// Parse an ESRI ASCII grid of at most `limits.max_cells` cells.
+    pub fn from_asc_within(text: &str, limits: &AscLimits) -> Result<Self, AscError> {
         let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l)).peekable();
         let mut header: Vec<(String, f64, usize)> = Vec::new();
         // Header lines start with a letter; data starts at the first line that does not.
@@ -113,8 +161,27 @@ impl HeightField {
         let y0 = origin("yllcorner", "yllcenter")?;
         let nodata = get("nodata_value").map(|h| h.0);
 
-        // Values: exactly `cols` per row line, `rows` row lines.
-        let mut heights = vec![f64::NAN; cols * rows];
+        // The header is a claim: held against the cap before anything is allocated, and the
+        // values are stored as they are read (a value takes two bytes at least), so that a
+        // header claiming more than its text holds allocates no more than the text.
+        let claimed_at = get("ncols")
+            .map_or(0, |h| h.1)
+            .max(get("nrows").map_or(0, |h| h.1));
+        let cells = cols
+            .checked_mul(rows)
+            .filter(|&n| n <= limits.max_cells)
+            .ok_or_else(|| {
+                err(
+                    claimed_at,
+                    format!(
+                        "ncols {cols} x nrows {rows} is more than the {} cells allowed ({})",
+                        limits.max_cells, limits.source
+                    ),
+                )
+            })?;
+        let data_bytes = lines.clone().map(|(_, l)| l.len() + 1).sum::<usize>();
+        // Values: exactly `cols` per row line, `rows` row lines, north first.
+        let mut north_first: Vec<f64> = Vec::with_capacity(cells.min(data_bytes / 2 + 1));
         let mut row_lines = 0usize;
         let mut last_line = last_header_line;
         for (number, line) in lines {
@@ -132,16 +199,21 @@ impl HeightField {
                     format!("expected {cols} values (ncols), found {}", values.len()),
                 ));
             }
-            // File rows run north to south; our row 0 is the south row.
-            let row = rows - 1 - row_lines;
-            for (col, token) in values.iter().enumerate() {
+            for token in values {
                 let v: f64 = token
                     .parse()
                     .map_err(|_| err(number, format!("`{token}` is not a number")))?;
-                if !v.is_finite() {
-                    return Err(err(number, format!("`{token}` is not a finite height")));
+                if Some(v) == nodata {
+                    north_first.push(f64::NAN);
+                    continue;
                 }
-                heights[row * cols + col] = if Some(v) == nodata { f64::NAN } else { v };
+                if v.is_nan() || v.abs() > MAX_HEIGHT_M {
+                    return Err(err(
+                        number,
+                        format!("`{token}` is not a terrain height (within {MAX_HEIGHT_M} m of 0)"),
+                    ));
+                }
+                north_first.push(v);
             }
             row_lines += 1;
         }
@@ -151,36 +223,56 @@ impl HeightField {
                 format!("expected {rows} rows (nrows), found {row_lines}"),
             ));
         }
+        // File rows run north to south; our row 0 is the south row.
+        let heights: Vec<f64> = north_first.chunks(cols).rev().flatten().copied().collect();
         HeightField::new(x0, y0, cell, cols, rows, heights)
             .map_err(|e: TerrainError| err(last_header_line, e.to_string()))
     }
 
-    /// Write as an ESRI ASCII grid (NaN cells as `NODATA_value -9999`).
+    /// Write as an ESRI ASCII grid, heights to the micrometre, NaN cells as the
+    /// `NODATA_value`: -9999 unless that is a height of the grid, then a whole number below
+    /// every height.
     pub fn to_asc(&self) -> String {
+        let written = |h: f64| (h * 1e6).round() / 1e6;
+        let lowest = self
+            .heights_m
+            .iter()
+            .filter(|h| !h.is_nan())
+            .map(|&h| written(h))
+            .fold(f64::INFINITY, f64::min);
+        let nodata = if self.heights_m.iter().any(|&h| written(h) == NODATA) {
+            (lowest - 1.0).floor()
+        } else {
+            NODATA
+        };
         let mut out = String::with_capacity(self.cols * self.rows * 8 + 200);
         let _ = writeln!(out, "ncols {}", self.cols);
         let _ = writeln!(out, "nrows {}", self.rows);
         let _ = writeln!(out, "xllcorner {}", self.x0_m - self.cell_m / 2.0);
         let _ = writeln!(out, "yllcorner {}", self.y0_m - self.cell_m / 2.0);
         let _ = writeln!(out, "cellsize {}", self.cell_m);
-        let _ = writeln!(out, "NODATA_value -9999");
+        let _ = writeln!(out, "NODATA_value {nodata}");
         for row in (0..self.rows).rev() {
             for col in 0..self.cols {
                 if col > 0 {
                     out.push(' ');
                 }
                 let h = self.cell_height_m(col, row);
-                if h.is_nan() {
-                    out.push_str("-9999");
-                } else {
-                    let _ = write!(out, "{}", (h * 1e6).round() / 1e6);
-                }
+                let _ = write!(out, "{}", if h.is_nan() { nodata } else { written(h) });
             }
             out.push('\n');
         }
         out
     }
 }
+
+/// The `NODATA_value` the writer uses where it can.
+const NODATA: f64 = -9999.0;
+
+/// The largest height magnitude a file may give: beyond it a value is not a terrain's (the
+/// deepest trench and the highest mountain are within 11 km), and its squares and sums in the
+/// planner's geometry would lose every digit a centimetre needs.
+pub const MAX_HEIGHT_M: f64 = 1.0e5;
 
 #[cfg(test)]
 mod tests {
@@ -216,6 +308,61 @@ mod tests {
             .replace("yllcorner", "yllcenter");
         let t = HeightField::from_asc(&text).unwrap();
         assert_eq!(t.origin_m(), (10.25, -1.0));
+    }
+
+    #[test]
+    fn a_header_is_held_to_the_cap_before_anything_is_allocated() {
+        let limits = AscLimits {
+            max_cells: 6,
+            source: "a test's cap",
+        };
+        assert!(HeightField::from_asc_within(SMALL, &limits).is_ok());
+        let limits = AscLimits {
+            max_cells: 5,
+            ..limits
+        };
+        let e = HeightField::from_asc_within(SMALL, &limits).unwrap_err();
+        assert_eq!(e.line, 2);
+        assert_eq!(
+            e.message,
+            "ncols 3 x nrows 2 is more than the 5 cells allowed (a test's cap)"
+        );
+        // A product past usize is over any cap, not a wrapped small number.
+        let huge = SMALL
+            .replace("ncols 3", "ncols 100000000")
+            .replace("nrows 2", "nrows 100000000");
+        let e = HeightField::from_asc(&huge).unwrap_err();
+        assert!(e.message.contains("16777216 cells allowed"), "{e}");
+    }
+
+    #[test]
+    fn a_file_longer_than_any_grid_within_the_cap_is_not_read() {
+        let dir = std::env::temp_dir().join(format!("hexapod-asc-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("long.asc");
+        let limits = AscLimits {
+            max_cells: 4,
+            source: "a test's cap",
+        };
+        // Within 4 x 32 bytes and the header allowance: read (and refused for its shape).
+        std::fs::write(&path, SMALL).unwrap();
+        let e = crate::read_asc_file(&path, &limits)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("more than the 4 cells allowed"), "{e}");
+        let long = format!("{SMALL}{}", " ".repeat(limits.max_file_bytes() as usize));
+        std::fs::write(&path, long).unwrap();
+        let e = crate::read_asc_file(&path, &limits)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.ends_with(&format!(
+                "bytes is longer than a grid of the 4 cells allowed (a test's cap) can be ({} bytes)",
+                limits.max_file_bytes()
+            )),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -9,7 +9,7 @@ mod generate;
 mod raycast;
 pub mod suite;
 
-pub use asc::AscError;
+pub use asc::{AscError, AscLimits, DEFAULT_MAX_CELLS};
 pub use generate::{Generator, GeneratorParams};
 
 use thiserror::Error;
@@ -209,8 +209,8 @@ impl HeightField {
 }
 
 /// A terrain a user names: a generator (`flat`, `stairs`, ...) with its default parameters
-/// and `seed`, or an ESRI ASCII grid file.
-pub fn named_or_file(spec: &str, seed: u64) -> Result<HeightField, LoadError> {
+/// and `seed`, or an ESRI ASCII grid file within `limits`.
+pub fn named_or_file(spec: &str, seed: u64, limits: &AscLimits) -> Result<HeightField, LoadError> {
     if let Some(kind) = Generator::from_name(spec) {
         let params = GeneratorParams {
             seed,
@@ -218,24 +218,71 @@ pub fn named_or_file(spec: &str, seed: u64) -> Result<HeightField, LoadError> {
         };
         return params.generate(kind).map_err(LoadError::Generate);
     }
-    let path = std::path::Path::new(spec);
-    let text = std::fs::read_to_string(path).map_err(|e| LoadError::Read {
-        path: spec.to_string(),
-        reason: e.to_string(),
-    })?;
-    HeightField::from_asc(&text).map_err(|e| LoadError::Asc {
-        path: spec.to_string(),
-        source: e,
+    read_asc_file(std::path::Path::new(spec), limits).map_err(|e| match e {
+        LoadError::Read { path, reason } => LoadError::Read {
+            path,
+            reason: format!(
+                "{reason} (not a generator either: {})",
+                Generator::NAMES.join(", ")
+            ),
+        },
+        other => other,
     })
 }
 
-/// Why [`named_or_file`] found no terrain.
+/// Read an ESRI ASCII grid file within `limits`: a file longer than any grid within them can
+/// be is refused before it is read, and no more than that is ever read.
+pub fn read_asc_file(path: &std::path::Path, limits: &AscLimits) -> Result<HeightField, LoadError> {
+    use std::io::Read as _;
+    let name = path.display().to_string();
+    let read_error = |e: std::io::Error| LoadError::Read {
+        path: name.clone(),
+        reason: e.to_string(),
+    };
+    let file = std::fs::File::open(path).map_err(read_error)?;
+    let max_bytes = limits.max_file_bytes();
+    let too_large = |bytes: u64| LoadError::TooLarge {
+        path: name.clone(),
+        bytes,
+        max_bytes,
+        max_cells: limits.max_cells,
+        source_of_cap: limits.source,
+    };
+    let length = file.metadata().map_err(read_error)?.len();
+    if length > max_bytes {
+        return Err(too_large(length));
+    }
+    // The file may grow after its length was read: take no more than the cap and one byte.
+    let mut bytes = Vec::with_capacity(length as usize);
+    file.take(max_bytes + 1)
+        .read_to_end(&mut bytes)
+        .map_err(read_error)?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(too_large(bytes.len() as u64));
+    }
+    let text = String::from_utf8(bytes).map_err(|e| LoadError::Read {
+        path: name.clone(),
+        reason: format!("not UTF-8 text: {e}"),
+    })?;
+    HeightField::from_asc_within(&text, limits)
+        .map_err(|source| LoadError::Asc { path: name, source })
+}
+
+/// Why [`named_or_file`] or [`read_asc_file`] found no terrain.
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
     #[error("{0}")]
     Generate(TerrainError),
-    #[error("cannot read {path}: {reason} (not a generator either: {})", Generator::NAMES.join(", "))]
+    #[error("cannot read {path}: {reason}")]
     Read { path: String, reason: String },
+    #[error("{path}: {bytes} bytes is longer than a grid of the {max_cells} cells allowed ({source_of_cap}) can be ({max_bytes} bytes)")]
+    TooLarge {
+        path: String,
+        bytes: u64,
+        max_bytes: u64,
+        max_cells: usize,
+        source_of_cap: &'static str,
+    },
     #[error("{path}:{source}")]
     Asc {
         path: String,

@@ -179,7 +179,7 @@ impl Hosts {
     /// The robot (hub, servo, perception and the simulated hardware on flat ground) and the
     /// planner on the compute host.
     fn bring_up(&mut self) -> (f64, f64) {
-        let terrain = hexapod_terrain::named_or_file("flat", 1).unwrap();
+        let terrain = hexapod_terrain::named_or_file("flat", 1, &Default::default()).unwrap();
         let (x0, _, y0, y1) = terrain.extent_m();
         let start = (x0 + 1.0, (y0 + y1) / 2.0);
         let start_arg = format!("{},{},0", start.0, start.1);

@@ -29,6 +29,15 @@ pub struct TerrainConfig {
     /// A generator name (`flat`, `stairs`, `obstacles`, `rough`, `slope`) or an `.asc` file path.
     pub kind: String,
     pub seed: u64,
+    /// The most cells a terrain file may hold (`ncols` x `nrows`): a header claiming more is
+    /// refused before anything is allocated.
+    #[serde(default = "default_max_cells")]
+    pub max_cells: usize,
+}
+
+/// 4096 x 4096 cells, 128 MiB of heights (the terrain crate's default too).
+fn default_max_cells() -> usize {
+    4096 * 4096
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -167,6 +176,15 @@ impl Validate for SimConfig {
             p.push(
                 root.key("terrain").key("kind"),
                 "must name a generator or an .asc file",
+            );
+        }
+        if self.terrain.max_cells < 4 {
+            p.push(
+                root.key("terrain").key("max_cells"),
+                format!(
+                    "must hold a 2 x 2 grid at least, got {}",
+                    self.terrain.max_cells
+                ),
             );
         }
         p.non_negative(root.key("stand").key("clearance_m"), self.stand.clearance_m);
