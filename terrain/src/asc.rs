@@ -311,6 +311,20 @@ mod tests {
     }
 
     #[test]
+    fn a_height_of_the_usual_nodata_value_reads_back_as_a_height() {
+        // Its own NODATA is 7: -9999 is a height here, and the writer must not write it as
+        // its NODATA value.
+        let text = SMALL.replace("NODATA_value -9999", "NODATA_value 7");
+        let t = HeightField::from_asc(&text.replace("1 2 3", "1 7 3")).unwrap();
+        assert_eq!(t.cell_height_m(1, 0), -9999.0);
+        assert!(t.cell_height_m(1, 1).is_nan());
+        let back = HeightField::from_asc(&t.to_asc()).unwrap();
+        assert_eq!(back.cell_height_m(1, 0), -9999.0);
+        assert!(back.cell_height_m(1, 1).is_nan());
+        assert!(t.to_asc().contains("NODATA_value -10000\n"), "{}", t.to_asc());
+    }
+
+    #[test]
     fn a_header_is_held_to_the_cap_before_anything_is_allocated() {
         let limits = AscLimits {
             max_cells: 6,
