@@ -3,6 +3,7 @@
 //! and a simulated CiA 402 drive. All of it is pure: time is passed in, frames go in and out as
 //! values, so the protocol runs in unit tests without a kernel CAN stack.
 
+pub mod burst;
 pub mod busload;
 pub mod canopen;
 pub mod cia402;
