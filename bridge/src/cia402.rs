@@ -73,6 +73,18 @@ pub enum State {
 }
 
 impl State {
+    /// Every state, in the order of CiA 402's figure.
+    pub const ALL: [State; 8] = [
+        State::NotReadyToSwitchOn,
+        State::SwitchOnDisabled,
+        State::ReadyToSwitchOn,
+        State::SwitchedOn,
+        State::OperationEnabled,
+        State::QuickStopActive,
+        State::FaultReactionActive,
+        State::Fault,
+    ];
+
     /// The state a statusword reports (mask and value of CiA 402 table 30).
     pub fn from_statusword(sw: u16) -> Option<State> {
         Some(match (sw & 0x4F, sw & 0x6F) {

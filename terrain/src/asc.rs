@@ -321,7 +321,11 @@ mod tests {
         let back = HeightField::from_asc(&t.to_asc()).unwrap();
         assert_eq!(back.cell_height_m(1, 0), -9999.0);
         assert!(back.cell_height_m(1, 1).is_nan());
-        assert!(t.to_asc().contains("NODATA_value -10000\n"), "{}", t.to_asc());
+        assert!(
+            t.to_asc().contains("NODATA_value -10000\n"),
+            "{}",
+            t.to_asc()
+        );
     }
 
     #[test]

@@ -1,0 +1,271 @@
+//! One function a target. Each returns quietly on input its decoder refuses, and panics when
+//! a property of the decoder breaks.
+
+use std::path::Path;
+
+use hexapod_bridge::burst;
+use hexapod_model::config::{
+    parse_str, ConfigErrors, PerceptionConfig, PlannerConfig, RobotConfig, SimConfig,
+};
+use hexapod_model::messages::{decode_named, schema_names, MessageError};
+use hexapod_terrain::{AscLimits, HeightField};
+
+/// Every message type's decoder. The first byte picks the schema, the rest is the payload as
+/// it would arrive on its key. Whatever decodes has validated (the decoder validates), and
+/// re-encodes to a payload that decodes to the same message; a refusal names its schema.
+pub fn messages(data: &[u8]) {
+    let Some((&pick, payload)) = data.split_first() else {
+        return;
+    };
+    let names = schema_names();
+    let schema = names[usize::from(pick) % names.len()];
+    match decode_named(schema, payload) {
+        Ok(message) => {
+            let again = serde_json::to_vec(&message).expect("a decoded message serializes");
+            match decode_named(schema, &again) {
+                Ok(twice) => assert_eq!(twice, message, "{schema}: re-encoded, it decodes else"),
+                Err(e) => panic!("{schema}: decoded, re-encoded and then refused: {e}"),
+            }
+        }
+        Err(
+            MessageError::Json { schema: named, .. } | MessageError::Invalid { schema: named, .. },
+        ) => {
+            assert_eq!(named, schema, "the refusal names another schema");
+        }
+        Err(e) => panic!("{schema}: a refusal that names no payload problem: {e}"),
+    }
+}
+
+/// The ESRI ASCII reader, within a small cap (so that the fuzzer cannot spend its memory on
+/// a grid the cap would allow in use). What it accepts is within the cap and writes out to a
+/// file that reads back the same grid (heights to the micrometre the writer keeps); what it
+/// refuses it refuses at a line of the file.
+pub fn asc(data: &[u8]) {
+    // The file reader refuses other bytes before parsing (`read_asc_file`).
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let limits = AscLimits {
+        max_cells: 1 << 16,
+        source: "the fuzz target's cap",
+    };
+    match HeightField::from_asc_within(text, &limits) {
+        Ok(grid) => {
+            assert!(grid.cols() * grid.rows() <= limits.max_cells);
+            let written = grid.to_asc();
+            let back = HeightField::from_asc_within(&written, &limits)
+                .unwrap_or_else(|e| panic!("a grid read in does not read back written out: {e}"));
+            assert_eq!((back.cols(), back.rows()), (grid.cols(), grid.rows()));
+            assert_eq!(back.cell_m(), grid.cell_m());
+            for (a, b) in grid.heights_m().iter().zip(back.heights_m()) {
+                assert!(
+                    (a.is_nan() && b.is_nan()) || (a - b).abs() <= 1e-6 * a.abs().max(1.0),
+                    "height {a} written out reads back {b}"
+                );
+            }
+        }
+        Err(e) => {
+            let lines = text.lines().count().max(1);
+            assert!(
+                (1..=lines + 1).contains(&e.line),
+                "an error at line {} of a {lines}-line file: {e}",
+                e.line
+            );
+            assert!(!e.message.is_empty());
+        }
+    }
+}
+
+/// The virtual CAN bus's burst decoder. A burst it accepts holds at least one classic frame,
+/// and is exactly what the encoder makes of its frames: the wire form has one spelling.
+pub fn can_burst(data: &[u8]) {
+    if let Some((sender, frames)) = burst::decode(data) {
+        assert!(!frames.is_empty());
+        for frame in &frames {
+            assert!(frame.id() <= hexapod_bridge::CanFrame::MAX_ID);
+            assert!(frame.data().len() <= 8);
+        }
+        assert_eq!(burst::encode(sender, &frames), data, "a second spelling");
+    }
+}
+
+/// The configuration loader, for each of its TOML files (the first byte picks which). Every
+/// error names the file and where in it (a line or a key, the line within the file).
+pub fn config(data: &[u8]) {
+    let Some((&pick, text)) = data.split_first() else {
+        return;
+    };
+    let Ok(text) = std::str::from_utf8(text) else {
+        return;
+    };
+    let check = |name: &str, result: Result<(), ConfigErrors>| {
+        let Err(ConfigErrors(errors)) = result else {
+            return;
+        };
+        assert!(!errors.is_empty(), "{name}: refused with no error");
+        let lines = text.lines().count().max(1);
+        for e in &errors {
+            assert_eq!(e.file, Path::new(name), "{e}");
+            assert!(e.line.is_some() || e.key.is_some(), "{name}: nowhere: {e}");
+            if let Some(line) = e.line {
+                assert!(
+                    (1..=lines + 1).contains(&line),
+                    "{name}: line {line} of {lines}: {e}"
+                );
+            }
+            assert!(!e.message.is_empty(), "{e}");
+        }
+    };
+    match pick % 4 {
+        0 => check(
+            "robot.toml",
+            parse_str::<RobotConfig>(Path::new("robot.toml"), text).map(|_| ()),
+        ),
+        1 => check(
+            "planner.toml",
+            parse_str::<PlannerConfig>(Path::new("planner.toml"), text).map(|_| ()),
+        ),
+        2 => check(
+            "perception.toml",
+            parse_str::<PerceptionConfig>(Path::new("perception.toml"), text).map(|_| ()),
+        ),
+        _ => check(
+            "sim.toml",
+            parse_str::<SimConfig>(Path::new("sim.toml"), text).map(|_| ()),
+        ),
+    }
+}
+
+/// A bus with three simulated drives and the master bringing them up, fed arbitrary frames
+/// between its own. The input is a stream of events: `0, id_lo, id_hi, len, data...` puts a
+/// frame on the bus (every drive and the master receive it), any other byte `k` lets `k % 8`
+/// milliseconds pass (each drive steps, the master polls what arrived). Whatever arrives,
+/// nothing panics, each drive's power state moves only along CiA 402's transitions, and its
+/// screw moves no faster than its speed limit.
+pub fn can_bus(data: &[u8]) {
+    use hexapod_bridge::canopen::NodeId;
+    use hexapod_bridge::master::{BringUp, DriveSetup};
+    use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
+    use hexapod_bridge::CanFrame;
+
+    const METRES_PER_COUNT: f64 = 1e-6;
+    const MAX_SPEED_M_S: f64 = 0.1;
+    let nodes = [1u8, 2, 3].map(|n| NodeId::new(n).expect("1-3 are node ids"));
+    let mut drives = nodes.map(|node| {
+        SimDrive::new(DriveSettings {
+            node,
+            metres_per_count: METRES_PER_COUNT,
+            max_speed_m_s: MAX_SPEED_M_S,
+            max_accel_m_s2: 1.0,
+            initial_position_m: 0.9,
+            rated_force_n: 2000.0,
+        })
+    });
+    let setups = nodes
+        .iter()
+        .map(|&node| DriveSetup {
+            node,
+            heartbeat_ms: 50,
+            master_heartbeat: None,
+            limits_counts: [
+                (0.691 / METRES_PER_COUNT) as i32,
+                (1.112 / METRES_PER_COUNT) as i32,
+            ],
+            following_window_counts: (0.005 / METRES_PER_COUNT) as u32,
+        })
+        .collect();
+    let mut now_ms = 0u64;
+    let mut to_master: Vec<CanFrame> = Vec::new();
+    for d in &mut drives {
+        to_master.extend(d.boot(now_ms));
+    }
+    let (mut master, mut to_drives) = BringUp::start(setups, now_ms, 50, 500);
+    let mut master_failed = false;
+    let mut rest = data;
+    // Deliver frames to the drives, checking each one's state change.
+    let deliver = |drives: &mut [SimDrive; 3], frames: &[CanFrame], now_ms: u64| {
+        let mut out = Vec::new();
+        for d in drives.iter_mut() {
+            for f in frames {
+                let before = d.state();
+                out.extend(d.on_frame(f, now_ms));
+                check_transition(before, d.state());
+            }
+        }
+        out
+    };
+    while let Some((&op, tail)) = rest.split_first() {
+        rest = tail;
+        if op == 0 {
+            let Some((&[lo, hi, len], tail)) = rest.split_first_chunk::<3>() else {
+                return;
+            };
+            let len = usize::from(len % 9).min(tail.len());
+            let frame = CanFrame::new(
+                u32::from(u16::from_le_bytes([lo, hi]) & 0x7FF),
+                &tail[..len],
+            )
+            .expect("11 bits and 8 bytes at most");
+            rest = &tail[len..];
+            to_master.push(frame);
+            to_master.extend(deliver(&mut drives, &[frame], now_ms));
+            continue;
+        }
+        let dt_ms = u64::from(op % 8);
+        now_ms += dt_ms;
+        let frames = std::mem::take(&mut to_drives);
+        to_master.extend(deliver(&mut drives, &frames, now_ms));
+        for d in &mut drives {
+            let (before, at) = (d.state(), d.position_m());
+            to_master.extend(d.step(dt_ms as f64 * 1e-3, now_ms));
+            check_transition(before, d.state());
+            let moved = (d.position_m() - at).abs();
+            assert!(
+                moved <= MAX_SPEED_M_S * dt_ms as f64 * 1e-3 + METRES_PER_COUNT,
+                "a screw moved {moved} m in {dt_ms} ms"
+            );
+        }
+        if !master_failed {
+            match master.poll(&std::mem::take(&mut to_master), now_ms) {
+                Ok(frames) => to_drives = frames,
+                // A bring-up that fails says so and sends nothing more.
+                Err(_) => master_failed = true,
+            }
+        } else {
+            to_master.clear();
+        }
+    }
+}
+
+/// The power state machine's transitions (CiA 402 figure: 1-16), and two of them taken in
+/// one event (3 + 4 on one controlword, 13 + 14 within one step).
+fn check_transition(from: hexapod_bridge::cia402::State, to: hexapod_bridge::cia402::State) {
+    use hexapod_bridge::cia402::State::{self, *};
+    fn single(from: State, to: State) -> bool {
+        matches!(
+            (from, to),
+            (NotReadyToSwitchOn, SwitchOnDisabled)      // 1
+                | (SwitchOnDisabled, ReadyToSwitchOn)   // 2
+                | (ReadyToSwitchOn, SwitchedOn)         // 3
+                | (SwitchedOn, OperationEnabled)        // 4
+                | (OperationEnabled, SwitchedOn)        // 5
+                | (SwitchedOn, ReadyToSwitchOn)         // 6
+                | (ReadyToSwitchOn, SwitchOnDisabled)   // 7
+                | (OperationEnabled, ReadyToSwitchOn)   // 8
+                | (OperationEnabled, SwitchOnDisabled)  // 9
+                | (SwitchedOn, SwitchOnDisabled)        // 10
+                | (OperationEnabled, QuickStopActive)   // 11
+                | (QuickStopActive, SwitchOnDisabled)   // 12
+                | (QuickStopActive, OperationEnabled)   // 16
+                | (FaultReactionActive, Fault)          // 14
+                | (Fault, SwitchOnDisabled) // 15
+        ) || (to == FaultReactionActive && !matches!(from, Fault | FaultReactionActive))
+        // 13
+    }
+    let ok = from == to
+        || single(from, to)
+        || State::ALL
+            .iter()
+            .any(|&via| single(from, via) && single(via, to));
+    assert!(ok, "the drive went from {from:?} to {to:?}");
+}
