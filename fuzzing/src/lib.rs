@@ -33,6 +33,10 @@ pub const TARGETS: &[Target] = &[
         run: targets::can_bus,
     },
     Target {
+        name: "servo_plan",
+        run: targets::servo_plan,
+    },
+    Target {
         name: "config",
         run: targets::config,
     },

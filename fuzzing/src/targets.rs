@@ -269,3 +269,116 @@ fn check_transition(from: hexapod_bridge::cia402::State, to: hexapod_bridge::cia
             .any(|&via| single(from, via) && single(via, to));
     assert!(ok, "the drive went from {from:?} to {to:?}");
 }
+
+/// The servo's plan acceptance and the cycles after it, on well-typed plans: the planner's
+/// first step on flat ground (the servo's fixture) with its numbers changed by the input, each
+/// change 11 bytes (an operation, which number, eight bytes of value: set to any finite value,
+/// scale, or add). Whatever the plan, nothing panics; a plan taken is run for up to 3 s of
+/// 1 ms cycles (the drives at their commands, no load), and every command is within the screw
+/// bounds, every change within the screw speed and every change of rate within the screw
+/// acceleration, until the step ends or the servo faults.
+pub fn servo_plan(data: &[u8]) {
+    use hexapod_servo::testing::FirstStep;
+    use hexapod_servo::ServoCore;
+    use std::sync::OnceLock;
+
+    static START: OnceLock<(FirstStep, serde_json::Value, hexapod_model::Screws)> = OnceLock::new();
+    let (start, plan_json, screws) = START.get_or_init(|| {
+        let start = FirstStep::shipped();
+        let json = serde_json::to_value(&start.plan).expect("the fixture serializes");
+        let screws = start.screws();
+        (start, json, screws)
+    });
+    let mut json = plan_json.clone();
+    let mut numbers = Vec::new();
+    numbers_of(&mut json, &mut numbers);
+    let count = numbers.len();
+    for change in data.chunks_exact(11) {
+        let index = usize::from(u16::from_le_bytes([change[1], change[2]])) % count;
+        let raw = f64::from_le_bytes(change[3..11].try_into().expect("eight bytes"));
+        let number = &mut *numbers[index];
+        let old = number.as_f64().unwrap_or(0.0);
+        let new = match change[0] % 3 {
+            0 => raw,
+            1 => old * raw,
+            _ => old + raw,
+        };
+        // Only what JSON can carry reaches the servo (the decoder takes JSON).
+        let Some(new) = serde_json::Number::from_f64(new) else {
+            return;
+        };
+        *number = serde_json::Value::Number(new);
+    }
+    drop(numbers);
+    // Well-typed: a number where an integer belongs is a decoding error, not a plan.
+    let Ok(plan) = serde_json::from_value::<hexapod_model::messages::StepPlan>(json) else {
+        return;
+    };
+    let robot = &start.robot;
+    let kinematics = &start.kinematics;
+    let mut servo = ServoCore::new(
+        kinematics.clone(),
+        robot.touchdown.clone(),
+        robot.drives.cycle_hz,
+        *screws,
+        start.body,
+        0,
+    );
+    if servo.accept_plan(&plan).is_err() {
+        return;
+    }
+    let dt_s = 1.0 / robot.drives.cycle_hz;
+    let (lo, hi) = (kinematics.leg.screw_min_m, kinematics.leg.screw_max_m);
+    let v_max = kinematics.screw_max_speed_m_s;
+    let a_max = kinematics.screw_max_accel_m_s2;
+    let mut last = *screws;
+    let mut rate = [[0.0f64; 3]; 6];
+    let currents = [[0.0; 3]; 6];
+    for cycle in 0..(3.0 * robot.drives.cycle_hz) as usize {
+        let Ok(commands) = servo.cycle(&currents, &last) else {
+            return;
+        };
+        for i in 0..6 {
+            for s in 0..3 {
+                let c = commands[i][s];
+                assert!(
+                    (lo[s]..=hi[s]).contains(&c),
+                    "cycle {cycle}: leg {} L{} commanded {c} m outside [{}, {}]",
+                    i + 1,
+                    s + 1,
+                    lo[s],
+                    hi[s]
+                );
+                let r = (c - last[i][s]) / dt_s;
+                assert!(
+                    r.abs() <= v_max * (1.0 + 1e-9),
+                    "cycle {cycle}: leg {} L{} at {r} m/s",
+                    i + 1,
+                    s + 1
+                );
+                let a = (r - rate[i][s]) / dt_s;
+                assert!(
+                    a.abs() <= a_max * (1.0 + 1e-6) + 1e-9 / dt_s / dt_s,
+                    "cycle {cycle}: leg {} L{} at {a} m/s2",
+                    i + 1,
+                    s + 1
+                );
+                rate[i][s] = r;
+            }
+        }
+        last = commands;
+        if servo.phase() != hexapod_model::messages::StepPhase::Moving {
+            return;
+        }
+    }
+}
+
+/// Every number in a JSON value, depth first.
+fn numbers_of<'a>(value: &'a mut serde_json::Value, out: &mut Vec<&'a mut serde_json::Value>) {
+    match value {
+        serde_json::Value::Number(_) => out.push(value),
+        serde_json::Value::Array(items) => items.iter_mut().for_each(|v| numbers_of(v, out)),
+        serde_json::Value::Object(fields) => fields.values_mut().for_each(|v| numbers_of(v, out)),
+        _ => {}
+    }
+}
