@@ -499,3 +499,39 @@ fn deploy_systemd_writes_a_unit_per_role_that_systemd_accepts() {
     let _ = std::fs::remove_dir_all(out_dir);
     let _ = std::fs::remove_dir_all(certs);
 }
+
+#[test]
+fn an_empty_or_torn_recording_is_refused_with_a_reason_not_a_panic() {
+    let dir = tempdir("empty-recording");
+    let empty = dir.join("empty.mcap");
+    let mut writer = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(&empty).unwrap(),
+    ))
+    .unwrap();
+    writer.finish().unwrap();
+    drop(writer);
+    let torn = dir.join("torn.mcap");
+    let bytes = std::fs::read(&empty).unwrap();
+    std::fs::write(&torn, &bytes[..bytes.len() / 2]).unwrap();
+    let out_dir = dir.join("figures");
+    for (file, reason) in [(&empty, "no recorded samples"), (&torn, "torn.mcap")] {
+        for args in [
+            vec!["replay", file.to_str().unwrap()],
+            vec![
+                "plot",
+                file.to_str().unwrap(),
+                "-o",
+                out_dir.to_str().unwrap(),
+            ],
+        ] {
+            let out = hexapod(&args);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+            assert!(
+                err.contains(reason) && !err.contains("panicked"),
+                "{args:?}: {err}"
+            );
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
