@@ -179,9 +179,8 @@ impl HeightField {
                     ),
                 )
             })?;
-        let data_bytes = lines.clone().map(|(_, l)| l.len() + 1).sum::<usize>();
         // Values: exactly `cols` per row line, `rows` row lines, north first.
-        let mut north_first: Vec<f64> = Vec::with_capacity(cells.min(data_bytes / 2 + 1));
+        let mut north_first: Vec<f64> = Vec::with_capacity(cells.min(text.len() / 2 + 1));
         let mut row_lines = 0usize;
         let mut last_line = last_header_line;
         for (number, line) in lines {
@@ -234,13 +233,16 @@ impl HeightField {
     /// every height.
     pub fn to_asc(&self) -> String {
         let written = |h: f64| (h * 1e6).round() / 1e6;
-        let lowest = self
+        // One pass: the lowest height written, and whether one is written as -9999.
+        let (lowest, taken) = self
             .heights_m
             .iter()
             .filter(|h| !h.is_nan())
             .map(|&h| written(h))
-            .fold(f64::INFINITY, f64::min);
-        let nodata = if self.heights_m.iter().any(|&h| written(h) == NODATA) {
+            .fold((f64::INFINITY, false), |(lo, taken), h| {
+                (lo.min(h), taken || h == NODATA)
+            });
+        let nodata = if taken {
             (lowest - 1.0).floor()
         } else {
             NODATA
