@@ -1,5 +1,5 @@
 //! `hexapod plan`: one step planned offline from a robot state over a terrain, with the map as
-//! the perception would build it (or the true terrain), the plan written as JSON, and optionally
+//! the perception would build it (or the true terrain, or a recorded map), the plan written as JSON, and optionally
 //! the program as solved for other solvers to check.
 
 use std::path::PathBuf;
@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use hexapod_model::config::ConfigSet;
-use hexapod_model::messages::{self, Message, RobotState};
+use hexapod_model::messages::{self, ElevationMap, Message, RobotState};
 use hexapod_model::RobotModel;
 use hexapod_planner::program::solver::QpExport;
 use hexapod_planner::{PlanError, Planner, ReferencePath, RobotSnapshot, TerrainMap};
@@ -42,8 +42,13 @@ pub struct PlanArgs {
     #[arg(long)]
     pub example_state: bool,
     /// Plan on the true terrain instead of the map the camera would build.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "map")]
     pub true_map: bool,
+    /// Plan on this map (a hexapod.ElevationMap as JSON, as `hexapod echo` prints it or a
+    /// recording holds it) instead of the map the camera would build: with `--state`, a walk's
+    /// step planned again from what its planner had.
+    #[arg(long)]
+    pub map: Option<PathBuf>,
 }
 
 /// The terrain named by `--terrain`.
@@ -80,7 +85,14 @@ pub fn run(set: &ConfigSet, args: &PlanArgs) -> Result<Value> {
     }
     let p = robot.body.position();
     let heading = robot.body.orientation.yaw_rad;
-    let map = if args.true_map {
+    let map = if let Some(path) = &args.map {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let message: ElevationMap = messages::decode(text.as_bytes(), None)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        TerrainMap::from_message(&message)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+    } else if args.true_map {
         TerrainMap::from_height_field(&terrain, (p.x, p.y), size, cell)?
     } else {
         // The camera as the robot walked in: 3 m of approach along its heading, at its height,
@@ -157,11 +169,16 @@ pub fn run(set: &ConfigSet, args: &PlanArgs) -> Result<Value> {
         "min_screw_slack_m": v.min_screw_slack_m,
         "max_screw_speed_m_s": v.max_screw_speed_m_s,
         "min_swing_clearance_m": v.min_swing_clearance_m,
+        "min_leg_clearance_m": v.min_leg_clearance_m,
         "samples": v.samples,
         "failed_attempts": outcome.failed_attempts.iter().map(|a| a.to_string()).collect::<Vec<_>>(),
         "plan_ms": plan_ms,
         "qp_ms": outcome.solution.solve_time_s * 1e3,
         "qp_iterations": outcome.solution.iterations,
-        "map": if args.true_map { "true" } else { "perception" },
+        "map": match (&args.map, args.true_map) {
+            (Some(path), _) => path.display().to_string(),
+            (None, true) => "true".into(),
+            (None, false) => "perception".into(),
+        },
     }))
 }

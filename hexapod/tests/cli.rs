@@ -374,6 +374,69 @@ fn plan_from_an_edited_state_and_without_a_foothold_says_why() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("state.json"));
 }
 
+#[test]
+fn plan_on_a_map_that_hexapod_map_wrote_and_refuse_one_that_is_not_a_map() {
+    // A walk's step planned again offline: the map as a message, as a recording holds it.
+    let dir = tempdir("plan-map");
+    let terrain = dir.join("stairs.asc");
+    let out = hexapod(&[
+        "terrain",
+        "gen",
+        "stairs",
+        "--out",
+        terrain.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let map = dir.join("map.json");
+    let out = hexapod(&[
+        "map",
+        "--terrain",
+        terrain.to_str().unwrap(),
+        "--path",
+        "0.1,0:1.6,0",
+        "--frames",
+        "30",
+        "--out",
+        map.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let plan = dir.join("plan.json");
+    let plan_on = |map: &Path| {
+        hexapod(&[
+            "plan",
+            "--terrain",
+            terrain.to_str().unwrap(),
+            "--start",
+            "1.6,0,0",
+            "--map",
+            map.to_str().unwrap(),
+            "--out",
+            plan.to_str().unwrap(),
+        ])
+    };
+    let report = json(&plan_on(&map));
+    assert_eq!(report["status"], "planned");
+    assert_eq!(report["map"], map.to_str().unwrap());
+    assert!(report["min_stability_margin_m"].as_f64().unwrap() >= 0.125);
+    // A robot state is no map: refused, naming the file and the schema it failed.
+    let state = dir.join("state.json");
+    let out = hexapod(&["plan", "--terrain", "flat", "--example-state"]);
+    std::fs::write(&state, json(&out).to_string()).unwrap();
+    let out = plan_on(&state);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("state.json"), "{stderr}");
+    assert!(stderr.contains("ElevationMap"), "{stderr}");
+}
+
 /// A goal 72 degrees to the left of a robot that walked in along +x: the camera saw the ground
 /// ahead, not beside it.
 #[test]
