@@ -18,6 +18,6 @@ pub mod timing;
 pub mod validate;
 
 pub use cost::FootstepCost;
-pub use map::TerrainMap;
+pub use map::{BallCarving, TerrainMap};
 pub use planner::{PlanError, Planner, RobotSnapshot, StepOutcome};
 pub use search::ReferencePath;

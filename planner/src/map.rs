@@ -6,7 +6,7 @@ use hexapod_model::geometry::ConvexPolygon;
 use hexapod_model::grid::{Cell, CellBox, GridGeometry};
 use hexapod_model::messages::{ElevationMap, Grid, Header, Invalid, Message, Time, GROUND_FRAME};
 use hexapod_terrain::HeightField;
-use nalgebra::Vector2;
+use nalgebra::{Vector2, Vector3};
 use thiserror::Error;
 
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -25,6 +25,17 @@ pub enum MapError {
     Layers,
     #[error("elevation map has {0} cells, expected whole rows of {1}")]
     Shape(usize, usize),
+}
+
+/// What [`TerrainMap::lower_cells_under_balls`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BallCarving {
+    /// Cells lowered, and the most any was.
+    pub lowered: usize,
+    pub deepest_m: f64,
+    /// Cells mapped too far into the ball to be lowered, and the furthest.
+    pub left: usize,
+    pub deepest_left_m: f64,
 }
 
 /// A height grid: cell `(col, row)` covers `[x0 + col c, x0 + (col + 1) c) x [y0 + row c, ...)`
@@ -187,18 +198,50 @@ impl TerrainMap {
             .then(|| row as usize * self.cols + col as usize)
     }
 
-    /// Lowers the cell holding `(x, y)` to `height_m` where it is mapped higher; how far it
-    /// was lowered (0 for a cell not higher, unknown or off the grid).
-    pub fn lower_cell_at(&mut self, x: f64, y: f64, height_m: f64) -> f64 {
-        let (col, row) = self.index_of(x, y);
-        match self.slot(col, row) {
-            Some(i) if self.heights_m[i] > height_m => {
-                let lowered = self.heights_m[i] - height_m;
-                self.heights_m[i] = height_m;
-                lowered
+    /// Lowers the cells under balls of the robot to the balls' undersides where they are
+    /// mapped higher, by at most `max_lowering_m`. Under a ball, the cell holding its centre
+    /// is held `radius_m` below the centre, every other cell whose centre lies within
+    /// `radius_m` of it across the ground the ball's surface above that centre. The robot is
+    /// there, so the ground, a height over each point, is below it. A cell mapped further into
+    /// the balls than `max_lowering_m` is left as it is: that is not the map's error but ground
+    /// the robot cannot be in. Unknown cells stay unknown.
+    pub fn lower_cells_under_balls(
+        &mut self,
+        centres_m: impl IntoIterator<Item = Vector3<f64>>,
+        radius_m: f64,
+        max_lowering_m: f64,
+    ) -> BallCarving {
+        // Each cell's lowest underside over all the balls, then each cell once.
+        let mut undersides: std::collections::BTreeMap<usize, f64> = Default::default();
+        for centre in centres_m {
+            let holding = self.index_of(centre.x, centre.y);
+            for (col, row) in self.geometry.cells_in_disc((centre.x, centre.y), radius_m) {
+                let underside = if (col, row) == holding {
+                    centre.z - radius_m
+                } else {
+                    let (cx, cy) = self.cell_centre_m(col, row);
+                    let across2 = (cx - centre.x).powi(2) + (cy - centre.y).powi(2);
+                    centre.z - (radius_m * radius_m - across2).max(0.0).sqrt()
+                };
+                if let Some(i) = self.slot(col, row) {
+                    let lowest = undersides.entry(i).or_insert(underside);
+                    *lowest = lowest.min(underside);
+                }
             }
-            _ => 0.0,
         }
+        let mut carving = BallCarving::default();
+        for (i, underside) in undersides {
+            let into_m = self.heights_m[i] - underside;
+            if into_m > max_lowering_m {
+                carving.left += 1;
+                carving.deepest_left_m = carving.deepest_left_m.max(into_m);
+            } else if into_m > 0.0 {
+                carving.lowered += 1;
+                carving.deepest_m = carving.deepest_m.max(into_m);
+                self.heights_m[i] = underside;
+            }
+        }
+        carving
     }
 
     /// Height of a cell; `None` off the grid or unknown.
@@ -307,6 +350,76 @@ mod tests {
         assert_eq!(map.cell_centre_m(1, 2), (-0.25, 3.25));
         // The disc of radius 0.5 around cell (1, 1)'s centre holds (1, 1) and its 4 neighbours.
         assert_eq!(map.max_height_in_disc(-0.25, 2.75, 0.5), Ok(9.0));
+    }
+
+    #[test]
+    fn a_ball_lowers_the_cells_under_it_to_its_underside_and_no_others() {
+        // 0.1 m cells at 1 m, cell (3, 3) unknown, cell (4, 2) at 0.5 m; a ball of radius
+        // 0.15 m centred at 1.1 m over cell (2, 2)'s centre (0.25, 0.25), 0.02 m off it in x.
+        let mut heights = vec![1.0; 100];
+        heights[3 * 10 + 3] = f64::NAN;
+        heights[2 * 10 + 4] = 0.5;
+        let mut map = TerrainMap::new((0.0, 0.0), 0.1, 10, heights, vec![0.0; 100]).unwrap();
+        let ball = Vector3::new(0.27, 0.25, 1.1);
+        let carving = map.lower_cells_under_balls([ball], 0.15, 0.06);
+        // The cell holding the centre: 0.15 below it.
+        assert!((map.height(2, 2).unwrap() - 0.95).abs() < 1e-12);
+        // (1, 2), 0.12 across: 1.1 - sqrt(0.15^2 - 0.12^2) = 1.1 - 0.09 = 1.01, so not lowered.
+        assert_eq!(map.height(1, 2), Some(1.0));
+        // (3, 2), 0.08 across: 1.1 - sqrt(0.0225 - 0.0064) = 0.97311...
+        let expected = 1.1 - (0.0225f64 - 0.0064).sqrt();
+        assert!((map.height(3, 2).unwrap() - expected).abs() < 1e-12);
+        // (2, 1) and (2, 3), 0.02 and 0.1 across: 0.9513 and 0.9882 below 1 m.
+        let at = |dx: f64, dy: f64| 1.1 - (0.0225f64 - dx * dx - dy * dy).sqrt();
+        assert!((map.height(2, 1).unwrap() - at(0.02, 0.1)).abs() < 1e-12);
+        assert!((map.height(2, 3).unwrap() - at(0.02, 0.1)).abs() < 1e-12);
+        // (3, 3), 0.08 and 0.1 across, is unknown and stays so; (4, 2), 0.18 across, is off
+        // the ball; under (3, 1), as far across as (3, 3), the ball's underside is above 1 m:
+        // 1.1 - sqrt(0.0225 - 0.0164) = 1.0219.
+        assert_eq!(map.height(3, 3), None);
+        assert_eq!(map.height(4, 2), Some(0.5));
+        assert_eq!(map.height(3, 1), Some(1.0));
+        // (2, 2), (3, 2), (2, 1), (2, 3): four cells, (2, 2) the deepest by 0.05.
+        assert_eq!((carving.lowered, carving.left), (4, 0));
+        assert!((carving.deepest_m - 0.05).abs() < 1e-12);
+        // Carved already: nothing more.
+        let again = map.clone();
+        assert_eq!(
+            map.lower_cells_under_balls([ball], 0.15, 0.06),
+            BallCarving::default()
+        );
+        assert_eq!(format!("{map:?}"), format!("{again:?}")); // NaN is not equal to itself
+    }
+
+    #[test]
+    fn a_cell_mapped_deeper_into_the_ball_than_the_map_errs_is_left_as_it_is() {
+        // 2 cm cells at 1 m; a ball of radius 0.1 m centred 1.06 m over cell (7, 7)'s centre:
+        // 4 cm into it there, 3.8 cm at the next cells in x and y (2 cm across), less further
+        // out. Allowed 3.9 cm, every cell under it but the centre's is lowered to its surface.
+        let mut map =
+            TerrainMap::new((0.0, 0.0), 0.02, 15, vec![1.0; 225], vec![0.0; 225]).unwrap();
+        let (cx, cy) = map.cell_centre_m(7, 7);
+        let carving = map.lower_cells_under_balls([Vector3::new(cx, cy, 1.06)], 0.1, 0.039);
+        assert_eq!(map.height(7, 7), Some(1.0));
+        let mut lowered = 0;
+        for col in 0..15i64 {
+            for row in 0..15i64 {
+                let across2 = (0.02 * (col - 7) as f64).powi(2) + (0.02 * (row - 7) as f64).powi(2);
+                let surface = 1.06 - (0.01 - across2).max(0.0).sqrt();
+                let h = map.height(col, row).unwrap();
+                if (col, row) != (7, 7) && across2 <= 0.01 + 1e-12 && surface < 1.0 {
+                    assert!((h - surface).abs() < 1e-12, "({col}, {row}): {h}");
+                    lowered += 1;
+                } else {
+                    assert_eq!(h, 1.0, "({col}, {row})");
+                }
+            }
+        }
+        assert!(lowered >= 8, "{lowered}");
+        assert_eq!((carving.lowered, carving.left), (lowered, 1));
+        assert!((carving.deepest_left_m - 0.04).abs() < 1e-12);
+        // The deepest lowered: the next cells in x and y, 1 m less 1.06 m less 0.0980 m.
+        assert!((carving.deepest_m - ((0.0096f64).sqrt() - 0.06)).abs() < 1e-12);
     }
 
     #[test]

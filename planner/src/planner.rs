@@ -13,7 +13,7 @@ use nalgebra::{Vector2, Vector3};
 use thiserror::Error;
 
 use crate::cost::FootstepCost;
-use crate::map::TerrainMap;
+use crate::map::{BallCarving, TerrainMap};
 use crate::orientation::fit_rigid;
 use crate::profile::{ProfileError, TerrainProfile, Trapezoid};
 use crate::program::solver::{ProgramError, Solution, StepProgram};
@@ -210,12 +210,10 @@ pub struct StepOutcome {
     pub planned_margin_m: f64,
 }
 
-/// What carving the robot's own legs out of the map lowered: how many cells, by how much at most.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct OwnLegsCarved {
-    pub cells: usize,
-    pub deepest_m: f64,
-}
+/// The most a cell is lowered by the robot's own legs: the map's error (the paper's up to
+/// 2 cm) and the state estimate's centimetre. A cell mapped deeper into a leg is not noise
+/// (a riser the shin's side would be in, say) and stays.
+pub const OWN_LEG_CARVE_MAX_M: f64 = 0.03;
 
 /// The planner: model, settings and the persistent program.
 pub struct Planner {
@@ -227,7 +225,7 @@ pub struct Planner {
     /// The program input of the last attempt (for benchmarks and `--export-qp`).
     pub last_input: Option<ProgramInput>,
     /// What the last plan carved out of its map (see [`Planner::carve_own_legs`]).
-    pub last_carved: OwnLegsCarved,
+    pub last_carved: BallCarving,
 }
 
 /// The shortest segment of a step.
@@ -263,7 +261,7 @@ impl Planner {
             validation,
             program: StepProgram::new(),
             last_input: None,
-            last_carved: OwnLegsCarved::default(),
+            last_carved: BallCarving::default(),
         }
     }
 
@@ -298,21 +296,25 @@ impl Planner {
         lengths
     }
 
-    /// The map with the robot's own legs, as they stand now, carved out of it: a mapped cell
-    /// under any point of a leg's parts (the validation's, every `part_spacing_m`) is lowered
-    /// to that part's underside there; `None` when none lies higher. The robot stands there,
-    /// so the ground does not: a map a centimetre high beside a stance shin (depth noise fused
-    /// near the leg, a hill's flank) otherwise fails every plan at its first sample, and the
-    /// robot stands for good (the gated suite's rough hills at step 2: "t = 0.000 s: leg 4
-    /// shin 0.0154 m into the mapped terrain"). A leg out of reach is left to the validation.
+    /// The map with the robot's own legs, as they stand now, carved out of it: every point of
+    /// a leg's parts (the validation's, every `part_spacing_m`) is the centre of a ball of the
+    /// shin's radius inside the part, and the cells under each ball are lowered to its
+    /// underside ([`TerrainMap::lower_cells_under_ball`]); `None` when none lies higher. The
+    /// robot stands there, so the ground does not: a map a centimetre high beside a stance shin
+    /// (depth noise fused near the leg, a hill's flank) otherwise fails every plan at its first
+    /// sample, and the robot stands for good (the gated suite's rough hills at step 2: "t =
+    /// 0.000 s: leg 4 shin 0.0154 m into the mapped terrain"). The cells beside the one under
+    /// each point count too: a stance shin tilts as the body moves over its foot, and its
+    /// lowest point crosses into them (the same walk, with only the cell under each point
+    /// carved, failed "t = 2.132 s: leg 4 shin 0.0057 m into the mapped terrain" for good).
+    /// Cells are lowered by the map's error at most ([`OWN_LEG_CARVE_MAX_M`]). A leg out of
+    /// reach is left to the validation.
     pub fn carve_own_legs(
         &self,
         robot: &RobotSnapshot,
         map: &TerrainMap,
-    ) -> (Option<TerrainMap>, OwnLegsCarved) {
-        let radius = self.model.shin_radius_m;
-        let mut carved: Option<TerrainMap> = None;
-        let mut counts = OwnLegsCarved::default();
+    ) -> (Option<TerrainMap>, BallCarving) {
+        let mut centres = Vec::new();
         for leg in LegId::all() {
             let foot_body = robot.body.ground_to_body(&robot.feet_m[leg.index()]);
             let foot_leg = self.model.hip(leg).body_to_leg(&foot_body);
@@ -321,20 +323,13 @@ impl Planner {
             };
             let joints = joints.map(|p| robot.body.body_to_ground(&p));
             for part in LegPart::of_joints(&joints) {
-                for p in part.axis_points(self.validation.part_spacing_m) {
-                    let underside = p.z - radius;
-                    let current = carved.as_ref().unwrap_or(map);
-                    if current.height_at(p.x, p.y).is_some_and(|h| h > underside) {
-                        let by = carved
-                            .get_or_insert_with(|| map.clone())
-                            .lower_cell_at(p.x, p.y, underside);
-                        counts.cells += 1;
-                        counts.deepest_m = counts.deepest_m.max(by);
-                    }
-                }
+                centres.extend(part.axis_points(self.validation.part_spacing_m));
             }
         }
-        (carved, counts)
+        let mut carved = map.clone();
+        let counts =
+            carved.lower_cells_under_balls(centres, self.model.shin_radius_m, OWN_LEG_CARVE_MAX_M);
+        ((counts.lowered > 0).then_some(carved), counts)
     }
 
     /// Plan the next step. The program plans D_stab plus the execution margin at the featured

@@ -235,13 +235,21 @@ impl PlanningLoop {
         let started = Instant::now();
         let result = self.planner.plan_step(r, m, p);
         let carved = self.planner.last_carved;
-        if carved.cells > 0 {
+        if carved.lowered > 0 {
             // The map had the robot's own legs in it: worth knowing how often and how deep.
             info!(
                 step = r.step_index,
-                cells = carved.cells,
+                cells = carved.lowered,
                 deepest_m = carved.deepest_m,
                 "own legs carved out of the map"
+            );
+        }
+        if carved.left > 0 {
+            warn!(
+                step = r.step_index,
+                cells = carved.left,
+                deepest_m = carved.deepest_left_m,
+                "the map has ground inside the robot's own legs, deeper than its error: left in"
             );
         }
         let plan_ms = started.elapsed().as_secs_f64() * 1e3;

@@ -685,6 +685,11 @@ fn a_step_whose_shin_would_enter_a_riser_is_refused_by_the_whole_leg_checks() {
     let foot = robot.feet_m[LegId::new(1).unwrap().index()];
     let riser_x = foot.x + 0.025;
     assert!(map.height_at(riser_x + 0.005, foot.y).unwrap() > foot.z + 0.14);
+    // The shin's side, 4 cm from its axis, would be in the riser: the map is not carved there,
+    // it is no map error.
+    let (_, carving) = planner.carve_own_legs(&robot, &map);
+    assert!(carving.left > 0, "{carving:?}");
+    assert!(carving.deepest_left_m > 0.1, "{carving:?}");
     match planner.plan_step(&robot, &map, &AHEAD) {
         Err(PlanError::Exhausted(failures)) => {
             let mut refused = 0;
@@ -833,6 +838,18 @@ fn every_step_ends_where_the_tripod_that_swings_next_can_lift_its_feet() {
     }
 }
 
+/// Every joint centre of a leg of `robot` where it stands, ground frame.
+fn joints_ground(robot: &RobotSnapshot, leg: LegId) -> [Vector3<f64>; 6] {
+    let foot = robot.feet_m[leg.index()];
+    let foot_leg = model()
+        .hip(leg)
+        .body_to_leg(&robot.body.ground_to_body(&foot));
+    model()
+        .joint_points_body(leg, &foot_leg)
+        .unwrap()
+        .map(|p| robot.body.body_to_ground(&p))
+}
+
 #[test]
 fn a_map_with_the_robots_own_shin_in_it_is_carved_and_the_step_is_planned() {
     // A spike of depth noise beside leg 4 at standstill, 1.5 cm above the underside of its
@@ -843,13 +860,7 @@ fn a_map_with_the_robots_own_shin_in_it_is_carved_and_the_step_is_planned() {
     let robot =
         RobotSnapshot::standstill(model(), &true_map(&flat, 1.0), 1.0, 0.0, 0.0, 0).unwrap();
     let foot = robot.feet_m[leg.index()];
-    let foot_leg = model()
-        .hip(leg)
-        .body_to_leg(&robot.body.ground_to_body(&foot));
-    let joints = model()
-        .joint_points_body(leg, &foot_leg)
-        .unwrap()
-        .map(|p| robot.body.body_to_ground(&p));
+    let joints = joints_ground(&robot, leg);
     // The lowest point of its parts' axes 4 cm or more from the foot across the ground, clear
     // of the foot's own map cell.
     let parts = hexapod_model::LegPart::of_joints(&joints);
@@ -878,7 +889,7 @@ fn a_map_with_the_robots_own_shin_in_it_is_carved_and_the_step_is_planned() {
     let mut planner = planner();
     let (carved, counts) = planner.carve_own_legs(&robot, &map);
     let carved = carved.expect("the spike is under the shin");
-    assert!(counts.cells >= 1, "{counts:?}");
+    assert!(counts.lowered >= 1, "{counts:?}");
     assert!((counts.deepest_m - 0.015).abs() < 0.005, "{counts:?}");
     // Carved to the shin's underside, nothing left to carve; the rest of the map as it was.
     assert!(planner.carve_own_legs(&robot, &carved).0.is_none());
@@ -901,4 +912,51 @@ fn a_map_with_the_robots_own_shin_in_it_is_carved_and_the_step_is_planned() {
         error.contains("t = 0.000 s") && error.contains("leg 4 "),
         "{error}"
     );
+}
+
+#[test]
+fn a_map_high_beside_the_robots_shin_is_carved_to_the_shins_surface() {
+    // Depth noise 1.5 cm above the surface of leg 4's shin in the map cell beside the one under
+    // the lowest point of its axis: a shin 4 cm in radius covers that cell's centre, so the
+    // ground there is below the shin's surface too (a stance shin tilting over its foot crosses
+    // into such a cell). Carved to the surface, not to the axis's underside.
+    let leg = LegId::from_index(3);
+    let flat = terrain(Generator::Flat, 2.0);
+    let flat_map = true_map(&flat, 1.0);
+    let robot = RobotSnapshot::standstill(model(), &flat_map, 1.0, 0.0, 0.0, 0).unwrap();
+    let joints = joints_ground(&robot, leg);
+    let shin = hexapod_model::LegPart::of_joints(&joints)[0];
+    let lowest = shin
+        .axis_points(planner().validation.part_spacing_m)
+        .min_by(|a, b| a.z.total_cmp(&b.z))
+        .unwrap();
+    let radius = model().shin_radius_m;
+    // The next cell in +y from the one holding the lowest point, its centre within the radius.
+    let (col, row) = flat_map.index_of(lowest.x, lowest.y);
+    let (cx, cy) = flat_map.cell_centre_m(col, row + 1);
+    let across = ((cx - lowest.x).powi(2) + (cy - lowest.y).powi(2)).sqrt();
+    assert!(across < radius, "{across}");
+    let surface_m = lowest.z - (radius * radius - across * across).sqrt();
+    let half_m = flat_map.cell_m() / 2.0 - 1e-6;
+    let spiked = HeightField::from_fn(-1.0, -2.0, 0.005, 1401, 801, |x, y| {
+        if (x - cx).abs() < half_m && (y - cy).abs() < half_m {
+            surface_m + 0.015
+        } else {
+            0.0
+        }
+    })
+    .unwrap();
+    let map = true_map(&spiked, 1.0);
+    // No point of the leg's axes lies over that cell: only the shin's breadth covers it.
+    for part in hexapod_model::LegPart::of_joints(&joints) {
+        for p in part.axis_points(planner().validation.part_spacing_m) {
+            assert_ne!(map.index_of(p.x, p.y), (col, row + 1), "{p:?}");
+        }
+    }
+    let (carved, counts) = planner().carve_own_legs(&robot, &map);
+    let carved = carved.expect("the noise is under the shin");
+    assert!((counts.deepest_m - 0.015).abs() < 1e-6, "{counts:?}");
+    assert_eq!(counts.left, 0, "{counts:?}");
+    let height = carved.height_at(cx, cy).unwrap();
+    assert!((height - surface_m).abs() < 1e-6, "{height} vs {surface_m}");
 }
