@@ -1164,7 +1164,7 @@ async fn stop(m: &mut Member, label: &str) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hexapod_model::messages::{Header, GROUND_FRAME};
+    use crate::testing::truth_with;
 
     #[test]
     fn the_transport_is_socketcan_only_where_every_interface_exists() {
@@ -1185,30 +1185,6 @@ mod tests {
         );
         let forced = choose_transport(&interfaces, five, CanChoice::Socketcan);
         assert!(forced.unwrap_err().to_string().contains("vcan5"));
-    }
-
-    fn truth_with(margin_m: f64, contacts: [bool; 6], second: u64) -> SimTruth {
-        SimTruth {
-            header: Header::new(
-                hexapod_model::messages::Time::from_nanos(second * 1_000_000_000),
-                second,
-                GROUND_FRAME,
-            ),
-            body_pose: Default::default(),
-            feet_m: [[0.0; 3]; 6],
-            contacts,
-            stability_margin_m: margin_m,
-            on_stand: false,
-            screws_m: [[0.8; 3]; 6],
-            screw_loads_n: [[0.0; 3]; 6],
-            collisions: vec![],
-            penetration_m: 0.0,
-            screw_violations: vec![],
-            edge_touchdowns: vec![],
-            slips: vec![],
-            slid_m: [0.0; 6],
-            failure: None,
-        }
     }
 
     #[test]

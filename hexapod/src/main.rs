@@ -13,6 +13,8 @@ mod plot;
 mod record;
 mod recording;
 mod suite;
+#[cfg(test)]
+mod testing;
 mod up;
 
 use std::process::ExitCode;

@@ -24,8 +24,9 @@ pub struct Series {
     /// World foot positions, legs 1-6 (empty from robot states: they carry body-frame feet).
     pub feet_m: Vec<[[f64; 3]; 6]>,
     pub screws_m: Vec<[[f64; 3]; 6]>,
-    /// Stability margin (ground truth only).
-    pub margin_m: Vec<f64>,
+    /// Stability margin over the support polygon, `(t_s, margin_m)`: ground truth only, and
+    /// not while the body is held on its stand (the margin is no support's there).
+    pub margin_m: Vec<(f64, f64)>,
     /// `true`: from the simulator's ground truth.
     pub truth: bool,
 }
@@ -55,7 +56,9 @@ pub fn series_of(samples: &[Recorded]) -> Result<(Series, Option<TerrainMap>)> {
                 series.body_m.push(truth.body_pose.position_m);
                 series.feet_m.push(truth.feet_m);
                 series.screws_m.push(truth.screws_m);
-                series.margin_m.push(truth.stability_margin_m);
+                if !truth.on_stand {
+                    series.margin_m.push((t_s, truth.stability_margin_m));
+                }
             }
             Some(RobotState::SCHEMA) if !has_truth => {
                 let Ok(state) = messages::decode::<RobotState>(&sample.payload, name.as_deref())
@@ -177,6 +180,23 @@ fn over_time(series: &Series, value: impl Fn(usize) -> f64) -> Vec<(f64, f64)> {
     (0..series.t_s.len())
         .map(|i| (series.t_s[i], value(i)))
         .collect()
+}
+
+/// The measured margins as steps: each held until the next sample, so that a support change
+/// is a vertical stroke between two measured values and nothing is drawn that was not measured
+/// (a line through them would slope across the change; the samples on the stand, before the
+/// stand-up, are no support's and are not in `margins`). No support at all (a fall) reads
+/// -1 m: drawn at -0.1 m, below every real margin, so as not to squash the figure.
+fn margin_steps(margins: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut points = Vec::with_capacity(2 * margins.len());
+    for (k, &(t_s, margin_m)) in margins.iter().enumerate() {
+        let margin_m = margin_m.max(-0.1);
+        if k > 0 {
+            points.push((t_s, points.last().map_or(margin_m, |p: &(f64, f64)| p.1)));
+        }
+        points.push((t_s, margin_m));
+    }
+    points
 }
 
 fn figure(
@@ -336,10 +356,7 @@ pub fn plot(
                 "Stability margin of the COG over the support polygon (ground truth)",
                 "time (s)",
                 "margin (m)",
-                &[(
-                    "margin".into(),
-                    over_time(series, |i| series.margin_m[i].max(-0.1)),
-                )],
+                &[("margin".into(), margin_steps(&series.margin_m))],
                 &[("D_stab".into(), stability_margin_m)],
             )
         })?;
@@ -362,6 +379,57 @@ mod tests {
     }
 
     #[test]
+    fn the_margin_is_drawn_as_measured_steps() {
+        // 0.30 m on six feet, then 0.14 m once the support changes to three at t = 1 s, then
+        // 0.16 m: steps through those values and no others, upright at the samples' times.
+        let margins = [
+            (0.0, 0.30),
+            (0.5, 0.30),
+            (1.0, 0.14),
+            (1.5, 0.16),
+            (2.0, -1.0),
+        ];
+        assert_eq!(
+            margin_steps(&margins),
+            [
+                (0.0, 0.30),
+                (0.5, 0.30),
+                (0.5, 0.30),
+                (1.0, 0.30),
+                (1.0, 0.14),
+                (1.5, 0.14),
+                (1.5, 0.16),
+                (2.0, 0.16),
+                (2.0, -0.1),
+            ]
+        );
+        assert!(margin_steps(&[]).is_empty());
+    }
+
+    #[test]
+    fn the_stand_is_not_in_the_margin() {
+        // Truth samples on the stand (three feet down, a margin of 0.45 m that is no
+        // support's), then standing free: only the free samples are margins.
+        let truth = |on_stand: bool, margin_m: f64| SimTruth {
+            on_stand,
+            ..crate::testing::truth_with(margin_m, [true; 6], 0)
+        };
+        let samples: Vec<Recorded> = [(true, 0.45), (true, -1.0), (false, 0.2), (false, 0.18)]
+            .iter()
+            .enumerate()
+            .map(|(k, &(on_stand, m))| Recorded {
+                topic: "hexapod/r1/sim/truth".into(),
+                encoding: format!("application/json;{}", SimTruth::SCHEMA),
+                log_time_ns: k as u64 * 1_000_000_000,
+                payload: messages::encode(&truth(on_stand, m)).into(),
+            })
+            .collect();
+        let (series, _) = series_of(&samples).unwrap();
+        assert_eq!(series.t_s.len(), 4);
+        assert_eq!(series.margin_m, [(2.0, 0.2), (3.0, 0.18)]);
+    }
+
+    #[test]
     fn a_walk_gives_the_four_figures_and_a_state_only_walk_two() {
         let n = 200;
         let t_s: Vec<f64> = (0..n).map(|i| i as f64 * 0.05).collect();
@@ -378,7 +446,7 @@ mod tests {
                 .iter()
                 .map(|t| [[0.85 + 0.02 * t.sin(); 3]; 6])
                 .collect(),
-            margin_m: t_s.iter().map(|t| 0.15 + 0.02 * t.cos()).collect(),
+            margin_m: t_s.iter().map(|t| (*t, 0.15 + 0.02 * t.cos())).collect(),
             t_s: t_s.clone(),
             truth: true,
         };
