@@ -440,10 +440,11 @@ impl BringUp {
 }
 
 /// Heartbeat consumer: every node must be heard within `timeout_ms` (three producer periods,
-/// say) once it has been heard once.
+/// say) once it has been heard once, and in the state its heartbeat last gave.
 #[derive(Debug, Clone, Default)]
 pub struct HeartbeatMonitor {
-    last: BTreeMap<NodeId, (u64, NmtState)>,
+    /// When each watched node was last heard (or began to be watched), and the state it gave.
+    last: BTreeMap<NodeId, (u64, Option<NmtState>)>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
@@ -455,13 +456,13 @@ pub struct HeartbeatLost {
 
 impl HeartbeatMonitor {
     pub fn watch(&mut self, node: NodeId, now_ms: u64) {
-        self.last.entry(node).or_insert((now_ms, NmtState::BootUp));
+        self.last.entry(node).or_insert((now_ms, None));
     }
 
     pub fn receive(&mut self, frame: &CanFrame, now_ms: u64) {
         if let Ok((node, state)) = NmtState::parse_heartbeat(frame) {
             if let Some(entry) = self.last.get_mut(&node) {
-                *entry = (now_ms, state);
+                *entry = (now_ms, Some(state));
             }
         }
     }
@@ -480,8 +481,19 @@ impl HeartbeatMonitor {
         Ok(())
     }
 
+    /// The first watched node whose last heartbeat gave another state than Operational: a
+    /// drive that rebooted (boot-up), was stopped or fell back to pre-operational takes no
+    /// PDO, whatever it is sent.
+    pub fn first_not_operational(&self) -> Option<(NodeId, NmtState)> {
+        self.last.iter().find_map(|(node, (_, state))| match state {
+            Some(state) if *state != NmtState::Operational => Some((*node, *state)),
+            _ => None,
+        })
+    }
+
+    /// The state a node's last heartbeat gave (`None`: not watched, or not heard yet).
     pub fn state(&self, node: NodeId) -> Option<NmtState> {
-        self.last.get(&node).map(|e| e.1)
+        self.last.get(&node).and_then(|e| e.1)
     }
 }
 
@@ -491,6 +503,30 @@ mod tests {
 
     fn node(n: u8) -> NodeId {
         NodeId::new(n).unwrap()
+    }
+
+    #[test]
+    fn a_node_heard_in_another_state_than_operational_is_named_and_an_unheard_one_is_not() {
+        let mut monitor = HeartbeatMonitor::default();
+        monitor.watch(node(1), 0);
+        monitor.watch(node(2), 0);
+        // Watched, not heard yet: no state to hold against them.
+        assert_eq!(monitor.first_not_operational(), None);
+        assert_eq!(monitor.state(node(1)), None);
+        monitor.receive(&NmtState::Operational.heartbeat(node(1)), 10);
+        monitor.receive(&NmtState::Operational.heartbeat(node(2)), 10);
+        assert_eq!(monitor.first_not_operational(), None);
+        // Node 2 reboots; node 9, not watched, is stopped and does not count.
+        monitor.receive(&NmtState::BootUp.heartbeat(node(2)), 20);
+        monitor.receive(&NmtState::Stopped.heartbeat(node(9)), 20);
+        assert_eq!(
+            monitor.first_not_operational(),
+            Some((node(2), NmtState::BootUp))
+        );
+        assert_eq!(monitor.check(20, 150), Ok(()));
+        // Back to operational: nothing.
+        monitor.receive(&NmtState::Operational.heartbeat(node(2)), 30);
+        assert_eq!(monitor.first_not_operational(), None);
     }
 
     #[test]

@@ -12,6 +12,7 @@
 // Legs and screws index several parallel arrays at once (commands, rates, measurements).
 #![allow(clippy::needless_range_loop)]
 
+use hexapod_bridge::canopen::NmtState;
 use hexapod_bridge::master::HeartbeatLost;
 use hexapod_bridge::units::UnitError;
 use hexapod_model::config::TouchdownConfig;
@@ -84,6 +85,12 @@ pub enum ServoFault {
         interface: String,
         #[source]
         source: HeartbeatLost,
+    },
+    #[error("bus {interface} node {node}: its heartbeat says {state:?}, not Operational")]
+    NotOperational {
+        interface: String,
+        node: u8,
+        state: NmtState,
     },
     #[error("bus {interface}: {detail}")]
     Bus { interface: String, detail: String },

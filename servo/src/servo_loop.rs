@@ -926,6 +926,13 @@ impl ServoLoop {
                     source: lost,
                 });
             }
+            if let Some((node, state)) = bus.heartbeats.first_not_operational() {
+                r.core.fault(ServoFault::NotOperational {
+                    interface: bus.layout.interface.clone(),
+                    node: node.get(),
+                    state,
+                });
+            }
         }
         if let Some(issued_by) = &self.operator.stop {
             if r.core.current_fault().is_none() {

@@ -8,20 +8,13 @@ use std::sync::OnceLock;
 
 use hexapod_bridge::canopen::{Emcy, Function, NodeId};
 use hexapod_bridge::cia402::State;
-use hexapod_bridge::master::pdo_layout;
-use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
-use hexapod_bridge::units::Scaling;
-use hexapod_bridge::CanFrame;
 use hexapod_model::config::{load_file, RobotConfig};
 use hexapod_model::messages::{Header, OperatorCommand, OperatorVerb, Time, GROUND_FRAME};
 use hexapod_model::messages::{StepPhase, StepPlan};
 use hexapod_model::trajectory::StepTrajectory;
 use hexapod_model::{LegId, RobotKinematics, YawPitchRoll};
-use hexapod_servo::testing::FirstStep;
-use hexapod_servo::{
-    BusLayout, OperatorInput, Outbox, PlanRejected, ServoCore, ServoEvent, ServoFault, ServoLoop,
-    StartPose, Tick,
-};
+use hexapod_servo::testing::{Delivery, DriveRig, FirstStep};
+use hexapod_servo::{OperatorInput, Outbox, PlanRejected, ServoCore, ServoEvent, ServoFault};
 use hexapod_terrain::HeightField;
 
 fn config_dir() -> &'static Path {
@@ -46,318 +39,20 @@ fn planned_step() -> (FirstStep, StepPlan) {
     (start, plan)
 }
 
-/// Which frames from the drives reach the servo, by bus, node, function and time.
-type Deliver = Box<dyn FnMut(usize, &CanFrame, u64) -> Delivery>;
-
-enum Delivery {
-    Now,
-    /// Held back this many milliseconds (a loaded bus).
-    After(u64),
-    Never,
-}
-
-/// The robot's hardware (six buses of three drives, and the ground they press on) and the
-/// servo's loop, run millisecond by millisecond as the servo process runs it.
-struct Rig {
-    servo: ServoLoop,
-    layout: Vec<BusLayout>,
-    /// The drives of each bus, in the loop's bus and node order.
-    buses: Vec<Vec<SimDrive>>,
-    scaling: Scaling,
-    ground: HeightField,
-    now_ms: u64,
-    out: Outbox,
-    deliver: Deliver,
-    /// Frames held back: (due, bus, frame).
-    delayed: Vec<(u64, usize, CanFrame)>,
-    /// Every event of the loop, in order.
-    events: Vec<ServoEvent>,
-    /// EMCYs the drives sent: (bus, drive, EMCY).
-    emcy: Vec<(usize, usize, Emcy)>,
-    /// Every target the loop sent, (leg, screw, metres).
-    targets: Vec<(usize, usize, f64)>,
-    /// When the stand-up ended, on the rig's clock.
-    stood_up_ms: u64,
-}
-
-impl Rig {
-    fn new(robot: &FirstStep, ground: HeightField) -> Self {
-        let c = robot_config();
-        let layout = BusLayout::of_robot(c).unwrap();
-        let buses = layout
-            .iter()
-            .map(|bus| {
-                bus.drives
-                    .iter()
-                    .map(|d| {
-                        let leg = LegId::from_index(d.leg);
-                        let screws = model()
-                            .screws_from_ground(leg, &robot.body, &robot.feet_m[d.leg])
-                            .unwrap();
-                        SimDrive::new(DriveSettings::of_robot(c, d.node, screws[d.screw]))
-                    })
-                    .collect()
-            })
-            .collect();
-        let start = StartPose {
-            x_m: robot.body.position().x,
-            y_m: robot.body.position().y,
-            yaw_rad: robot.body.orientation.yaw_rad,
-        };
-        let servo =
-            ServoLoop::new(model().clone(), c, layout.clone(), start, "in-process", 0).unwrap();
-        Self {
-            servo,
-            layout,
-            buses,
-            scaling: Scaling {
-                metres_per_count: c.drives.metres_per_count,
-            },
-            ground,
-            now_ms: 0,
-            out: Outbox::default(),
-            deliver: Box::new(|_, _, _| Delivery::Now),
-            delayed: Vec::new(),
-            events: Vec::new(),
-            emcy: Vec::new(),
-            targets: Vec::new(),
-            stood_up_ms: 0,
-        }
-    }
-
-    /// The stamp of the next tick: the rig's clock, at 1 s (the shipped plan's stamp) when the
-    /// robot has stood up, the state the plan is made from.
-    fn stamp_ns(&self) -> u64 {
-        (1_000_000_000 + self.now_ms * 1_000_000).saturating_sub(self.stood_up_ms * 1_000_000)
-    }
-
-    /// The leg and screw of drive `k` of bus `b`.
-    fn drive_at(&self, b: usize, k: usize) -> (usize, usize) {
-        let d = self.layout[b].drives[k];
-        (d.leg, d.screw)
-    }
-
-    /// One millisecond: the loop's call, its frames to the drives, the drives' step, and what
-    /// they sent back to the loop.
-    fn tick(&mut self) {
-        self.contact();
-        let tick = Tick {
-            drive_ms: self.now_ms,
-            stamp_ns: self.stamp_ns(),
-        };
-        self.servo.step(tick, &mut self.out).unwrap();
-        self.events.append(&mut self.out.events);
-        self.now_ms += 1;
-        let now = self.now_ms;
-        let rpdo1 = pdo_layout()[0].clone();
-        for (b, burst) in self.out.bursts.iter().enumerate() {
-            for f in burst {
-                if let Some((Function::Rpdo(1), Some(node))) = Function::of(f.id()) {
-                    let k = self.layout[b].drives.iter().position(|d| d.node == node);
-                    if let (Some(k), Some(v)) = (k, rpdo1.unpack(f.data())) {
-                        let (leg, screw) = self.drive_at(b, k);
-                        if v[0] != u64::from(hexapod_bridge::cia402::controlword::QUICK_STOP) {
-                            let m = self.scaling.metres(v[1] as u32 as i32);
-                            self.targets.push((leg, screw, m));
-                        }
-                    }
-                }
-            }
-        }
-        let mut back: Vec<(usize, CanFrame)> = Vec::new();
-        for (b, drives) in self.buses.iter_mut().enumerate() {
-            for (k, d) in drives.iter_mut().enumerate() {
-                for f in &self.out.bursts[b] {
-                    back.extend(d.on_frame(f, now).into_iter().map(|f| (b, f)));
-                }
-                let sent = d.step(0.001, now);
-                for f in &sent {
-                    if let Ok((_, e)) = Emcy::parse(f) {
-                        self.emcy.push((b, k, e));
-                    }
-                }
-                back.extend(sent.into_iter().map(|f| (b, f)));
-            }
-        }
-        for (b, f) in back {
-            match (self.deliver)(b, &f, now) {
-                Delivery::Now => self.servo.receive(b, &f, now),
-                Delivery::After(ms) => self.delayed.push((now + ms, b, f)),
-                Delivery::Never => {}
-            }
-        }
-        let (due, later): (Vec<_>, Vec<_>) = self.delayed.drain(..).partition(|d| d.0 <= now);
-        self.delayed = later;
-        for (_, b, f) in due {
-            self.servo.receive(b, &f, now);
-        }
-    }
-
-    /// One millisecond with the servo gone (killed): the drives step alone, hearing nothing.
-    fn tick_without_servo(&mut self) {
-        self.now_ms += 1;
-        for (b, drives) in self.buses.iter_mut().enumerate() {
-            for (k, d) in drives.iter_mut().enumerate() {
-                for f in d.step(0.001, self.now_ms) {
-                    if let Ok((_, e)) = Emcy::parse(&f) {
-                        self.emcy.push((b, k, e));
-                    }
-                }
-            }
-        }
-    }
-
-    /// Boot the drives, bring every bus up and stand up: the loop takes plans from then on.
-    fn bring_up(&mut self) {
-        self.bring_up_buses();
-        for _ in 0..20_000 {
-            if self.servo.phase() == Some(StepPhase::Holding) {
-                self.stood_up_ms = self.now_ms;
-                return;
-            }
-            self.tick();
-        }
-        panic!("the stand-up did not finish: {:?}", self.events);
-    }
-
-    /// Boot the drives and run until the loop has brought every bus up.
-    fn bring_up_buses(&mut self) {
-        for (b, drives) in self.buses.iter_mut().enumerate() {
-            for d in drives.iter_mut() {
-                for f in d.boot(0) {
-                    self.servo.receive(b, &f, 0);
-                }
-            }
-        }
-        for _ in 0..20_000 {
-            self.tick();
-            if self.servo.is_running() {
-                for d in self.buses.iter().flatten() {
-                    assert_eq!(
-                        d.state(),
-                        State::OperationEnabled,
-                        "drive {}",
-                        d.node().get()
-                    );
-                }
-                return;
-            }
-        }
-        panic!("bring-up did not finish: {:?}", self.events);
-    }
-
-    /// Tick until the loop faults, for at most `limit_ms`: the screws measured in the tick
-    /// before the fault (where the quick stop began) and the time of the fault.
-    fn run_until_fault(&mut self, limit_ms: u64) -> ([[f64; 3]; 6], Option<u64>) {
-        let mut before = self.measured();
-        for _ in 0..limit_ms {
-            before = self.measured();
-            self.tick();
-            if !self.faults().is_empty() {
-                return (before, Some(self.now_ms));
-            }
-        }
-        (before, None)
-    }
-
-    fn core(&self) -> &ServoCore {
-        self.servo.core().expect("running")
-    }
-
-    /// Screw positions of every drive, legs by screws.
-    fn measured(&self) -> [[f64; 3]; 6] {
-        let mut screws = [[0.0; 3]; 6];
-        for (b, drives) in self.buses.iter().enumerate() {
-            for (k, d) in drives.iter().enumerate() {
-                let (leg, screw) = self.drive_at(b, k);
-                screws[leg][screw] = d.position_m();
-            }
-        }
-        screws
-    }
-
-    /// The ground pushes back on every foot at or below it (a third of the weight each for
-    /// simplicity: touchdown detection only needs the current to rise).
-    fn contact(&mut self) {
-        let Some(body) = self.servo.core().map(ServoCore::planned_body) else {
-            return;
-        };
-        let screws = self.measured();
-        let weight = model().body.total_mass_kg * 9.81;
-        for (b, drives) in self.buses.iter_mut().enumerate() {
-            for (drive, at) in drives.iter_mut().zip(&self.layout[b].drives) {
-                let leg = at.leg;
-                let l = LegId::from_index(leg);
-                let foot =
-                    body.body_to_ground(&model().foot_body_from_screws(l, &screws[leg]).unwrap());
-                let ground = self.ground.height_at(foot.x, foot.y).unwrap();
-                let force = if foot.z <= ground + 1e-3 {
-                    weight / 3.0
-                } else {
-                    0.0
-                };
-                drive.set_load_force(force);
-            }
-        }
-    }
-
-    /// What `pick` takes of the loop's events so far.
-    fn events_of<'a, T>(&'a self, pick: impl Fn(&'a ServoEvent) -> Option<&'a T>) -> Vec<&'a T> {
-        self.events.iter().filter_map(pick).collect()
-    }
-
-    fn faults(&self) -> Vec<&ServoFault> {
-        self.events_of(|e| match e {
-            ServoEvent::QuickStop(f) => Some(f),
-            _ => None,
-        })
-    }
-
-    fn refusals(&self) -> Vec<&PlanRejected> {
-        self.events_of(|e| match e {
-            ServoEvent::PlanRefused(r) => Some(r),
-            _ => None,
-        })
-    }
-
-    /// Every drive quick-stopped (or faulted) and braked within the deceleration distance of
-    /// 0.1 m/s at 1 m/s^2 (5 mm) of where it stood at `before`.
-    fn assert_all_stopped(&mut self, before: &[[f64; 3]; 6]) {
-        for _ in 0..500 {
-            self.tick();
-        }
-        let now = self.measured();
-        for (b, drives) in self.buses.iter().enumerate() {
-            for (k, d) in drives.iter().enumerate() {
-                assert!(
-                    matches!(d.state(), State::SwitchOnDisabled | State::Fault),
-                    "bus {} drive {} is {:?}",
-                    self.layout[b].interface,
-                    d.node().get(),
-                    d.state()
-                );
-                let (leg, screw) = self.drive_at(b, k);
-                let moved = (now[leg][screw] - before[leg][screw]).abs();
-                assert!(
-                    moved < 0.006,
-                    "leg {} L{} moved {moved} m",
-                    leg + 1,
-                    screw + 1
-                );
-            }
-        }
-    }
-}
-
 fn flat(height: impl Fn(f64, f64) -> f64) -> HeightField {
     HeightField::from_fn(-1.0, -2.0, 0.01, 500, 400, height).unwrap()
 }
 
+/// The rig's ground: a terrain's heights.
+fn heights(field: HeightField) -> impl Fn(f64, f64) -> Option<f64> + 'static {
+    move |x, y| field.height_at(x, y)
+}
+
 /// The servo's loop running on drives brought up on flat ground, and the plan for step 0.
-fn on_flat_ground() -> (Rig, StepPlan) {
+fn on_flat_ground() -> (DriveRig, StepPlan) {
     let ground = flat(|_, _| 0.0);
     let (robot, plan) = planned_step();
-    let mut rig = Rig::new(&robot, ground);
+    let mut rig = DriveRig::new(&robot, heights(ground));
     rig.bring_up();
     (rig, plan)
 }
@@ -497,7 +192,7 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
 fn the_loop_stands_up_onto_ground_below_its_feet_before_it_takes_a_plan() {
     // The robot held on its stand with every foot 2 cm above flat ground.
     let (robot, plan) = planned_step();
-    let mut rig = Rig::new(&robot, flat(|_, _| -0.02));
+    let mut rig = DriveRig::new(&robot, heights(flat(|_, _| -0.02)));
     rig.bring_up_buses();
     let stand = rig.servo.body().unwrap();
     assert_eq!(rig.servo.phase(), Some(StepPhase::StandingUp));
@@ -690,7 +385,7 @@ fn a_plan_a_little_off_the_commands_is_joined_without_a_jump_and_one_far_off_is_
 fn early_and_late_touchdown_stop_and_extend_the_swing_legs() {
     let (robot, plan) = planned_step();
     let uneven = uneven_around(&plan);
-    let mut rig = Rig::new(&robot, uneven);
+    let mut rig = DriveRig::new(&robot, heights(uneven));
     rig.bring_up();
     // Cycle by cycle: once leg 1 is on the raised ground, its commanded foot stops, is drawn
     // back up to where its load began, and then stays put in the ground frame while the body
@@ -877,6 +572,42 @@ fn a_drive_whose_heartbeat_stops_is_named_and_every_drive_quick_stops() {
 }
 
 #[test]
+fn a_drive_whose_heartbeat_says_it_is_no_longer_operational_is_named_and_every_drive_quick_stops() {
+    // Mid-step, leg 3's second drive is heard to reboot (a boot-up heartbeat, as after a brown
+    // out): it has lost its PDO mapping and takes no target. Its heartbeats still come on time.
+    let (mut rig, plan) = on_flat_ground();
+    rig.servo.plan(plan);
+    for _ in 0..500 {
+        rig.tick();
+    }
+    let b = (0..rig.layout.len())
+        .find(|b| rig.layout[*b].drives[1].leg == 2)
+        .unwrap();
+    let node = rig.layout[b].drives[1].node;
+    let before = rig.measured();
+    let now = rig.now_ms;
+    rig.servo.receive(
+        b,
+        &hexapod_bridge::canopen::NmtState::BootUp.heartbeat(node),
+        now,
+    );
+    rig.tick();
+    match rig.faults()[..] {
+        [ServoFault::NotOperational {
+            interface,
+            node: n,
+            state,
+        }] => {
+            assert_eq!(*interface, rig.layout[b].interface);
+            assert_eq!(*n, node.get());
+            assert_eq!(*state, hexapod_bridge::canopen::NmtState::BootUp);
+        }
+        ref other => panic!("{other:?}"),
+    }
+    rig.assert_all_stopped(&before);
+}
+
+#[test]
 fn the_drives_watch_the_servos_heartbeat_and_run_their_fault_reaction_when_it_dies() {
     let (mut rig, plan) = on_flat_ground();
     rig.servo.plan(plan);
@@ -947,18 +678,6 @@ fn operator_command(seq: u64) -> OperatorCommand {
     OperatorCommand {
         header: Header::new(Time::from_nanos(7_000_000_000 + seq), seq, GROUND_FRAME),
         issued_by: "ops@laptop".into(),
-    }
-}
-
-impl Rig {
-    /// The newest status the loop published.
-    fn last_status(&self) -> Option<&hexapod_model::messages::ServoStatus> {
-        self.events_of(|e| match e {
-            ServoEvent::Status(s) => Some(s),
-            _ => None,
-        })
-        .last()
-        .copied()
     }
 }
 
@@ -1113,7 +832,7 @@ fn timed(plan: &StepPlan, factor: f64) -> StepPlan {
 }
 
 /// Each screw's targets as the drives got them, in order.
-fn targets_by_screw(rig: &Rig) -> std::collections::BTreeMap<(usize, usize), Vec<f64>> {
+fn targets_by_screw(rig: &DriveRig) -> std::collections::BTreeMap<(usize, usize), Vec<f64>> {
     let mut by_screw: std::collections::BTreeMap<_, Vec<f64>> = Default::default();
     for (leg, screw, m) in &rig.targets {
         by_screw.entry((*leg, *screw)).or_default().push(*m);
@@ -1330,19 +1049,19 @@ fn a_foot_meeting_the_ground_early_within_the_band_meets_it_at_the_approach_spee
         unslowed_m_s > 2.0 * td.extension_speed_m_s,
         "the plan meets the raised ground at only {unslowed_m_s} m/s"
     );
-    let mut rig = Rig::new(
+    let mut rig = DriveRig::new(
         &robot,
-        flat(move |x, y| {
+        heights(flat(move |x, y| {
             if (x - early.x).hypot(y - early.y) < 0.12 {
                 raised_m
             } else {
                 0.0
             }
-        }),
+        })),
     );
     rig.bring_up();
     rig.servo.plan(plan);
-    let measured_foot = |rig: &Rig| {
+    let measured_foot = |rig: &DriveRig| {
         let screws = rig.measured();
         rig.core().planned_body().body_to_ground(
             &model()
@@ -1404,7 +1123,7 @@ fn no_command_changes_speed_faster_than_the_screws_accelerate_touchdowns_include
     let a_max = model().screw_max_accel_m_s2;
     let dt = 1.0 / robot_config().drives.cycle_hz;
     for (name, ground) in [("flat", flat(|_, _| 0.0)), ("uneven", uneven_around(&plan))] {
-        let mut rig = Rig::new(&robot, ground);
+        let mut rig = DriveRig::new(&robot, heights(ground));
         rig.bring_up();
         rig.servo.plan(plan.clone());
         let mut last = *rig.core().commands_m();
