@@ -37,6 +37,10 @@ pub const TARGETS: &[Target] = &[
         run: targets::servo_plan,
     },
     Target {
+        name: "servo_loop",
+        run: targets::servo_loop,
+    },
+    Target {
         name: "config",
         run: targets::config,
     },

@@ -382,3 +382,76 @@ fn numbers_of<'a>(value: &'a mut serde_json::Value, out: &mut Vec<&'a mut serde_
         _ => {}
     }
 }
+
+/// The servo's loop, the master of 18 simulated drives on six buses, fed arbitrary frames
+/// during a planned step: brought up and standing on flat ground, given the fixture plan, then
+/// run millisecond by millisecond with the input's frames delivered to it beside the drives'
+/// own (forged position and current feedback, statuswords, SDO answers, EMCYs, heartbeats, NMT).
+/// The input is a stream of events: `0, bus, id_lo, id_hi, len, data...` delivers a frame from
+/// bus `bus % 6`, any other byte `k` lets `k % 32` milliseconds pass. Whatever it receives,
+/// nothing panics and every target the loop sends a drive is within that screw's bounds; the
+/// loop may fault and quick-stop, and then sends no target at all. Up to 2 s of the step are
+/// run after the input, then it ends.
+pub fn servo_loop(data: &[u8]) {
+    use hexapod_bridge::CanFrame;
+    use hexapod_servo::testing::{DriveRig, FirstStep};
+    use std::sync::OnceLock;
+
+    static START: OnceLock<FirstStep> = OnceLock::new();
+    let start = START.get_or_init(FirstStep::shipped);
+    let mut rig = DriveRig::new(start, |_, _| Some(0.0));
+    rig.bring_up();
+    let mut plan = start.plan.clone();
+    plan.header.seq = 1;
+    rig.servo.plan(plan);
+    let (lo, hi) = (
+        start.kinematics.leg.screw_min_m,
+        start.kinematics.leg.screw_max_m,
+    );
+    let mut checked = 0;
+    let mut check = |rig: &DriveRig| {
+        for &(leg, screw, target_m) in &rig.targets[checked..] {
+            assert!(
+                (lo[screw]..=hi[screw]).contains(&target_m),
+                "leg {} L{} sent the target {target_m} m outside [{}, {}]",
+                leg + 1,
+                screw + 1,
+                lo[screw],
+                hi[screw]
+            );
+        }
+        checked = rig.targets.len();
+    };
+    let mut rest = data;
+    let buses = rig.layout.len();
+    while let Some((&op, tail)) = rest.split_first() {
+        rest = tail;
+        if op == 0 {
+            let Some((&[bus, id_lo, id_hi, len], tail)) = rest.split_first_chunk::<4>() else {
+                break;
+            };
+            let len = usize::from(len % 9).min(tail.len());
+            let (payload, tail) = tail.split_at(len);
+            rest = tail;
+            let id = u32::from(u16::from_le_bytes([id_lo, id_hi]) & 0x7ff);
+            if let Ok(frame) = CanFrame::new(id, payload) {
+                let now_ms = rig.now_ms;
+                rig.servo.receive(usize::from(bus) % buses, &frame, now_ms);
+            }
+        } else {
+            for _ in 0..op % 32 {
+                if rig.try_tick().is_err() {
+                    check(&rig);
+                    return;
+                }
+            }
+            check(&rig);
+        }
+    }
+    for _ in 0..2000 {
+        if rig.try_tick().is_err() {
+            break;
+        }
+    }
+    check(&rig);
+}
