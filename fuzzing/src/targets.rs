@@ -395,19 +395,22 @@ fn numbers_of<'a>(value: &'a mut serde_json::Value, out: &mut Vec<&'a mut serde_
 pub fn servo_loop(data: &[u8]) {
     use hexapod_bridge::CanFrame;
     use hexapod_servo::testing::{DriveRig, FirstStep};
-    use std::sync::OnceLock;
 
-    static START: OnceLock<FirstStep> = OnceLock::new();
-    let start = START.get_or_init(FirstStep::shipped);
-    let mut rig = DriveRig::new(start, |_, _| Some(0.0));
-    rig.bring_up();
-    let mut plan = start.plan.clone();
-    plan.header.seq = 1;
-    rig.servo.plan(plan);
-    let (lo, hi) = (
-        start.kinematics.leg.screw_min_m,
-        start.kinematics.leg.screw_max_m,
-    );
+    thread_local! {
+        // Brought up and stood up once (4 s of simulated milliseconds), forked for each input.
+        static STANDING: DriveRig = {
+            let start = FirstStep::shipped();
+            let mut rig = DriveRig::new(&start, |_, _| Some(0.0));
+            rig.bring_up();
+            let mut plan = start.plan.clone();
+            plan.header.seq = 1;
+            rig.servo.plan(plan);
+            rig
+        };
+    }
+    let mut rig = STANDING.with(DriveRig::fork);
+    let leg = &rig.kinematics.leg;
+    let (lo, hi) = (leg.screw_min_m, leg.screw_max_m);
     let mut checked = 0;
     let mut check = |rig: &DriveRig| {
         for &(leg, screw, target_m) in &rig.targets[checked..] {

@@ -101,7 +101,7 @@ pub struct DriveRig {
     pub buses: Vec<Vec<SimDrive>>,
     pub scaling: Scaling,
     /// The ground height under a point, `None` off the ground.
-    pub ground: Box<dyn Fn(f64, f64) -> Option<f64>>,
+    pub ground: std::rc::Rc<dyn Fn(f64, f64) -> Option<f64>>,
     pub now_ms: u64,
     pub out: Outbox,
     pub deliver: Deliver,
@@ -159,7 +159,7 @@ impl DriveRig {
             scaling: Scaling {
                 metres_per_count: c.drives.metres_per_count,
             },
-            ground: Box::new(ground),
+            ground: std::rc::Rc::new(ground),
             now_ms: 0,
             out: Outbox::default(),
             deliver: Box::new(|_, _, _| Delivery::Now),
@@ -168,6 +168,27 @@ impl DriveRig {
             emcy: Vec::new(),
             targets: Vec::new(),
             stood_up_ms: 0,
+        }
+    }
+
+    /// A copy to run on from here (a fuzz target's standing start, made once): the same loop,
+    /// drives, ground, clock and record, every frame delivered at once.
+    pub fn fork(&self) -> Self {
+        Self {
+            kinematics: self.kinematics.clone(),
+            servo: self.servo.clone(),
+            layout: self.layout.clone(),
+            buses: self.buses.clone(),
+            scaling: self.scaling,
+            ground: self.ground.clone(),
+            now_ms: self.now_ms,
+            out: Outbox::default(),
+            deliver: Box::new(|_, _, _| Delivery::Now),
+            delayed: self.delayed.clone(),
+            events: self.events.clone(),
+            emcy: self.emcy.clone(),
+            targets: self.targets.clone(),
+            stood_up_ms: self.stood_up_ms,
         }
     }
 
