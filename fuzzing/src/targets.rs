@@ -387,28 +387,45 @@ fn numbers_of<'a>(value: &'a mut serde_json::Value, out: &mut Vec<&'a mut serde_
 /// during a planned step: brought up and standing on flat ground, given the fixture plan, then
 /// run millisecond by millisecond with the input's frames delivered to it beside the drives'
 /// own (forged position and current feedback, statuswords, SDO answers, EMCYs, heartbeats, NMT).
-/// The input is a stream of events: `0, bus, id_lo, id_hi, len, data...` delivers a frame from
-/// bus `bus % 6`, any other byte `k` lets `k % 32` milliseconds pass. Whatever it receives,
-/// nothing panics and every target the loop sends a drive is within that screw's bounds; the
-/// loop may fault and quick-stop, and then sends no target at all. Up to 2 s of the step are
-/// run after the input, then it ends.
+/// The input's first byte picks where in the step it starts (at 0-5 s, a second apart); then it
+/// is a stream of events: `0, bus, id_lo, id_hi, len, data...` delivers a frame from bus
+/// `bus % 6`, any other byte `k` lets `k % 32` milliseconds pass (0.5 s of them at most).
+/// Whatever it receives, nothing panics and every target the loop sends a drive is within that
+/// screw's bounds; the loop may fault and quick-stop, and then sends no target at all. 0.2 s
+/// more are run after the input, then it ends.
 pub fn servo_loop(data: &[u8]) {
     use hexapod_bridge::CanFrame;
     use hexapod_servo::testing::{DriveRig, FirstStep};
 
     thread_local! {
-        // Brought up and stood up once (4 s of simulated milliseconds), forked for each input.
-        static STANDING: DriveRig = {
+        // Brought up and stood up once (4 s of simulated milliseconds), given the step, and
+        // kept at each second of it, each forked for an input that starts there.
+        static ALONG_THE_STEP: Vec<DriveRig> = {
             let start = FirstStep::shipped();
             let mut rig = DriveRig::new(&start, |_, _| Some(0.0));
             rig.bring_up();
             let mut plan = start.plan.clone();
             plan.header.seq = 1;
             rig.servo.plan(plan);
-            rig
+            // What happened standing up is not this target's: its inputs are checked from here.
+            rig.targets.clear();
+            rig.events.clear();
+            let mut kept = vec![rig.fork()];
+            for _ in 0..5 {
+                for _ in 0..1000 {
+                    rig.tick();
+                }
+                let mut at = rig.fork();
+                at.targets.clear();
+                kept.push(at);
+            }
+            kept
         };
     }
-    let mut rig = STANDING.with(DriveRig::fork);
+    let Some((&second, data)) = data.split_first() else {
+        return;
+    };
+    let mut rig = ALONG_THE_STEP.with(|kept| kept[usize::from(second) % kept.len()].fork());
     let leg = &rig.kinematics.leg;
     let (lo, hi) = (leg.screw_min_m, leg.screw_max_m);
     let mut checked = 0;
@@ -427,6 +444,8 @@ pub fn servo_loop(data: &[u8]) {
     };
     let mut rest = data;
     let buses = rig.layout.len();
+    // The input's time, then a little more: a fuzzer's long input costs no more than that.
+    let input_end_ms = rig.now_ms + 500;
     while let Some((&op, tail)) = rest.split_first() {
         rest = tail;
         if op == 0 {
@@ -442,6 +461,9 @@ pub fn servo_loop(data: &[u8]) {
                 rig.servo.receive(usize::from(bus) % buses, &frame, now_ms);
             }
         } else {
+            if rig.now_ms >= input_end_ms {
+                break;
+            }
             for _ in 0..op % 32 {
                 if rig.try_tick().is_err() {
                     check(&rig);
@@ -451,7 +473,7 @@ pub fn servo_loop(data: &[u8]) {
             check(&rig);
         }
     }
-    for _ in 0..2000 {
+    for _ in 0..200 {
         if rig.try_tick().is_err() {
             break;
         }
