@@ -298,8 +298,8 @@ impl Planner {
 
     /// The map with the robot's own legs, as they stand now, carved out of it: every point of
     /// a leg's parts (the validation's, every `part_spacing_m`) is the centre of a ball of the
-    /// shin's radius inside the part, and the cells under each ball are lowered to its
-    /// underside ([`TerrainMap::lower_cells_under_ball`]); `None` when none lies higher. The
+    /// shin's radius inside the part, and the cells under the balls are lowered to their
+    /// undersides ([`TerrainMap::lower_cells_under_balls`]); `None` when none lies higher. The
     /// robot stands there, so the ground does not: a map a centimetre high beside a stance shin
     /// (depth noise fused near the leg, a hill's flank) otherwise fails every plan at its first
     /// sample, and the robot stands for good (the gated suite's rough hills at step 2: "t =
