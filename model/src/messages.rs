@@ -1014,6 +1014,10 @@ pub struct ServoStatus {
     /// start where the robot stands, ...): what reaches the servo, whoever sent it.
     pub plans_received: u64,
     pub plans_refused: u64,
+    /// Of them, the plan taken last received again (the planner republishes a plan until it
+    /// sees its step start): neither taken again nor refused.
+    #[serde(default)]
+    pub plans_repeated: u64,
     /// The furthest robot.toml's screw acceleration limit has held a command off the plan so
     /// far, metres (the servo stops the robot past a millimetre).
     pub peak_accel_lag_m: f64,

@@ -137,6 +137,7 @@ fn a_restarted_planner_takes_up_the_operator_goal_from_the_servos_status() {
         operator_goal: None,
         plans_received: 0,
         plans_refused: 0,
+        plans_repeated: 0,
         peak_accel_lag_m: 0.0,
         plan_latency_p50_ms: 0.0,
         plan_latency_p99_ms: 0.0,

@@ -220,6 +220,9 @@ fn log(event: &ServoEvent) {
         }
         ServoEvent::Running => info!("control cycle running"),
         ServoEvent::PlanAccepted { step_index } => info!(step = step_index, "plan accepted"),
+        ServoEvent::PlanRepeated { step_index } => {
+            debug!(step = step_index, "plan received again: already taken")
+        }
         ServoEvent::PlanRefused(e) => warn!("{e}"),
         ServoEvent::QuickStop(fault) => error!("quick stop: {fault}"),
         ServoEvent::ContactsChanged {

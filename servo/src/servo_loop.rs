@@ -213,6 +213,11 @@ pub enum ServoEvent {
     PlanAccepted {
         step_index: u64,
     },
+    /// The plan taken last, again (the planner republishes a plan until it sees the step
+    /// start): nothing to do, and no refusal.
+    PlanRepeated {
+        step_index: u64,
+    },
     PlanRefused(PlanRejected),
     /// The first fault: every drive is quick-stopped from this cycle on.
     QuickStop(ServoFault),
@@ -347,6 +352,9 @@ pub struct ServoLoop {
     plans_dropped: u64,
     plans_received: u64,
     plans_refused: u64,
+    plans_repeated: u64,
+    /// The last plan taken, by its step and envelope: the same plan again is a repeat.
+    last_accepted: Option<(u64, Header)>,
     stats: CycleStats,
     /// The control period, nanoseconds of the drives' clock.
     cycle_ns: u64,
@@ -440,6 +448,8 @@ impl ServoLoop {
             plans_dropped: 0,
             plans_received: 0,
             plans_refused: 0,
+            plans_repeated: 0,
+            last_accepted: None,
             stats: CycleStats::default(),
             cycle_ns: ((1e9 / cycle_hz).round() as u64).max(1),
             state_seq: 0,
@@ -950,6 +960,14 @@ impl ServoLoop {
         let max_age_s = self.config.drives.plan_max_age_s;
         let standing_up = r.stand_up.is_some();
         for plan in self.plans.drain(..plans) {
+            let repeat = (plan.step_index, plan.header.clone());
+            if self.last_accepted.as_ref() == Some(&repeat) {
+                self.plans_repeated += 1;
+                out.events.push(ServoEvent::PlanRepeated {
+                    step_index: plan.step_index,
+                });
+                continue;
+            }
             let taken = plan_age_check(&plan, tick.stamp_ns, max_age_s).and_then(|()| {
                 if standing_up {
                     Err(PlanRejected::Busy(StepPhase::StandingUp))
@@ -958,9 +976,12 @@ impl ServoLoop {
                 }
             });
             out.events.push(match taken {
-                Ok(()) => ServoEvent::PlanAccepted {
-                    step_index: plan.step_index,
-                },
+                Ok(()) => {
+                    self.last_accepted = Some(repeat);
+                    ServoEvent::PlanAccepted {
+                        step_index: plan.step_index,
+                    }
+                }
                 Err(e) => {
                     self.plans_refused += 1;
                     ServoEvent::PlanRefused(e)
@@ -1123,6 +1144,7 @@ impl ServoLoop {
                 operator_goal: self.operator.goal.clone(),
                 plans_received: self.plans_received,
                 plans_refused: self.plans_refused,
+                plans_repeated: self.plans_repeated,
                 peak_accel_lag_m: r.core.peak_accel_lag_m(),
                 plan_latency_p50_ms: at(0.5),
                 plan_latency_p99_ms: at(0.99),

@@ -83,7 +83,12 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
     rig.servo.plan(plan.clone());
     let mut worst = 0.0f64;
     let mut ended = false;
-    for _ in 0..step_limit_ms(&plan) {
+    for k in 0..step_limit_ms(&plan) {
+        // The planner republishes its plan until it sees the step start: the same plan again
+        // mid-step is a repeat, not a refusal.
+        if k == 50 {
+            rig.servo.plan(plan.clone());
+        }
         rig.tick();
         let (commands, screws) = (*rig.core().commands_m(), rig.measured());
         for i in 0..6 {
@@ -126,15 +131,19 @@ fn a_planned_step_is_tracked_and_ends_on_its_footholds() {
     }
     assert!(rig.emcy.is_empty(), "{:?}", rig.emcy);
     assert!(rig.faults().is_empty(), "{:?}", rig.faults());
-    // The status counts both plans taken, and the one refused.
+    assert!(rig
+        .events
+        .iter()
+        .any(|e| matches!(e, ServoEvent::PlanRepeated { step_index: 0 })));
+    // The status counts the three plans received, of them the one refused and the one repeated.
     let last = rig
         .events_of(|e| match e {
             ServoEvent::Status(s) => Some(s),
             _ => None,
         })
         .last()
-        .map(|s| (s.plans_received, s.plans_refused));
-    assert_eq!(last, Some((2, 1)));
+        .map(|s| (s.plans_received, s.plans_refused, s.plans_repeated));
+    assert_eq!(last, Some((3, 1, 1)));
     // The swing feet stand on their footholds.
     let end = rig.core().planned_body();
     for leg in [1u8, 3, 5] {

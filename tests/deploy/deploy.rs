@@ -273,6 +273,15 @@ impl Hosts {
         all
     }
 
+    /// The warnings and errors of every process's log.
+    fn warnings(&self) -> String {
+        self.logs()
+            .lines()
+            .filter(|l| l.starts_with("==") || l.contains("WARN") || l.contains("ERROR"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
     /// Processes still running in any of the namespaces.
     fn pids(&self) -> Vec<String> {
         ["robot", "compute", "operator"]
@@ -529,8 +538,10 @@ fn plans_replayed_with_the_operators_certificate_never_reach_the_servo() {
         "old plans reached the robot: steps {seen:?}"
     );
     assert_eq!(
-        refused_after, refused_before,
-        "the servo refused plans it was sent"
+        refused_after,
+        refused_before,
+        "the servo refused plans it was sent\n{}",
+        hosts.warnings()
     );
     // The walk goes on to the goal.
     let reached = wait_for(&statuses, Duration::from_secs(300), |v| {
