@@ -5,30 +5,30 @@ use std::path::Path;
 
 use hexapod_bridge::burst;
 use hexapod_model::config::{
-    parse_str, ConfigErrors, PerceptionConfig, PlannerConfig, RobotConfig, SimConfig,
+    parse_str, ConfigErrors, PerceptionConfig, PlannerConfig, RecordConfig, RobotConfig, SimConfig,
 };
-use hexapod_model::messages::{decode_named, schema_names, MessageError};
+use hexapod_model::messages::{decode_named, reencode_named, schema_names, MessageError};
 use hexapod_terrain::{AscLimits, HeightField};
 
 /// Every message type's decoder. The first byte picks the schema, the rest is the payload as
-/// it would arrive on its key. Whatever decodes has validated (the decoder validates), and
-/// re-encodes to a payload that decodes to the same message; a refusal names its schema.
+/// it would arrive on its key (JSON, or protobuf for the bulk messages). Whatever decodes has
+/// validated (the decoder validates), and re-encodes to a payload that decodes to the same
+/// message; a refusal names its schema.
 pub fn messages(data: &[u8]) {
     let Some((&pick, payload)) = data.split_first() else {
         return;
     };
     let names = schema_names();
     let schema = names[usize::from(pick) % names.len()];
-    match decode_named(schema, payload) {
-        Ok(message) => {
-            let again = serde_json::to_vec(&message).expect("a decoded message serializes");
-            match decode_named(schema, &again) {
-                Ok(twice) => assert_eq!(twice, message, "{schema}: re-encoded, it decodes else"),
-                Err(e) => panic!("{schema}: decoded, re-encoded and then refused: {e}"),
-            }
-        }
+    match reencode_named(schema, payload, None) {
+        Ok((message, again)) => match decode_named(schema, &again) {
+            Ok(twice) => assert_eq!(twice, message, "{schema}: re-encoded, it decodes else"),
+            Err(e) => panic!("{schema}: decoded, re-encoded and then refused: {e}"),
+        },
         Err(
-            MessageError::Json { schema: named, .. } | MessageError::Invalid { schema: named, .. },
+            MessageError::Json { schema: named, .. }
+            | MessageError::Protobuf { schema: named, .. }
+            | MessageError::Invalid { schema: named, .. },
         ) => {
             assert_eq!(named, schema, "the refusal names another schema");
         }
@@ -116,7 +116,7 @@ pub fn config(data: &[u8]) {
             assert!(!e.message.is_empty(), "{e}");
         }
     };
-    match pick % 4 {
+    match pick % 5 {
         0 => check(
             "robot.toml",
             parse_str::<RobotConfig>(Path::new("robot.toml"), text).map(|_| ()),
@@ -129,9 +129,13 @@ pub fn config(data: &[u8]) {
             "perception.toml",
             parse_str::<PerceptionConfig>(Path::new("perception.toml"), text).map(|_| ()),
         ),
-        _ => check(
+        3 => check(
             "sim.toml",
             parse_str::<SimConfig>(Path::new("sim.toml"), text).map(|_| ()),
+        ),
+        _ => check(
+            "record.toml",
+            parse_str::<RecordConfig>(Path::new("record.toml"), text).map(|_| ()),
         ),
     }
 }

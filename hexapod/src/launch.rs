@@ -56,8 +56,8 @@ pub struct SimArgs {
     /// two-core machine the virtual bus has gone silent for 300 ms.
     #[arg(long)]
     pub heartbeat_ms: Option<u16>,
-    /// Record every sample of the run's topics (all but the virtual CAN frames) into this MCAP
-    /// file, as `hexapod record` does.
+    /// Record the run's topics (all but the virtual CAN frames) into this MCAP file, as
+    /// `hexapod record` does: record.toml's rate limits apply.
     #[arg(long)]
     pub record: Option<PathBuf>,
     /// Write the walk's figures (as `hexapod plot`) into this directory; records the run into
@@ -269,13 +269,6 @@ fn cpu_seconds_from_stat(stat: &str) -> Option<f64> {
 /// CPU seconds a process has used so far (`"self"` for this one).
 fn process_cpu_s(pid: &str) -> Option<f64> {
     cpu_seconds_from_stat(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
-}
-
-/// The envelope of a map (a Foxglove layout: at the root), for its timestamp without decoding
-/// the layers.
-#[derive(serde::Deserialize)]
-struct Stamped {
-    timestamp: hexapod_model::messages::Time,
 }
 
 fn binary(name: &str) -> Result<PathBuf> {
@@ -625,8 +618,8 @@ impl Subscriptions {
             }
         }
         while let Ok(Some(s)) = self.maps.try_recv() {
-            if let Ok(m) = serde_json::from_slice::<Stamped>(&s.payload().to_bytes()) {
-                tally.map(m.timestamp.as_nanos(), clock.now_ns());
+            if let Ok(m) = decode_sample::<hexapod_model::messages::ElevationMap>(&s) {
+                tally.map(m.0.header.timestamp.as_nanos(), clock.now_ns());
             }
         }
         while let Ok(Some(s)) = self.states.try_recv() {
@@ -654,8 +647,9 @@ fn start_recorder(
     // The stack's topics; not the virtual CAN buses' frames (thousands a second).
     let keys: Vec<String> = Topic::ALL.iter().map(|t| keys.topic(*t)).collect();
     let path = path.to_owned();
+    let limits = crate::record::RateLimits::from_config(&set.record);
     Ok(tokio::spawn(async move {
-        crate::recording::record_until(&session, &keys, &path, Some(model), stop, false)
+        crate::recording::record_until(&session, &keys, &path, (Some(model), limits), stop, false)
             .await
             .with_context(|| format!("recording {}", path.display()))
     }))

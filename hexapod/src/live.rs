@@ -82,9 +82,15 @@ async fn until_stopped(duration_s: Option<f64>) {
 /// One received sample as a JSON line: the key, the receipt time, and the message decoded and
 /// validated by the schema its encoding names; a virtual CAN frame as its id and data; anything
 /// else as its encoding and size with why it did not decode.
-pub fn echo_line(key: &str, encoding: &str, payload: &[u8], received_ns: u64) -> String {
+pub fn echo_line(
+    key: &str,
+    encoding: &str,
+    payload: &[u8],
+    seq: Option<u64>,
+    received_ns: u64,
+) -> String {
     let schema = encoding.split_once(';').map(|(_, s)| s);
-    let line = match schema.map(|s| messages::decode_named(s, payload)) {
+    let line = match schema.map(|_| messages::decode_encoded(encoding, payload, seq)) {
         Some(Ok(message)) => json!({
             "key": key,
             "received_ns": received_ns,
@@ -142,6 +148,7 @@ pub fn echo(config_dir: &Path, args: &EchoArgs) -> Result<()> {
                         sample.key_expr().as_str(),
                         &sample.encoding().to_string(),
                         &sample.payload().to_bytes(),
+                        hexapod_node::seq_of(&sample),
                         wall_now_ns(),
                     );
                     // A closed pipe (`| head`) ends the echo.
@@ -182,7 +189,9 @@ pub fn monitor(config_dir: &Path, args: &MonitorArgs) -> Result<()> {
                 let payload = sample.payload().to_bytes();
                 counted.lock().expect("monitor lock").sample(
                     sample.key_expr().as_str(),
+                    &sample.encoding().to_string(),
                     &payload,
+                    hexapod_node::seq_of(&sample),
                     wall_now_ns(),
                 );
             })
@@ -279,6 +288,7 @@ mod tests {
             "hexapod/r1/sensors/imu",
             &encoding,
             &payload,
+            None,
             42,
         ))
         .unwrap();
@@ -289,9 +299,58 @@ mod tests {
         // A message its schema refuses (here, not finite) is reported, not printed as valid.
         let bad = String::from_utf8(payload).unwrap().replace("0.3", "1e999");
         let line: serde_json::Value =
-            serde_json::from_str(&echo_line("k", &encoding, bad.as_bytes(), 0)).unwrap();
+            serde_json::from_str(&echo_line("k", &encoding, bad.as_bytes(), None, 0)).unwrap();
         assert!(line.get("message").is_none());
         assert!(line["error"].as_str().is_some(), "{line}");
+    }
+
+    #[test]
+    fn echo_prints_a_protobuf_map_as_its_json_view_and_refuses_json_under_its_name() {
+        use hexapod_model::messages::{encode, encode_json, encoding, ElevationMap, Grid};
+        let header = Header::new(Time::from_nanos(3_000_000_000), 0, "ground");
+        let map = ElevationMap(Grid::pack(
+            header,
+            (0.5, -1.0),
+            0.02,
+            1,
+            ["height", "variance"],
+            [[0.25f32, 1e-4]],
+        ));
+        let key = "hexapod/r1/perception/elevation_map";
+        let line: serde_json::Value = serde_json::from_str(&echo_line(
+            key,
+            &encoding::<ElevationMap>(),
+            &encode(&map),
+            Some(12),
+            0,
+        ))
+        .unwrap();
+        assert_eq!(line["schema"], "foxglove.Grid", "{line}");
+        assert_eq!(
+            line["message"]["seq"], 12,
+            "the seq from beside the payload"
+        );
+        assert_eq!(line["message"]["column_count"], 1);
+        assert_eq!(line["message"]["pose"]["position"]["x"], 0.5);
+        // Four bytes of 0.25 and four of 1e-4, little-endian, base64.
+        let data: Vec<u8> = [0.25f32, 1e-4]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        use base64::Engine;
+        let expected = base64::engine::general_purpose::STANDARD.encode(data);
+        assert_eq!(line["message"]["data"], expected.as_str());
+        // The JSON view sent under the protobuf encoding's schema, with the JSON MIME type.
+        let line: serde_json::Value = serde_json::from_str(&echo_line(
+            key,
+            "application/json;foxglove.Grid",
+            &encode_json(&map),
+            None,
+            0,
+        ))
+        .unwrap();
+        let error = line["error"].as_str().unwrap();
+        assert!(error.contains("travels as application/protobuf"), "{error}");
     }
 
     #[test]
@@ -301,6 +360,7 @@ mod tests {
             "hexapod/r1/can/vcan0",
             "zenoh/bytes",
             &payload,
+            None,
             0,
         ))
         .unwrap();

@@ -29,7 +29,7 @@ pub struct MapArgs {
     /// Depth noise standard deviation [default: sim.toml's].
     #[arg(long)]
     pub noise_m: Option<f64>,
-    /// Where to write the final map (a hexapod.ElevationMap message as JSON).
+    /// Where to write the final map (the elevation map's JSON view, a `foxglove.Grid`).
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -90,9 +90,11 @@ pub fn map_along(
         );
         let stamp = 1_000_000_000 + k as u64 * period_ns;
         mapper.poses.push(stamp, body);
-        let cloud = camera.render(terrain, &body, stamp, k as u64);
+        // What the stack fuses: the camera's depth image through its calibration.
+        let frame = camera.render(terrain, &body, stamp, k as u64);
+        let (image, calibration) = (camera.image(&frame), camera.calibration(&frame));
         let started = Instant::now();
-        if let Err(e) = mapper.fuse_cloud(&cloud) {
+        if let Err(e) = mapper.fuse_depth_image(&image, Some(&calibration), &camera.mount) {
             eprintln!("warning: {e}");
         }
         update_ms.push(started.elapsed().as_secs_f64() * 1e3);
@@ -120,7 +122,8 @@ pub fn run(set: &ConfigSet, terrain: &HeightField, args: &MapArgs) -> Result<Val
     };
     let model = RobotModel::from_config(&set.robot).context("robot model")?;
     let height = model.standstill_height_m();
-    let mut camera = DepthCamera::from_config(&set.sim.camera, set.sim.terrain.seed);
+    let mut camera =
+        DepthCamera::from_config(&set.sim.camera, &set.robot.camera, set.sim.terrain.seed);
     if let Some(noise) = args.noise_m {
         if !(noise.is_finite() && noise >= 0.0) {
             bail!("--noise-m must be zero or positive, got {noise}");
@@ -142,13 +145,13 @@ pub fn run(set: &ConfigSet, terrain: &HeightField, args: &MapArgs) -> Result<Val
     let message = mapper
         .map
         .to_message(1_000_000_000 + args.frames as u64 * period_ns, 0);
-    std::fs::write(&args.out, messages::encode(&message))
+    std::fs::write(&args.out, messages::encode_json(&message))
         .with_context(|| format!("cannot write {}", args.out.display()))?;
     update_ms.sort_by(f64::total_cmp);
     let c = mapper.counters;
     eprintln!(
-        "{} clouds fused, {} points fused, {} deferred, {} invalid, {} outside the map",
-        c.clouds_fused, c.points_fused, c.points_deferred, c.points_invalid, c.points_outside_map
+        "{} depth images fused, {} points fused, {} deferred, {} invalid, {} outside the map",
+        c.depth_fused, c.points_fused, c.points_deferred, c.points_invalid, c.points_outside_map
     );
     Ok(json!({
         "rms_error_m": errors.rms_error_m,

@@ -26,6 +26,17 @@ pub fn sequence_number(payload: &[u8]) -> Option<u64> {
     envelope.header.and_then(|h| h.seq).or(envelope.seq)
 }
 
+/// A sample's sequence number: the one beside its payload (a protobuf message's), else the
+/// one inside a JSON payload.
+fn sample_sequence(encoding: &str, payload: &[u8], seq_beside: Option<u64>) -> Option<u64> {
+    seq_beside.or_else(|| {
+        encoding
+            .starts_with("application/json")
+            .then(|| sequence_number(payload))
+            .flatten()
+    })
+}
+
 /// What is known of one key expression.
 #[derive(Debug, Clone, Default)]
 struct KeyStats {
@@ -36,6 +47,8 @@ struct KeyStats {
     last_seq: Option<u64>,
     /// Sequence numbers skipped (a publisher that restarts numbering is not a gap).
     gaps: u64,
+    /// The Zenoh encoding of the newest sample.
+    encoding: String,
 }
 
 /// One row of the table.
@@ -51,6 +64,8 @@ pub struct Row {
     pub age_s: f64,
     pub gaps: u64,
     pub samples: u64,
+    /// The Zenoh encoding of the newest sample (`application/protobuf;foxglove.Grid`).
+    pub encoding: String,
 }
 
 /// Statistics of every key seen, over a sliding window.
@@ -71,13 +86,24 @@ impl Monitor {
         }
     }
 
-    /// A sample on `key` received at `now_ns`.
-    pub fn sample(&mut self, key: &str, payload: &[u8], now_ns: u64) {
+    /// A sample on `key` in `encoding` received at `now_ns`, with the sequence number that
+    /// travelled beside its payload, if any.
+    pub fn sample(
+        &mut self,
+        key: &str,
+        encoding: &str,
+        payload: &[u8],
+        seq_beside: Option<u64>,
+        now_ns: u64,
+    ) {
         let stats = self.keys.entry(key.to_owned()).or_default();
         stats.samples += 1;
         stats.recent.push_back((now_ns, payload.len()));
         stats.last_ns = now_ns;
-        if let Some(seq) = sequence_number(payload) {
+        if stats.encoding != encoding {
+            encoding.clone_into(&mut stats.encoding);
+        }
+        if let Some(seq) = sample_sequence(encoding, payload, seq_beside) {
             if let Some(last) = stats.last_seq {
                 if seq > last + 1 {
                     stats.gaps += seq - last - 1;
@@ -132,6 +158,7 @@ impl Monitor {
                     age_s: now_ns.saturating_sub(stats.last_ns) as f64 / 1e9,
                     gaps: stats.gaps,
                     samples: stats.samples,
+                    encoding: stats.encoding.clone(),
                 }
             })
             .collect()
@@ -153,7 +180,7 @@ fn bytes_per_s(b: f64) -> String {
 pub fn render(rows: &[Row], tokens: &[&str]) -> String {
     let width = rows.iter().map(|r| r.key.len()).max().unwrap_or(3).max(3);
     let mut out = format!(
-        "{:<width$}  {:>5}  {:>8}  {:>11}  {:>9}  {:>8}  {:>6}\n",
+        "{:<width$}  {:>5}  {:>8}  {:>11}  {:>9}  {:>8}  {:>6}  encoding\n",
         "key", "alive", "rate", "bandwidth", "last seq", "age", "gaps"
     );
     for r in rows {
@@ -164,14 +191,15 @@ pub fn render(rows: &[Row], tokens: &[&str]) -> String {
         };
         let seq = r.last_seq.map_or("-".to_owned(), |s| s.to_string());
         out.push_str(&format!(
-            "{:<width$}  {:>5}  {:>6.1}Hz  {:>11}  {:>9}  {:>7.2}s  {:>6}\n",
+            "{:<width$}  {:>5}  {:>6.1}Hz  {:>11}  {:>9}  {:>7.2}s  {:>6}  {}\n",
             r.key,
             alive,
             r.rate_hz,
             bytes_per_s(r.bandwidth_bytes_s),
             seq,
             r.age_s,
-            r.gaps
+            r.gaps,
+            r.encoding
         ));
     }
     out.push_str(&format!("alive: {}\n", tokens.join(" ")));
@@ -315,6 +343,7 @@ mod tests {
     }
 
     const S: u64 = 1_000_000_000;
+    const JSON: &str = "application/json;hexapod.RobotState";
 
     fn message(seq: u64, padding: usize) -> Vec<u8> {
         format!(
@@ -335,6 +364,31 @@ mod tests {
     }
 
     #[test]
+    fn a_protobuf_samples_sequence_is_the_one_beside_it_and_its_encoding_is_shown() {
+        let mut m = Monitor::new(1.0);
+        let key = "hexapod/r1/perception/elevation_map";
+        let grid = "application/protobuf;foxglove.Grid";
+        // Protobuf bytes that happen to be JSON-like are never parsed as JSON.
+        let payload = message(99, 0);
+        for (k, seq) in [1u64, 2, 4].into_iter().enumerate() {
+            m.sample(key, grid, &payload, Some(seq), k as u64 * S / 10);
+        }
+        m.sample("hexapod/r1/other", grid, &payload, None, 0);
+        let rows = m.rows(S / 2);
+        let map = rows.iter().find(|r| r.key == key).unwrap();
+        assert_eq!((map.last_seq, map.gaps), (Some(4), 1));
+        assert_eq!(map.encoding, grid);
+        let other = rows.iter().find(|r| r.key == "hexapod/r1/other").unwrap();
+        assert_eq!(other.last_seq, None);
+        let text = render(&rows, &[]);
+        assert!(
+            text.lines()
+                .any(|l| l.starts_with(key) && l.ends_with(grid)),
+            "{text}"
+        );
+    }
+
+    #[test]
     fn rate_bandwidth_age_and_gaps_over_the_window() {
         let mut m = Monitor::new(2.0);
         let key = "hexapod/r1/servo/state";
@@ -345,7 +399,7 @@ mod tests {
             let payload = message(seq, 0);
             let padded = message(seq, 100 - payload.len());
             assert_eq!(padded.len(), 100);
-            m.sample(key, &padded, 10 * S + k as u64 * S / 10);
+            m.sample(key, JSON, &padded, None, 10 * S + k as u64 * S / 10);
         }
         let now = 10 * S + 29 * S / 10 + S / 2;
         let rows = m.rows(now);
@@ -369,11 +423,11 @@ mod tests {
         let mut m = Monitor::new(1.0);
         let key = "hexapod/r1/sensors/imu";
         for (k, seq) in [100u64, 101, 1, 2].into_iter().enumerate() {
-            m.sample(key, &message(seq, 0), k as u64 * S / 100);
+            m.sample(key, JSON, &message(seq, 0), None, k as u64 * S / 100);
         }
         m.liveliness("hexapod/r1/alive/sim", true);
         // Binary payloads (virtual CAN frames) have no sequence number and no single publisher.
-        m.sample("hexapod/r1/can/vcan0", &[0u8; 12], 0);
+        m.sample("hexapod/r1/can/vcan0", "zenoh/bytes", &[0u8; 12], None, 0);
         let rows = m.rows(S / 10);
         let imu = rows.iter().find(|r| r.key == key).unwrap();
         assert_eq!(imu.gaps, 0);

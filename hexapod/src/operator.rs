@@ -15,7 +15,7 @@ use hexapod_model::messages::{
     GROUND_FRAME,
 };
 use hexapod_node::clock::wall_now_ns;
-use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+use hexapod_node::{decode_sample, MessagePublisher, SessionArgs};
 
 /// Where a command goes and how long it waits.
 #[derive(Debug, Args)]
@@ -125,7 +125,7 @@ fn send<T: Message>(
             .declare_subscriber(keys.topic(Topic::ServoStatus))
             .await
             .map_err(anyhow::Error::msg)?;
-        let publisher = JsonPublisher::<T>::declare(&session, keys.topic(topic)).await?;
+        let publisher = MessagePublisher::<T>::declare(&session, keys.topic(topic)).await?;
         let message = stamped(header());
         let header = message.header().clone();
         let until = Instant::now() + Duration::from_secs_f64(args.timeout);

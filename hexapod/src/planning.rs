@@ -44,7 +44,7 @@ pub struct PlanArgs {
     /// Plan on the true terrain instead of the map the camera would build.
     #[arg(long, conflicts_with = "map")]
     pub true_map: bool,
-    /// Plan on this map (a hexapod.ElevationMap as JSON, as `hexapod echo` prints it or a
+    /// Plan on this map (an elevation map's JSON view, as `hexapod echo` prints it or a
     /// recording holds it) instead of the map the camera would build: with `--state`, a walk's
     /// step planned again from what its planner had.
     #[arg(long)]
@@ -72,7 +72,7 @@ pub fn run(set: &ConfigSet, args: &PlanArgs) -> Result<Value> {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read {}", path.display()))?;
-            let state: RobotState = messages::decode(text.as_bytes(), None)
+            let state: RobotState = messages::decode_json(text.as_bytes())
                 .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
             RobotSnapshot::from_state(&state)?
         }
@@ -81,14 +81,14 @@ pub fn run(set: &ConfigSet, args: &PlanArgs) -> Result<Value> {
     if args.example_state {
         let state = robot.to_state(&model)?;
         state.validate().map_err(anyhow::Error::msg)?;
-        return Ok(serde_json::from_slice(&messages::encode(&state))?);
+        return Ok(serde_json::from_slice(&messages::encode_json(&state))?);
     }
     let p = robot.body.position();
     let heading = robot.body.orientation.yaw_rad;
     let map = if let Some(path) = &args.map {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read {}", path.display()))?;
-        let message: ElevationMap = messages::decode(text.as_bytes(), None)
+        let message: ElevationMap = messages::decode_json(text.as_bytes())
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         TerrainMap::from_message(&message)
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
@@ -97,7 +97,8 @@ pub fn run(set: &ConfigSet, args: &PlanArgs) -> Result<Value> {
     } else {
         // The camera as the robot walked in: 3 m of approach along its heading, at its height,
         // so the ground under it was seen on the way.
-        let camera = DepthCamera::from_config(&set.sim.camera, set.sim.terrain.seed);
+        let camera =
+            DepthCamera::from_config(&set.sim.camera, &set.robot.camera, set.sim.terrain.seed);
         let ground = p.z - model.standstill_height_m();
         let from = (p.x - 3.0 * heading.cos(), p.y - 3.0 * heading.sin());
         let (mapper, _) = map_along(
@@ -155,7 +156,7 @@ pub fn run(set: &ConfigSet, args: &PlanArgs) -> Result<Value> {
     let plan = outcome.step_plan(robot.stamp_ns, 0, robot.step_index);
     plan.validate().map_err(anyhow::Error::msg)?;
     let out = args.out.as_ref().expect("clap requires --out");
-    std::fs::write(out, messages::encode(&plan))
+    std::fs::write(out, messages::encode_json(&plan))
         .with_context(|| format!("cannot write {}", out.display()))?;
     let v = &outcome.validation;
     Ok(json!({

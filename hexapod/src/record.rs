@@ -1,13 +1,21 @@
 //! Recording Zenoh samples into MCAP (`hexapod record`, `hexapod sim --record`) and playing
 //! recordings back (`hexapod replay`).
 //!
-//! Every sample goes into a channel named by its key expression. JSON samples of the stack's
-//! message types carry their JSON Schema (schema encoding `jsonschema`, message encoding
-//! `json`); the cloud and the grids are named by the Foxglove schema whose layout they have
-//! (`foxglove.PointCloud`, `foxglove.Grid`), so Foxglove draws them as they are. Each channel's
-//! metadata keeps the sample's Zenoh encoding, which replay publishes again. Views for Foxglove
-//! are added beside them: `/tf` (`foxglove.FrameTransform`, the estimated and the true body) and
-//! `/scene/robot`, `/scene/plan` (`foxglove.SceneUpdate`).
+//! Every sample goes into a channel named by its key expression, with its type's schema: the
+//! JSON messages their JSON Schema (schema encoding `jsonschema`, message encoding `json`), the
+//! bulk messages their Foxglove protobuf schema (`foxglove.PointCloud`, `foxglove.Grid`: schema
+//! and message encoding `protobuf`, the schema's `FileDescriptorSet` from the `foxglove` crate),
+//! so Foxglove decodes and draws them natively. Each channel's metadata keeps the sample's Zenoh
+//! encoding, which replay publishes again. Views for Foxglove are added beside them: `/tf`
+//! (`foxglove.FrameTransform`, the estimated and the true body) and `/scene/robot`,
+//! `/scene/plan` (`foxglove.SceneUpdate`).
+//!
+//! A recording keeps at most record.toml's rate of the topics it limits ([`RateLimits`]: the
+//! camera's images and the maps, sent at 10 Hz, are kept at 2 Hz by default), every message of
+//! the others.
+//!
+//! Recordings made before the bulk messages were protobuf hold them as JSON
+//! (`application/json;hexapod.ElevationMap`): [`read_samples`] reads them as today's protobuf.
 //!
 //! Chunks are cut at least every [`CHUNK_PERIOD_S`] (of the wall clock, whether samples come or
 //! not), and each cut is flushed to the disk (`fdatasync`), so a killed recorder or a power cut
@@ -20,6 +28,8 @@ use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
+use hexapod_model::config::RecordConfig;
+use hexapod_model::keys::{parse_topic, Topic};
 use hexapod_model::messages::{self, Message, RobotState, SimTruth, StepPlan};
 use hexapod_model::RobotModel;
 use serde::Serialize;
@@ -33,23 +43,60 @@ pub const ENCODING_KEY: &str = "zenoh_encoding";
 /// Channel metadata key holding the stack's own schema name.
 pub const SCHEMA_KEY: &str = "hexapod_schema";
 
-/// The Foxglove schema whose layout a message type has, if any.
-fn foxglove_schema(schema: &str) -> Option<&'static str> {
-    match schema {
-        s if s == messages::PointCloud::SCHEMA => Some("foxglove.PointCloud"),
-        s if s == messages::ElevationMap::SCHEMA || s == messages::CostMap::SCHEMA => {
-            Some("foxglove.Grid")
-        }
-        _ => None,
-    }
-}
-
 /// Counts of what a recording holds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct RecordStats {
     pub messages: u64,
     pub bytes: u64,
     pub channels: u64,
+    /// Messages left out by the rate limits.
+    pub left_out: u64,
+}
+
+/// Which messages of each topic a recording keeps: at most record.toml's `max_rate_hz` of the
+/// topics it names (the first message due in each period), every message of the others.
+#[derive(Debug, Clone, Default)]
+pub struct RateLimits {
+    periods_ns: HashMap<Topic, u64>,
+    /// Per key, when its next message is due.
+    due_ns: HashMap<String, u64>,
+}
+
+impl RateLimits {
+    pub fn from_config(config: &RecordConfig) -> Self {
+        let periods_ns = Topic::ALL
+            .into_iter()
+            .filter_map(|t| Some((t, (1e9 / config.max_rate_hz(t)?).round() as u64)))
+            .collect();
+        Self {
+            periods_ns,
+            due_ns: HashMap::new(),
+        }
+    }
+
+    /// Whether the message of `key` at `log_time_ns` is kept. The due times keep to their
+    /// period (a message a little early for one is kept at the next), so that a topic sent
+    /// faster than its limit is kept at its limit on average.
+    pub fn keep(&mut self, key: &str, log_time_ns: u64) -> bool {
+        let Some(&period_ns) = parse_topic(key).and_then(|(_, t)| self.periods_ns.get(&t)) else {
+            return true;
+        };
+        match self.due_ns.get_mut(key) {
+            Some(due_ns) if log_time_ns < *due_ns => false,
+            Some(due_ns) => {
+                let late_ns = log_time_ns - *due_ns;
+                *due_ns = match late_ns < period_ns {
+                    true => *due_ns + period_ns,
+                    false => log_time_ns + period_ns,
+                };
+                true
+            }
+            None => {
+                self.due_ns.insert(key.to_owned(), log_time_ns + period_ns);
+                true
+            }
+        }
+    }
 }
 
 /// An MCAP file being written.
@@ -61,6 +108,7 @@ pub struct Recorder<W: Write + Seek> {
     schemas: HashMap<String, u16>,
     sequences: HashMap<u16, u32>,
     model: Option<RobotModel>,
+    limits: RateLimits,
     chunk_started_ns: Option<u64>,
     pub stats: RecordStats,
 }
@@ -107,17 +155,23 @@ impl<W: Write + Seek> Recorder<W> {
             schemas: HashMap::new(),
             sequences: HashMap::new(),
             model,
+            limits: RateLimits::default(),
             chunk_started_ns: None,
             stats: RecordStats::default(),
         })
     }
 
-    fn schema_id(&mut self, name: &str, schema: &serde_json::Value) -> Result<u16> {
+    /// Keep only what `limits` lets through (by default, every message).
+    pub fn with_rate_limits(mut self, limits: RateLimits) -> Self {
+        self.limits = limits;
+        self
+    }
+
+    fn schema_id(&mut self, name: &str, encoding: &str, data: &[u8]) -> Result<u16> {
         if let Some(id) = self.schemas.get(name) {
             return Ok(*id);
         }
-        let data = serde_json::to_vec(schema)?;
-        let id = self.writer.add_schema(name, "jsonschema", &data)?;
+        let id = self.writer.add_schema(name, encoding, data)?;
         self.schemas.insert(name.to_owned(), id);
         Ok(id)
     }
@@ -132,24 +186,36 @@ impl<W: Write + Seek> Recorder<W> {
         };
         let mut metadata = std::collections::BTreeMap::new();
         metadata.insert(ENCODING_KEY.to_owned(), encoding.to_owned());
-        let known = schema.and_then(|s| messages::json_schema_named(s).map(|json| (s, json)));
-        let id = match (mime, known) {
-            ("application/json", Some((name, json))) => {
+        let known = schema.and_then(|s| messages::recording_schema_named(s).map(|r| (s, r)));
+        let id = match known {
+            Some((name, (wire, schema_encoding, data))) if wire.mime() == mime => {
                 metadata.insert(SCHEMA_KEY.to_owned(), name.to_owned());
-                let mcap_name = foxglove_schema(name).unwrap_or(name);
-                let schema_id = self.schema_id(mcap_name, &json)?;
+                let schema_id = self.schema_id(name, schema_encoding, &data)?;
+                let message_encoding = wire.mcap_message_encoding();
                 self.writer
-                    .add_channel(schema_id, topic, "json", &metadata)?
+                    .add_channel(schema_id, topic, message_encoding, &metadata)?
             }
-            // JSON of a type we do not know: no schema, still JSON.
-            ("application/json", None) => self.writer.add_channel(0, topic, "json", &metadata)?,
-            // Anything else is kept as its bytes, the encoding in the metadata.
-            _ => self.writer.add_channel(0, topic, mime, &metadata)?,
+            _ => self.unknown_channel(topic, mime, &metadata)?,
         };
         self.channels
             .insert((topic.to_owned(), encoding.to_owned()), id);
         self.stats.channels += 1;
         Ok(id)
+    }
+
+    /// A channel of samples whose type the stack does not know: kept as their bytes.
+    fn unknown_channel(
+        &mut self,
+        topic: &str,
+        mime: &str,
+        metadata: &std::collections::BTreeMap<String, String>,
+    ) -> Result<u16> {
+        Ok(match mime {
+            // JSON of a type we do not know: no schema, still JSON.
+            "application/json" => self.writer.add_channel(0, topic, "json", metadata)?,
+            // Anything else is kept as its bytes, the encoding in the metadata.
+            _ => self.writer.add_channel(0, topic, mime, metadata)?,
+        })
     }
 
     fn write(&mut self, channel_id: u16, payload: &[u8], log_time_ns: u64) -> Result<()> {
@@ -178,7 +244,8 @@ impl<W: Write + Seek> Recorder<W> {
             Some(id) => *id,
             None => {
                 let (name, schema) = foxglove::schema_of::<T>();
-                let schema_id = self.schema_id(&name, &schema)?;
+                let schema_id =
+                    self.schema_id(&name, "jsonschema", &serde_json::to_vec(&schema)?)?;
                 let id = self
                     .writer
                     .add_channel(schema_id, topic, "json", &Default::default())?;
@@ -199,6 +266,10 @@ impl<W: Write + Seek> Recorder<W> {
         payload: &[u8],
         log_time_ns: u64,
     ) -> Result<()> {
+        if !self.limits.keep(key, log_time_ns) {
+            self.stats.left_out += 1;
+            return self.cut_if_due(log_time_ns);
+        }
         let id = self.channel_id(key, encoding)?;
         self.write(id, payload, log_time_ns)?;
         let schema = encoding.split_once(';').map(|(_, s)| s);
@@ -269,6 +340,7 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>> {
 /// views left out), in log time order.
 pub fn read_samples<'a>(bytes: &'a [u8], path: &Path) -> Result<Vec<Recorded<'a>>> {
     let mut out = Vec::new();
+    let mut legacy_refused = 0u64;
     for message in mcap::MessageStream::new(bytes)
         .with_context(|| format!("{}: not an MCAP file", path.display()))?
     {
@@ -284,14 +356,43 @@ pub fn read_samples<'a>(bytes: &'a [u8], path: &Path) -> Result<Vec<Recorded<'a>
         let Some(encoding) = message.channel.metadata.get(ENCODING_KEY) else {
             continue;
         };
-        out.push(Recorded {
-            topic: message.channel.topic.clone(),
-            encoding: encoding.clone(),
-            log_time_ns: message.log_time,
-            payload: message.data,
-        });
+        let topic = message.channel.topic.clone();
+        let sample = match messages::upgrade_legacy(encoding, &message.data) {
+            Ok(None) => Recorded {
+                topic,
+                encoding: encoding.clone(),
+                log_time_ns: message.log_time,
+                payload: message.data,
+            },
+            Ok(Some((encoding, payload))) => Recorded {
+                topic,
+                encoding,
+                log_time_ns: message.log_time,
+                payload: payload.into(),
+            },
+            // Replayed as it is, a sample that does not decode would be refused by every node
+            // that takes it; say so once here and leave it out.
+            Err(e) => {
+                legacy_refused += 1;
+                if legacy_refused == 1 {
+                    tracing::warn!(
+                        "{}: {topic} at {} ns: {e}",
+                        path.display(),
+                        message.log_time
+                    );
+                }
+                continue;
+            }
+        };
+        out.push(sample);
     }
     out.sort_by_key(|m| m.log_time_ns);
+    if legacy_refused > 0 {
+        tracing::warn!(
+            "{}: {legacy_refused} JSON bulk samples of an older recording did not decode and are left out",
+            path.display()
+        );
+    }
     if out.is_empty() {
         bail!("{}: no recorded samples", path.display());
     }
@@ -342,7 +443,7 @@ pub fn recover<W: Write + Seek>(bytes: &[u8], sink: W) -> Result<Recovered> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hexapod_model::messages::{encode, Header, GROUND_FRAME};
+    use hexapod_model::messages::{encode, encode_json, Header, GROUND_FRAME};
     use std::io::Cursor;
 
     fn state(seq: u64) -> RobotState {
@@ -358,6 +459,59 @@ mod tests {
             step_index: 3,
             phase: messages::StepPhase::Holding,
         }
+    }
+
+    #[test]
+    fn a_limited_topic_is_kept_at_its_rate_and_the_others_whole() {
+        let config = RecordConfig {
+            max_rate_hz: [("sensors/depth/image".to_owned(), 2.0)].into(),
+        };
+        let mut limits = RateLimits::from_config(&config);
+        let ms = 1_000_000;
+        // Images at 10 Hz, a little early or late each time, for 10 s: 2 Hz kept.
+        let image = "hexapod/r1/sensors/depth/image";
+        let kept: Vec<u64> = (0..100u64)
+            .map(|k| k * 100 * ms + [0, 3, 1, 4, 2][(k % 5) as usize] * ms)
+            .filter(|t| limits.keep(image, *t))
+            .collect();
+        assert_eq!(kept.len(), 20, "{kept:?}");
+        assert!(kept
+            .windows(2)
+            .all(|w| (w[1] - w[0]) >= 400 * ms && (w[1] - w[0]) <= 600 * ms));
+        // Another robot's images have their own schedule; other topics and keys go in whole.
+        assert!(limits.keep("hexapod/r2/sensors/depth/image", 10_000 * ms));
+        assert!((0..50).all(|k| limits.keep("hexapod/r1/servo/state", k * ms)));
+        assert!(limits.keep("hexapod/r1/can/vcan0", 0));
+        // After a gap the schedule starts again from the next message.
+        assert!(limits.keep(image, 60_000 * ms));
+        assert!(!limits.keep(image, 60_400 * ms));
+        assert!(limits.keep(image, 60_500 * ms));
+    }
+
+    #[test]
+    fn the_recorder_counts_what_the_limits_leave_out() {
+        let mut sink = std::io::Cursor::new(Vec::new());
+        let config = RecordConfig {
+            max_rate_hz: [("servo/state".to_owned(), 1.0)].into(),
+        };
+        let mut recorder = Recorder::new(&mut sink, None)
+            .unwrap()
+            .with_rate_limits(RateLimits::from_config(&config));
+        let encoding = messages::encoding::<RobotState>();
+        for k in 0..10u64 {
+            let payload = messages::encode(&state(k));
+            recorder
+                .record(
+                    "hexapod/r1/servo/state",
+                    &encoding,
+                    &payload,
+                    k * 250_000_000,
+                )
+                .unwrap();
+        }
+        let stats = recorder.finish().unwrap();
+        // States at 0, 1 and 2 s kept, each with its /tf view; seven left out.
+        assert_eq!((stats.messages, stats.left_out), (6, 7));
     }
 
     #[test]
@@ -473,16 +627,92 @@ mod tests {
         assert!(recover(b"not a recording", Cursor::new(Vec::new())).is_err());
     }
 
+    fn map(seq: u64) -> messages::ElevationMap {
+        let header = Header::new(messages::Time { sec: 2, nsec: 5 }, seq, GROUND_FRAME);
+        let cells = [
+            [0.1f32, 1e-4],
+            [f32::NAN, f32::NAN],
+            [0.3, 2e-4],
+            [0.4, 3e-4],
+        ];
+        messages::ElevationMap(messages::Grid::pack(
+            header,
+            (1.0, -0.5),
+            0.02,
+            2,
+            ["height", "variance"],
+            cells,
+        ))
+    }
+
     #[test]
-    fn grids_and_clouds_are_named_by_their_foxglove_layouts() {
+    fn grids_are_recorded_as_foxglove_protobuf_with_the_descriptor_set() {
+        use messages::ElevationMap;
+        let mut sink = Cursor::new(Vec::new());
+        let mut recorder = Recorder::new(&mut sink, None).unwrap();
+        let key = "hexapod/r1/perception/elevation_map";
+        let encoding = messages::encoding::<ElevationMap>();
+        assert_eq!(encoding, "application/protobuf;foxglove.Grid");
+        recorder
+            .record(key, &encoding, &encode(&map(7)), 1)
+            .unwrap();
+        recorder.finish().unwrap();
+        let bytes = sink.into_inner();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let channel = summary.channels.values().find(|c| c.topic == key).unwrap();
+        assert_eq!(channel.message_encoding, "protobuf");
+        let schema = channel.schema.as_ref().unwrap();
         assert_eq!(
-            foxglove_schema(messages::ElevationMap::SCHEMA),
-            Some("foxglove.Grid")
+            (schema.name.as_str(), schema.encoding.as_str()),
+            ("foxglove.Grid", "protobuf")
         );
+        // A FileDescriptorSet naming foxglove/Grid.proto and the package `foxglove`.
+        let text = String::from_utf8_lossy(&schema.data);
+        assert!(
+            text.contains("foxglove/Grid.proto") && text.contains("foxglove"),
+            "{text}"
+        );
+        // Read back, it is the map (the seq travels beside the payload, not in the recording).
+        let samples = read_samples(&bytes, Path::new("test.mcap")).unwrap();
+        let back: ElevationMap =
+            messages::decode(&samples[0].payload, Some("foxglove.Grid")).unwrap();
+        let mut expected = map(7);
+        expected.0.header.seq = 0;
+        assert_eq!(encode_json(&back), encode_json(&expected));
+    }
+
+    #[test]
+    fn an_older_recordings_json_maps_are_read_as_protobuf_and_a_broken_one_is_left_out() {
+        let mut sink = Cursor::new(Vec::new());
+        let mut recorder = Recorder::new(&mut sink, None).unwrap();
+        let key = "hexapod/r1/perception/elevation_map";
+        let legacy = "application/json;hexapod.ElevationMap";
+        recorder
+            .record(key, legacy, &encode_json(&map(3)), 1)
+            .unwrap();
+        recorder
+            .record(key, legacy, b"{\"not\": \"a map\"}", 2)
+            .unwrap();
+        recorder
+            .record(
+                "hexapod/r1/servo/state",
+                &messages::encoding::<RobotState>(),
+                &encode(&state(1)),
+                3,
+            )
+            .unwrap();
+        recorder.finish().unwrap();
+        let bytes = sink.into_inner();
+        let samples = read_samples(&bytes, Path::new("old.mcap")).unwrap();
         assert_eq!(
-            foxglove_schema(messages::PointCloud::SCHEMA),
-            Some("foxglove.PointCloud")
+            samples.len(),
+            2,
+            "the map and the state; the broken map left out"
         );
-        assert_eq!(foxglove_schema(RobotState::SCHEMA), None);
+        assert_eq!(samples[0].encoding, "application/protobuf;foxglove.Grid");
+        let back: messages::ElevationMap =
+            messages::decode(&samples[0].payload, Some("foxglove.Grid")).unwrap();
+        assert_eq!(back.0.data, map(3).0.data);
+        assert_eq!(samples[1].encoding, "application/json;hexapod.RobotState");
     }
 }

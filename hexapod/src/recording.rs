@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use hexapod_model::config::{load_file, RecordConfig, RECORD_FILE};
 use hexapod_model::keys::Process;
 use hexapod_model::RobotModel;
 use hexapod_node::clock::wall_now_ns;
@@ -13,7 +14,7 @@ use hexapod_node::SessionArgs;
 use tokio::sync::{mpsc, watch};
 use zenoh::bytes::Encoding;
 
-use crate::record::{read_file, read_samples, RecordStats, Recorder};
+use crate::record::{read_file, read_samples, RateLimits, RecordStats, Recorder};
 
 #[derive(Debug, Args)]
 pub struct RecordArgs {
@@ -27,6 +28,9 @@ pub struct RecordArgs {
     /// Key expressions to record.
     #[arg(default_value = "hexapod/**")]
     pub keys: Vec<String>,
+    /// Keep every message, whatever record.toml's rate limits say.
+    #[arg(long)]
+    pub every_message: bool,
     #[command(flatten)]
     pub session: SessionArgs,
 }
@@ -45,17 +49,17 @@ pub struct ReplayArgs {
 /// A sample as it arrives: key, encoding, payload, receipt time.
 type Incoming = (String, String, Vec<u8>, u64);
 
-/// Record every sample on `keys` into `path` until `stop` turns true; progress on stderr
-/// every few seconds when `progress` is set.
+/// Record the samples on `keys` that `limits` keeps into `path` until `stop` turns true;
+/// progress on stderr every few seconds when `progress` is set.
 pub async fn record_until(
     session: &zenoh::Session,
     keys: &[String],
     path: &Path,
-    model: Option<RobotModel>,
+    (model, limits): (Option<RobotModel>, RateLimits),
     mut stop: watch::Receiver<bool>,
     progress: bool,
 ) -> Result<RecordStats> {
-    let mut recorder = Recorder::create(path, model)?;
+    let mut recorder = Recorder::create(path, model)?.with_rate_limits(limits);
     let (tx, mut rx) = mpsc::unbounded_channel::<Incoming>();
     let mut subscribers = Vec::new();
     for key in keys {
@@ -89,11 +93,12 @@ pub async fn record_until(
             _ = report.tick(), if progress => {
                 let s = recorder.stats;
                 eprintln!(
-                    "record: {:.0} s, {} messages, {:.1} MB on {} channels",
+                    "record: {:.0} s, {} messages, {:.1} MB on {} channels, {} left out by the rate limits",
                     started.elapsed().as_secs_f64(),
                     s.messages,
                     s.bytes as f64 / 1e6,
-                    s.channels
+                    s.channels,
+                    s.left_out
                 );
             }
             changed = stop.changed() => {
@@ -142,6 +147,14 @@ pub fn record(config_dir: &Path, model: Option<RobotModel>, args: &RecordArgs) -
         .output
         .as_deref()
         .context("give --output FILE (or --recover IN OUT)")?;
+    let limits = match args.every_message {
+        true => RateLimits::default(),
+        false => {
+            let path = config_dir.join(RECORD_FILE);
+            let config: RecordConfig = load_file(&path).map_err(anyhow::Error::new)?;
+            RateLimits::from_config(&config)
+        }
+    };
     let runtime = crate::runtime()?;
     runtime.block_on(async {
         let session = args
@@ -164,13 +177,22 @@ pub fn record(config_dir: &Path, model: Option<RobotModel>, args: &RecordArgs) -
             args.keys.join(" "),
             output.display()
         );
-        let stats = record_until(&session, &args.keys, output, model, stop_rx, true).await?;
+        let stats = record_until(
+            &session,
+            &args.keys,
+            output,
+            (model, limits),
+            stop_rx,
+            true,
+        )
+        .await?;
         eprintln!(
-            "record: wrote {} messages ({:.1} MB) on {} channels to {}",
+            "record: wrote {} messages ({:.1} MB) on {} channels to {}; {} left out by the rate limits",
             stats.messages,
             stats.bytes as f64 / 1e6,
             stats.channels,
-            output.display()
+            output.display(),
+            stats.left_out
         );
         session.close().await.map_err(anyhow::Error::msg)?;
         Ok(())

@@ -238,7 +238,7 @@ fn map_over_generated_stairs_reports_its_errors() {
     assert!(report["update_ms"]["p50"].as_f64().unwrap() > 0.0);
     let text = std::fs::read(&map).unwrap();
     let message: hexapod_model::messages::ElevationMap =
-        hexapod_model::messages::decode(&text, None).unwrap();
+        hexapod_model::messages::decode_json(&text).unwrap();
     // perception.toml: 4 m at 0.025 m.
     assert_eq!(message.0.column_count, 160);
     std::fs::remove_dir_all(&dir).unwrap();
@@ -434,7 +434,7 @@ fn plan_on_a_map_that_hexapod_map_wrote_and_refuse_one_that_is_not_a_map() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("state.json"), "{stderr}");
-    assert!(stderr.contains("ElevationMap"), "{stderr}");
+    assert!(stderr.contains("foxglove.Grid"), "{stderr}");
 }
 
 /// A goal 72 degrees to the left of a robot that walked in along +x: the camera saw the ground

@@ -104,7 +104,7 @@ async fn echo_prints_what_is_published_and_monitor_counts_rate_gaps_and_liveline
         .declare_token(keys.alive(Process::Sim))
         .await
         .unwrap();
-    let publisher = hexapod_node::JsonPublisher::<Imu>::declare(&session, key.clone())
+    let publisher = hexapod_node::MessagePublisher::<Imu>::declare(&session, key.clone())
         .await
         .unwrap();
     let mut tick = tokio::time::interval(Duration::from_millis(50));

@@ -63,8 +63,12 @@ impl fmt::Display for Process {
 /// A data topic: who publishes it and under which name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Topic {
-    /// Depth camera point cloud (`sensors/depth/points`).
+    /// Depth camera point cloud (`sensors/depth/points`), for viewing or from another sensor.
     DepthPoints,
+    /// Depth camera image, 16-bit millimetres (`sensors/depth/image`).
+    DepthImage,
+    /// Depth camera calibration (`sensors/depth/calibration`), with each image.
+    DepthCalibration,
     /// IMU orientation (`sensors/imu`).
     Imu,
     ElevationMap,
@@ -89,8 +93,10 @@ pub enum Topic {
 }
 
 impl Topic {
-    pub const ALL: [Topic; 16] = [
+    pub const ALL: [Topic; 18] = [
         Topic::DepthPoints,
+        Topic::DepthImage,
+        Topic::DepthCalibration,
         Topic::Imu,
         Topic::ElevationMap,
         Topic::StepPlan,
@@ -112,6 +118,8 @@ impl Topic {
     pub fn suffix(self) -> &'static str {
         match self {
             Topic::DepthPoints => "sensors/depth/points",
+            Topic::DepthImage => "sensors/depth/image",
+            Topic::DepthCalibration => "sensors/depth/calibration",
             Topic::Imu => "sensors/imu",
             Topic::ElevationMap => "perception/elevation_map",
             Topic::StepPlan => "planner/step_plan",
@@ -133,7 +141,11 @@ impl Topic {
     /// The process that publishes the topic (whose liveliness token says it is there).
     pub fn publisher(self) -> Process {
         match self {
-            Topic::DepthPoints | Topic::Imu | Topic::SimTruth => Process::Sim,
+            Topic::DepthPoints
+            | Topic::DepthImage
+            | Topic::DepthCalibration
+            | Topic::Imu
+            | Topic::SimTruth => Process::Sim,
             Topic::ElevationMap => Process::Perception,
             Topic::StepPlan
             | Topic::CostMap

@@ -2,6 +2,7 @@
 //! leg kinematics, WS_convex, RCMKM), the configuration loader, the message types and the key
 //! expressions.
 
+pub mod camera;
 pub mod config;
 pub mod geometry;
 pub mod grid;

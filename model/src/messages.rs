@@ -1,12 +1,17 @@
 //! Every message type of the stack and its wire encoding.
 //!
-//! Wire format: JSON (Zenoh encoding `application/json;<schema name>`), with a JSON Schema per type
-//! from schemars. Bulk numeric arrays (cloud points, map layers) are packed little-endian and
-//! base64-encoded in the layouts of foxglove.PointCloud and foxglove.Grid, so a recording opens in
-//! Foxglove. Every message carries one [`Header`]: `timestamp` (`{sec, nsec}`, nanosecond
-//! resolution), `seq` and `frame_id`, nested as `header` on the wire except in Foxglove's layouts,
-//! whose root holds them. Decoding checks the schema name, the JSON shape and every invariant ([`Message::
-//! validate`]): a bad message is an error, never a panic.
+//! Two wire forms ([`Wire`]). Bulk data (the depth cloud, the elevation and cost maps) travels as
+//! protobuf in Foxglove's own schemas (`foxglove.PointCloud`, `foxglove.Grid`, from the official
+//! `foxglove` crate: Zenoh encoding `application/protobuf;<schema>`), so that Foxglove and any
+//! protobuf reader decode it natively; everything small (state, plans, status, commands) is JSON
+//! (`application/json;<schema>`) with a JSON Schema per type from schemars. Every message has a
+//! JSON view as well (its serde form: bulk arrays packed little-endian and base64-encoded in
+//! Foxglove's layouts), which `hexapod echo` prints and files hold. Every message carries one
+//! [`Header`]: `timestamp` (`{sec, nsec}`, nanosecond resolution), `seq` and `frame_id`, nested as
+//! `header` in JSON except in Foxglove's layouts, whose root holds them; Foxglove's schemas have
+//! no `seq`, so it travels beside the payload (the sample's attachment). Decoding checks the
+//! schema name, the payload's shape and every invariant ([`Message::validate`]): a bad message is
+//! an error, never a panic.
 
 use base64::Engine;
 use schemars::JsonSchema;
@@ -23,10 +28,21 @@ pub enum MessageError {
     UnknownSchema { expected: &'static str, got: String },
     #[error("`{0}` is not a schema of this stack")]
     NotASchema(String),
+    #[error("`{schema}` travels as {expected}, not {got}")]
+    WrongWire {
+        schema: String,
+        expected: &'static str,
+        got: String,
+    },
     #[error("malformed {schema} JSON: {source}")]
     Json {
         schema: &'static str,
         source: serde_json::Error,
+    },
+    #[error("malformed {schema} protobuf: {reason}")]
+    Protobuf {
+        schema: &'static str,
+        reason: String,
     },
     #[error("invalid {schema}: {reason}")]
     Invalid {
@@ -50,7 +66,9 @@ pub enum Invalid {
     #[error("frame_id `{0}` must be non-empty printable ASCII")]
     FrameId(String),
     #[error("field `{field}` has unsupported numeric type {numeric_type}")]
-    NumericType { field: String, numeric_type: u8 },
+    NumericType { field: String, numeric_type: i32 },
+    #[error("`{0}` is missing")]
+    Missing(&'static str),
     #[error("field `{field}` at offset {offset} overruns the stride {stride}")]
     Overrun {
         field: String,
@@ -98,6 +116,29 @@ pub enum Invalid {
     OutOfRange { what: &'static str, detail: String },
     #[error("issued_by: at most {max} printable characters, got {got}")]
     IssuedBy { max: usize, got: usize },
+    #[error("encoding `{got}` where `{expected}` was expected")]
+    Encoding { got: String, expected: &'static str },
+    #[error("an image of {width} x {height} pixels has none")]
+    EmptyImage { width: u32, height: u32 },
+    #[error("step {step} is shorter than a row of {width} pixels of {pixel_bytes} bytes")]
+    Step {
+        step: u32,
+        width: u32,
+        pixel_bytes: u32,
+    },
+    #[error("data has {bytes} bytes, {height} rows of {step} are {expected}")]
+    ImageLength {
+        bytes: usize,
+        step: u32,
+        height: u32,
+        expected: usize,
+    },
+    #[error("{field} has {got} values, not {expected}")]
+    Length {
+        field: &'static str,
+        expected: usize,
+        got: usize,
+    },
 }
 
 /// A timestamp as foxglove writes it.
@@ -123,42 +164,107 @@ impl Time {
     }
 }
 
-/// A message type with a schema name and invariants.
+/// How a message type travels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wire {
+    /// JSON, with the type's JSON Schema.
+    Json,
+    /// Protobuf in a Foxglove schema (its `FileDescriptorSet` from the `foxglove` crate).
+    Protobuf,
+}
+
+impl Wire {
+    /// The MIME type of the Zenoh encoding.
+    pub fn mime(self) -> &'static str {
+        match self {
+            Wire::Json => "application/json",
+            Wire::Protobuf => "application/protobuf",
+        }
+    }
+
+    /// The MCAP message encoding (and, as `jsonschema` or `protobuf`, the schema encoding).
+    pub fn mcap_message_encoding(self) -> &'static str {
+        match self {
+            Wire::Json => "json",
+            Wire::Protobuf => "protobuf",
+        }
+    }
+
+    /// The wire form a Zenoh encoding's MIME type names.
+    pub fn of_mime(mime: &str) -> Option<Self> {
+        match mime {
+            "application/json" => Some(Wire::Json),
+            "application/protobuf" => Some(Wire::Protobuf),
+            _ => None,
+        }
+    }
+}
+
+/// A message type with a schema name, a wire form and invariants.
 pub trait Message: Serialize + DeserializeOwned + JsonSchema {
     /// Schema name, also the Zenoh encoding's schema and the MCAP schema name.
     const SCHEMA: &'static str;
+    /// How it travels.
+    const WIRE: Wire = Wire::Json;
 
     fn header(&self) -> &Header;
 
     /// Checks every invariant of the payload the type does not express (lengths, finiteness,
     /// ranges); [`decode`] checks the header's.
     fn validate(&self) -> Result<(), Invalid>;
+
+    /// The payload on the wire.
+    fn to_wire(&self) -> Vec<u8> {
+        encode_json(self)
+    }
+
+    /// Parses a payload, not yet validated. `seq` is the envelope's number where the wire form
+    /// has no field for it (Foxglove's schemas): carried beside the payload, `None` when not.
+    fn from_wire(bytes: &[u8], seq: Option<u64>) -> Result<Self, MessageError> {
+        let _ = seq;
+        parse_json(bytes)
+    }
+
+    /// The schema a recording carries for the type: its encoding (`jsonschema`, `protobuf`)
+    /// and its data (a JSON Schema, a protobuf `FileDescriptorSet`).
+    fn recording_schema() -> (&'static str, std::borrow::Cow<'static, [u8]>) {
+        let schema = serde_json::to_vec(&json_schema::<Self>()).expect("schemas serialize");
+        ("jsonschema", schema.into())
+    }
+
+    /// The envelope's `seq` as the wire form leaves it to travel beside the payload (see
+    /// [`Message::from_wire`]); `None` when the payload holds it.
+    fn seq_beside_payload(&self) -> Option<u64> {
+        match Self::WIRE {
+            Wire::Json => None,
+            Wire::Protobuf => Some(self.header().seq),
+        }
+    }
 }
 
 /// The Zenoh encoding string of a message type.
 pub fn encoding<T: Message>() -> String {
-    format!("application/json;{}", T::SCHEMA)
+    format!("{};{}", T::WIRE.mime(), T::SCHEMA)
 }
 
-/// Encode a message as JSON bytes.
+/// Encode a message in its wire form.
 pub fn encode<T: Message>(message: &T) -> Vec<u8> {
+    message.to_wire()
+}
+
+/// Encode a message's JSON view (what files hold and `hexapod echo` prints).
+pub fn encode_json<T: Message>(message: &T) -> Vec<u8> {
     serde_json::to_vec(message).expect("message types serialize infallibly")
 }
 
-/// Decode and validate a message; `schema` is the name the sender declared (`None`: not declared).
-pub fn decode<T: Message>(bytes: &[u8], schema: Option<&str>) -> Result<T, MessageError> {
-    if let Some(got) = schema {
-        if got != T::SCHEMA {
-            return Err(MessageError::UnknownSchema {
-                expected: T::SCHEMA,
-                got: got.to_owned(),
-            });
-        }
-    }
-    let message: T = serde_json::from_slice(bytes).map_err(|source| MessageError::Json {
+fn parse_json<T: Message>(bytes: &[u8]) -> Result<T, MessageError> {
+    serde_json::from_slice(bytes).map_err(|source| MessageError::Json {
         schema: T::SCHEMA,
         source,
-    })?;
+    })
+}
+
+fn validated<T: Message>(message: T) -> Result<T, MessageError> {
     message
         .header()
         .validate()
@@ -168,6 +274,37 @@ pub fn decode<T: Message>(bytes: &[u8], schema: Option<&str>) -> Result<T, Messa
             reason,
         })?;
     Ok(message)
+}
+
+fn check_schema<T: Message>(schema: Option<&str>) -> Result<(), MessageError> {
+    match schema {
+        Some(got) if got != T::SCHEMA => Err(MessageError::UnknownSchema {
+            expected: T::SCHEMA,
+            got: got.to_owned(),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// Decode and validate a payload in its wire form; `schema` is the name the sender declared
+/// (`None`: not declared).
+pub fn decode<T: Message>(bytes: &[u8], schema: Option<&str>) -> Result<T, MessageError> {
+    decode_with_seq(bytes, schema, None)
+}
+
+/// [`decode`], with the envelope's `seq` that travelled beside the payload, if any.
+pub fn decode_with_seq<T: Message>(
+    bytes: &[u8],
+    schema: Option<&str>,
+    seq: Option<u64>,
+) -> Result<T, MessageError> {
+    check_schema::<T>(schema)?;
+    validated(T::from_wire(bytes, seq)?)
+}
+
+/// Decode and validate a message's JSON view (a file written by [`encode_json`]).
+pub fn decode_json<T: Message>(bytes: &[u8]) -> Result<T, MessageError> {
+    validated(parse_json(bytes)?)
 }
 
 /// The JSON Schema of a message type.
@@ -261,7 +398,7 @@ impl PackedElementField {
             FLOAT64 => Ok(8),
             numeric_type => Err(Invalid::NumericType {
                 field: self.name.clone(),
-                numeric_type,
+                numeric_type: numeric_type.into(),
             }),
         }
     }
@@ -422,7 +559,7 @@ macro_rules! foxglove_envelope {
                     timestamp: &'a Time,
                     seq: u64,
                     frame_id: &'a str,
-                    $($field: &'a $ty,)*
+                    $($(#[$doc])* $field: &'a $ty,)*
                 }
                 Borrowed {
                     timestamp: &self.header.timestamp,
@@ -472,10 +609,25 @@ foxglove_envelope!(PointCloud, PointCloudWire {
 });
 
 impl Message for PointCloud {
-    const SCHEMA: &'static str = "hexapod.PointCloud";
+    const SCHEMA: &'static str = "foxglove.PointCloud";
+    const WIRE: Wire = Wire::Protobuf;
 
     fn header(&self) -> &Header {
         &self.header
+    }
+
+    fn to_wire(&self) -> Vec<u8> {
+        protobuf::encode(&protobuf::point_cloud_to(self))
+    }
+
+    fn from_wire(bytes: &[u8], seq: Option<u64>) -> Result<Self, MessageError> {
+        protobuf::decode(bytes)
+            .and_then(|m| protobuf::point_cloud_from(m, seq))
+            .map_err(|e| e.named(Self::SCHEMA))
+    }
+
+    fn recording_schema() -> (&'static str, std::borrow::Cow<'static, [u8]>) {
+        protobuf::schema::<foxglove::messages::PointCloud>()
     }
 
     fn validate(&self) -> Result<(), Invalid> {
@@ -635,24 +787,72 @@ macro_rules! grid_schema {
     };
 }
 
+/// Any grid: how generic tools (`hexapod echo`, recordings) read a `foxglove.Grid` whichever
+/// layers it has. The stack's grids are [`ElevationMap`] and [`CostMap`], which name theirs.
+impl Message for Grid {
+    const SCHEMA: &'static str = "foxglove.Grid";
+    const WIRE: Wire = Wire::Protobuf;
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    fn validate(&self) -> Result<(), Invalid> {
+        self.validate_layers(&[])
+    }
+
+    fn to_wire(&self) -> Vec<u8> {
+        protobuf::encode(&protobuf::grid_to(self))
+    }
+
+    fn from_wire(bytes: &[u8], seq: Option<u64>) -> Result<Self, MessageError> {
+        protobuf::decode(bytes)
+            .and_then(|m| protobuf::grid_from(m, seq))
+            .map_err(|e| e.named(Self::SCHEMA))
+    }
+
+    fn recording_schema() -> (&'static str, std::borrow::Cow<'static, [u8]>) {
+        protobuf::schema::<foxglove::messages::Grid>()
+    }
+}
+
+/// A newtype over [`Grid`] that travels as one, naming the layers it must have.
+macro_rules! grid_message {
+    ($name:ident, $layers:expr) => {
+        impl Message for $name {
+            const SCHEMA: &'static str = Grid::SCHEMA;
+            const WIRE: Wire = Wire::Protobuf;
+
+            fn header(&self) -> &Header {
+                &self.0.header
+            }
+
+            fn validate(&self) -> Result<(), Invalid> {
+                self.0.validate_layers(&$layers)
+            }
+
+            fn to_wire(&self) -> Vec<u8> {
+                self.0.to_wire()
+            }
+
+            fn from_wire(bytes: &[u8], seq: Option<u64>) -> Result<Self, MessageError> {
+                Grid::from_wire(bytes, seq).map($name)
+            }
+
+            fn recording_schema() -> (&'static str, std::borrow::Cow<'static, [u8]>) {
+                Grid::recording_schema()
+            }
+        }
+    };
+}
+
 /// The elevation map (`perception/elevation_map`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(transparent)]
 pub struct ElevationMap(pub Grid);
 
 grid_schema!(ElevationMap);
-
-impl Message for ElevationMap {
-    const SCHEMA: &'static str = "hexapod.ElevationMap";
-
-    fn header(&self) -> &Header {
-        &self.0.header
-    }
-
-    fn validate(&self) -> Result<(), Invalid> {
-        self.0.validate_layers(&["height", "variance"])
-    }
-}
+grid_message!(ElevationMap, ["height", "variance"]);
 
 /// The planner's footstep cost map (debug layer).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -660,18 +860,7 @@ impl Message for ElevationMap {
 pub struct CostMap(pub Grid);
 
 grid_schema!(CostMap);
-
-impl Message for CostMap {
-    const SCHEMA: &'static str = "hexapod.CostMap";
-
-    fn header(&self) -> &Header {
-        &self.0.header
-    }
-
-    fn validate(&self) -> Result<(), Invalid> {
-        self.0.validate_layers(&["cost"])
-    }
-}
+grid_message!(CostMap, ["cost"]);
 
 /// IMU orientation (`sensors/imu`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -1227,13 +1416,13 @@ impl Message for TerrainProfiles {
     }
 }
 
-/// Runs `$m!` with every message type of the stack.
+/// Runs `$m!` with every message type of the stack, one per wire schema ([`ElevationMap`] and
+/// [`CostMap`] travel as [`Grid`]). The order is the fuzz corpus's: a new type goes last.
 macro_rules! with_message_types {
     ($m:ident) => {
         $m!(
             PointCloud,
-            ElevationMap,
-            CostMap,
+            Grid,
             Imu,
             RobotState,
             StepPlan,
@@ -1244,7 +1433,9 @@ macro_rules! with_message_types {
             StepComplete,
             SimTruth,
             OperatorGoal,
-            OperatorCommand
+            OperatorCommand,
+            DepthImage,
+            CameraCalibration
         )
     };
 }
@@ -1270,14 +1461,86 @@ pub fn json_schema_named(schema: &str) -> Option<serde_json::Value> {
     with_message_types!(find)
 }
 
-/// Decode and validate a message of any type by its schema name, as JSON (for generic tools).
+/// The wire form and the recording schema (its encoding and data) of the type called `schema`.
+pub fn recording_schema_named(
+    schema: &str,
+) -> Option<(Wire, &'static str, std::borrow::Cow<'static, [u8]>)> {
+    macro_rules! find {
+        ($($t:ident),*) => {
+            match schema {
+                $(s if s == $t::SCHEMA => {
+                    let (encoding, data) = $t::recording_schema();
+                    Some(($t::WIRE, encoding, data))
+                })*
+                _ => None,
+            }
+        };
+    }
+    with_message_types!(find)
+}
+
+/// Decode and validate a payload of any type by its schema name, as its JSON view (for generic
+/// tools); `seq` as for [`decode_with_seq`].
 pub fn decode_named(schema: &str, bytes: &[u8]) -> Result<serde_json::Value, MessageError> {
+    decode_named_with_seq(schema, bytes, None)
+}
+
+/// [`decode_named`], with the envelope's `seq` that travelled beside the payload, if any.
+pub fn decode_named_with_seq(
+    schema: &str,
+    bytes: &[u8],
+    seq: Option<u64>,
+) -> Result<serde_json::Value, MessageError> {
+    dispatch_named(schema, bytes, seq, false).map(|(view, _)| view)
+}
+
+/// Decode and validate a sample of any type by its Zenoh encoding (`<mime>;<schema>`), as its
+/// JSON view: the schema must be one of the stack's and the MIME type its wire form's.
+pub fn decode_encoded(
+    encoding: &str,
+    bytes: &[u8],
+    seq: Option<u64>,
+) -> Result<serde_json::Value, MessageError> {
+    let (mime, schema) = encoding
+        .split_once(';')
+        .ok_or_else(|| MessageError::NotASchema(encoding.to_owned()))?;
+    let (wire, _, _) = recording_schema_named(schema)
+        .ok_or_else(|| MessageError::NotASchema(schema.to_owned()))?;
+    if wire.mime() != mime {
+        return Err(MessageError::WrongWire {
+            schema: schema.to_owned(),
+            expected: wire.mime(),
+            got: mime.to_owned(),
+        });
+    }
+    decode_named_with_seq(schema, bytes, seq)
+}
+
+/// Decode and validate a payload of any type by its schema name, and encode it again: its JSON
+/// view and its wire form (for checks that what decodes encodes to the same message).
+pub fn reencode_named(
+    schema: &str,
+    bytes: &[u8],
+    seq: Option<u64>,
+) -> Result<(serde_json::Value, Vec<u8>), MessageError> {
+    dispatch_named(schema, bytes, seq, true).map(|(view, wire)| (view, wire.unwrap_or_default()))
+}
+
+/// The JSON view of a payload decoded by its schema name, and its wire form again when asked
+/// (generic tools do not pay for an encoding they drop).
+fn dispatch_named(
+    schema: &str,
+    bytes: &[u8],
+    seq: Option<u64>,
+    reencode: bool,
+) -> Result<(serde_json::Value, Option<Vec<u8>>), MessageError> {
     macro_rules! dispatch {
         ($($t:ident),*) => {
             match schema {
                 $(s if s == $t::SCHEMA => {
-                    let m: $t = decode(bytes, Some(s))?;
-                    Ok(serde_json::to_value(m).expect("messages serialize"))
+                    let m: $t = decode_with_seq(bytes, Some(s), seq)?;
+                    let wire = reencode.then(|| m.to_wire());
+                    Ok((serde_json::to_value(&m).expect("messages serialize"), wire))
                 })*
                 other => Err(MessageError::NotASchema(other.to_owned())),
             }
@@ -1286,11 +1549,43 @@ pub fn decode_named(schema: &str, bytes: &[u8]) -> Result<serde_json::Value, Mes
     with_message_types!(dispatch)
 }
 
+/// The schemas the bulk messages had before they travelled as protobuf, when they were JSON
+/// in Foxglove's layouts: the JSON view of today's types reads them.
+const LEGACY_JSON_SCHEMAS: [(&str, &str); 3] = [
+    ("hexapod.PointCloud", PointCloud::SCHEMA),
+    ("hexapod.ElevationMap", Grid::SCHEMA),
+    ("hexapod.CostMap", Grid::SCHEMA),
+];
+
+/// A sample in a wire form this stack no longer publishes, brought to today's: a bulk message
+/// published as JSON (`application/json;hexapod.ElevationMap`, by recordings made before the bulk
+/// data became protobuf) becomes the protobuf it is today, with its encoding. `Ok(None)`: the
+/// encoding is not a legacy one; an error: it is, and the payload does not decode.
+pub fn upgrade_legacy(
+    encoding: &str,
+    payload: &[u8],
+) -> Result<Option<(String, Vec<u8>)>, MessageError> {
+    let Some(("application/json", schema)) = encoding.split_once(';') else {
+        return Ok(None);
+    };
+    let Some(&(_, today)) = LEGACY_JSON_SCHEMAS.iter().find(|(old, _)| *old == schema) else {
+        return Ok(None);
+    };
+    let wire = if today == PointCloud::SCHEMA {
+        decode_json::<PointCloud>(payload)?.to_wire()
+    } else {
+        decode_json::<Grid>(payload)?.to_wire()
+    };
+    Ok(Some((format!("{};{today}", Wire::Protobuf.mime()), wire)))
+}
+
 /// The schema of the messages published on a topic, where the topic carries one of these types.
 pub fn schema_of_topic(topic: crate::keys::Topic) -> Option<&'static str> {
     use crate::keys::Topic;
     Some(match topic {
         Topic::DepthPoints => PointCloud::SCHEMA,
+        Topic::DepthImage => DepthImage::SCHEMA,
+        Topic::DepthCalibration => CameraCalibration::SCHEMA,
         Topic::Imu => Imu::SCHEMA,
         Topic::ElevationMap => ElevationMap::SCHEMA,
         Topic::StepPlan => StepPlan::SCHEMA,
@@ -1309,5 +1604,9 @@ pub fn schema_of_topic(topic: crate::keys::Topic) -> Option<&'static str> {
     })
 }
 
+mod camera;
+mod protobuf;
 #[cfg(test)]
 mod tests;
+
+pub use camera::{CameraCalibration, DepthImage, DEPTH_ENCODING};

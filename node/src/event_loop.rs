@@ -16,7 +16,7 @@ use zenoh::pubsub::Subscriber;
 use zenoh::query::{Query, Queryable};
 use zenoh::sample::Sample;
 
-use crate::{JsonPublisher, NodeError, SessionArgs};
+use crate::{MessagePublisher, NodeError, SessionArgs};
 
 /// The command-line header of every process.
 #[derive(Debug, Clone, clap::Args)]
@@ -185,8 +185,11 @@ impl<I: Copy + Send + Sync + 'static, L: Send + 'static> Node<I, L> {
     }
 
     /// A publisher of `T` on `topic`.
-    pub async fn publisher<T: Message>(&self, topic: Topic) -> Result<JsonPublisher<T>, NodeError> {
-        JsonPublisher::declare(&self.session, self.keys.topic(topic)).await
+    pub async fn publisher<T: Message>(
+        &self,
+        topic: Topic,
+    ) -> Result<MessagePublisher<T>, NodeError> {
+        MessagePublisher::declare(&self.session, self.keys.topic(topic)).await
     }
 
     /// The next event.

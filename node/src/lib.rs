@@ -19,9 +19,9 @@ use std::path::{Path, PathBuf};
 pub use event_loop::{Event, InitError, LocalSender, Node, ProcessArgs};
 
 use hexapod_model::config::ZENOH_FILE;
-use hexapod_model::messages::{self, Message, MessageError};
+use hexapod_model::messages::{self, Message, MessageError, Wire};
 use thiserror::Error;
-use zenoh::bytes::Encoding;
+use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::sample::Sample;
 
 /// Why a session could not be opened or a message sent.
@@ -230,18 +230,35 @@ pub(crate) fn set_metadata(config: &mut zenoh::Config) -> Result<(), String> {
         .map_err(|e| format!("metadata: {e}"))
 }
 
-/// The Zenoh encoding of a message type: JSON with the type's schema name.
+/// The Zenoh encoding of a message type: its wire form's MIME type with the type's schema name
+/// (`application/json;hexapod.RobotState`, `application/protobuf;foxglove.Grid`).
 pub fn encoding_of<T: Message>() -> Encoding {
-    Encoding::APPLICATION_JSON.with_schema(T::SCHEMA)
+    let mime = match T::WIRE {
+        Wire::Json => Encoding::APPLICATION_JSON,
+        Wire::Protobuf => Encoding::APPLICATION_PROTOBUF,
+    };
+    mime.with_schema(T::SCHEMA)
+}
+
+/// The envelope's `seq` as an attachment, for a wire form without a field for it: eight bytes,
+/// little-endian.
+fn seq_attachment(seq: u64) -> ZBytes {
+    ZBytes::from(seq.to_le_bytes().to_vec())
+}
+
+/// The envelope's `seq` a sample carries beside its payload, if it carries one.
+pub fn seq_of(sample: &Sample) -> Option<u64> {
+    let bytes = sample.attachment()?.to_bytes();
+    Some(u64::from_le_bytes(bytes.as_ref().try_into().ok()?))
 }
 
 /// A publisher of one message type on one key.
-pub struct JsonPublisher<T: Message> {
+pub struct MessagePublisher<T: Message> {
     publisher: zenoh::pubsub::Publisher<'static>,
     _type: std::marker::PhantomData<T>,
 }
 
-impl<T: Message> JsonPublisher<T> {
+impl<T: Message> MessagePublisher<T> {
     pub async fn declare(session: &zenoh::Session, key: String) -> Result<Self, NodeError> {
         let publisher = session
             .declare_publisher(key)
@@ -255,10 +272,12 @@ impl<T: Message> JsonPublisher<T> {
     }
 
     pub async fn put(&self, message: &T) -> Result<(), NodeError> {
-        self.publisher
-            .put(messages::encode(message))
-            .await
-            .map_err(NodeError::zenoh)
+        let put = self.publisher.put(messages::encode(message));
+        match message.seq_beside_payload() {
+            Some(seq) => put.attachment(seq_attachment(seq)).await,
+            None => put.await,
+        }
+        .map_err(NodeError::zenoh)
     }
 
     pub fn key(&self) -> &str {
@@ -273,7 +292,8 @@ pub fn schema_of(sample: &Sample) -> Option<String> {
     Some(schema.to_owned())
 }
 
-/// Decode and validate a received sample as `T`: the encoding must be JSON naming `T`'s schema.
+/// Decode and validate a received sample as `T`: the encoding must be `T`'s wire form naming
+/// `T`'s schema.
 pub fn decode_sample<T: Message>(sample: &Sample) -> Result<T, MessageError> {
     let encoding = sample.encoding().to_string();
     if encoding != messages::encoding::<T>() {
@@ -282,7 +302,11 @@ pub fn decode_sample<T: Message>(sample: &Sample) -> Result<T, MessageError> {
             got: encoding,
         });
     }
-    messages::decode(&sample.payload().to_bytes(), Some(T::SCHEMA))
+    messages::decode_with_seq(
+        &sample.payload().to_bytes(),
+        Some(T::SCHEMA),
+        seq_of(sample),
+    )
 }
 
 /// Why a received sample was not used: it did not decode as its type, or the process's core

@@ -7,7 +7,7 @@ use std::time::Duration;
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::YawPitchRoll;
 use hexapod_node::hub::HubArgs;
-use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+use hexapod_node::{decode_sample, MessagePublisher, SessionArgs};
 
 fn config_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
@@ -24,6 +24,26 @@ async fn hub_and_two_clients() -> (hexapod_node::hub::Hub, zenoh::Session, zenoh
     };
     let (a, b) = (client().await, client().await);
     (hub, a, b)
+}
+
+/// Publish `message` until `subscriber` receives a sample: peers need a moment to connect and
+/// propagate the subscription.
+async fn first_sample_of<T: Message>(
+    publisher: &MessagePublisher<T>,
+    message: &T,
+    subscriber: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
+) -> zenoh::sample::Sample {
+    for _ in 0..50 {
+        publisher.put(message).await.unwrap();
+        if let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(100), subscriber.recv_async()).await
+        {
+            return sample;
+        }
+    }
+    panic!("no sample within 5 s");
 }
 
 #[test]
@@ -51,30 +71,77 @@ fn the_shipped_zenoh_config_is_a_client_of_the_hub_and_overrides_apply() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_protobuf_map_crosses_with_its_seq_beside_it_and_its_json_view_is_refused() {
+    use hexapod_model::messages::{encode_json, ElevationMap, Grid, GROUND_FRAME};
+    let (_hub, a, b) = hub_and_two_clients().await;
+    let key = Keys::new("t1").unwrap().topic(Topic::ElevationMap);
+    let subscriber = b.declare_subscriber(&key).await.unwrap();
+    let publisher = MessagePublisher::<ElevationMap>::declare(&a, key.clone())
+        .await
+        .unwrap();
+    let map = ElevationMap(Grid::pack(
+        Header::new(Time::from_nanos(2_000_000_001), 41, GROUND_FRAME),
+        (-1.0, -1.0),
+        0.025,
+        2,
+        ["height", "variance"],
+        [[0.1f32, 1e-4], [f32::NAN, f32::NAN]],
+    ));
+    let sample = first_sample_of(&publisher, &map, &subscriber).await;
+    assert_eq!(
+        sample.encoding().to_string(),
+        "application/protobuf;foxglove.Grid"
+    );
+    assert_eq!(hexapod_node::seq_of(&sample), Some(41));
+    let back: ElevationMap = decode_sample(&sample).unwrap();
+    assert_eq!(
+        back.0.header, map.0.header,
+        "the seq came back from beside the payload"
+    );
+    assert_eq!(encode_json(&back), encode_json(&map));
+    // The same map's JSON view under the JSON encoding is not what the key carries.
+    let mut raw = None;
+    for _ in 0..50 {
+        a.put(&key, encode_json(&map))
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON.with_schema("foxglove.Grid"))
+            .await
+            .unwrap();
+        if let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(100), subscriber.recv_async()).await
+        {
+            if sample
+                .encoding()
+                .to_string()
+                .starts_with("application/json")
+            {
+                raw = Some(sample);
+                break;
+            }
+        }
+    }
+    let raw = raw.expect("no JSON sample within 5 s");
+    assert!(matches!(
+        decode_sample::<ElevationMap>(&raw),
+        Err(MessageError::UnknownSchema { .. })
+    ));
+    a.close().await.unwrap();
+    b.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_message_crosses_loopback_with_its_schema_and_bad_ones_are_refused() {
     let (_hub, a, b) = hub_and_two_clients().await;
     let keys = Keys::new("t1").unwrap();
     let key = keys.topic(Topic::Imu);
     let subscriber = b.declare_subscriber(&key).await.unwrap();
-    let publisher = JsonPublisher::<Imu>::declare(&a, key.clone())
+    let publisher = MessagePublisher::<Imu>::declare(&a, key.clone())
         .await
         .unwrap();
     let imu = Imu {
         header: Header::new(Time::from_nanos(123), 5, BODY_FRAME),
         orientation: YawPitchRoll::new(0.1, -0.02, 0.03),
     };
-    // Peers need a moment to connect and propagate the subscription.
-    let mut received = None;
-    for _ in 0..50 {
-        publisher.put(&imu).await.unwrap();
-        if let Ok(Ok(sample)) =
-            tokio::time::timeout(Duration::from_millis(100), subscriber.recv_async()).await
-        {
-            received = Some(sample);
-            break;
-        }
-    }
-    let sample = received.expect("no sample within 5 s");
+    let sample = first_sample_of(&publisher, &imu, &subscriber).await;
     assert_eq!(
         sample.encoding().to_string(),
         "application/json;hexapod.Imu"

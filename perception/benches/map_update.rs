@@ -1,11 +1,13 @@
 //! Map update from one 640 x 480 cloud (target: at most 2 ms median on one core), beside a plain
 //! pass over the same cloud's memory in the same run (the physical floor). `fuse_cloud` is the
-//! version the mapper picks on this CPU; `fuse_cloud_<isa>` each version there is.
+//! version the mapper picks on this CPU; `fuse_cloud_<isa>` each version there is;
+//! `fuse_depth_image` the same frame as the camera's depth image, unprojected first.
 
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use hexapod_model::config::{load_file, SimConfig};
+use hexapod_model::camera::Pinhole;
+use hexapod_model::config::ConfigSet;
 use hexapod_model::{BodyPose, YawPitchRoll};
 use hexapod_perception::{
     ElevationMap, InstructionSet, MapSettings, Mapper, NoiseModel, PoseHistory,
@@ -15,11 +17,16 @@ use hexapod_terrain::{Generator, GeneratorParams};
 use nalgebra::Vector3;
 
 fn map_update(c: &mut Criterion) {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
-    let sim: SimConfig = load_file(&path).unwrap();
-    let mut camera = DepthCamera::from_config(&sim.camera, 1);
-    camera.width_px = 640;
-    camera.height_px = 480;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+    let set = ConfigSet::load(&path).unwrap();
+    let mut camera = DepthCamera::from_config(&set.sim.camera, &set.robot.camera, 1);
+    let fov = &set.sim.camera;
+    camera.pinhole = Pinhole::from_fov(
+        640,
+        480,
+        fov.horizontal_fov_deg.to_radians(),
+        fov.vertical_fov_deg.to_radians(),
+    );
     let terrain = GeneratorParams {
         start_m: 1.0,
         ..GeneratorParams::default()
@@ -27,7 +34,9 @@ fn map_update(c: &mut Criterion) {
     .generate(Generator::Stairs)
     .unwrap();
     let body = BodyPose::new(Vector3::new(1.0, 0.0, 0.69), YawPitchRoll::default());
-    let cloud = camera.render(&terrain, &body, 1_000, 1);
+    let frame = camera.render(&terrain, &body, 1_000, 1);
+    let cloud = camera.cloud(&frame);
+    let (image, calibration) = (camera.image(&frame), camera.calibration(&frame));
     let settings = MapSettings {
         cell_m: 0.025,
         cells_per_side: 120,
@@ -56,6 +65,13 @@ fn map_update(c: &mut Criterion) {
     });
     g.bench_function("fuse_cloud", |b| {
         b.iter(|| mapper.fuse_cloud(black_box(&cloud)).unwrap())
+    });
+    g.bench_function("fuse_depth_image", |b| {
+        b.iter(|| {
+            mapper
+                .fuse_depth_image(black_box(&image), Some(&calibration), &camera.mount)
+                .unwrap()
+        })
     });
     for isa in InstructionSet::available() {
         mapper.isa = isa;

@@ -1,8 +1,15 @@
-//! Fusing depth clouds into the map: validation, the pose at the cloud's timestamp, the noise
-//! model, and counters of everything refused.
+//! Fusing depth into the map, from point clouds or from depth images unprojected through their
+//! camera's calibration: validation, the pose at the data's timestamp, the noise model, and
+//! counters of everything refused.
 
-use hexapod_model::messages::{Invalid, Message, PointCloud, FLOAT32};
-use nalgebra::Vector3;
+use std::fmt;
+
+use hexapod_model::camera::{CameraMount, Pinhole, Uncalibrated};
+use hexapod_model::messages::{
+    CameraCalibration, DepthImage, Invalid, Message, PointCloud, FLOAT32,
+};
+use hexapod_model::BodyPose;
+use nalgebra::{Matrix3, Vector3};
 use thiserror::Error;
 
 use crate::map::{BlockOutcome, ElevationMap, GridTransform, BLOCK_POINTS};
@@ -27,31 +34,76 @@ impl NoiseModel {
     }
 }
 
-/// Why a whole cloud was refused.
+/// What a depth input is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DepthSource {
+    Cloud,
+    Image,
+}
+
+impl fmt::Display for DepthSource {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            DepthSource::Cloud => "cloud",
+            DepthSource::Image => "depth image",
+        })
+    }
+}
+
+/// Why a whole depth input (a cloud, a depth image) was refused.
 #[derive(Debug, Clone, PartialEq, Error)]
-pub enum CloudRejection {
-    #[error("cloud {seq}: invalid message: {reason}")]
+pub enum DepthRejection {
+    #[error("{input} {seq}: invalid message: {reason}")]
     Invalid {
+        input: DepthSource,
         seq: u64,
         #[source]
         reason: Invalid,
     },
-    #[error("cloud {seq}: unknown frame `{frame}` (expected `{CLOUD_FRAME}`)")]
-    UnknownFrame { seq: u64, frame: String },
-    #[error("cloud {seq}: no valid point")]
-    Empty { seq: u64 },
-    #[error("cloud {seq}: no body pose at its timestamp {stamp_ns} ns")]
-    NoPose { seq: u64, stamp_ns: u64 },
+    #[error("{input} {seq}: unknown frame `{frame}` (expected `{expected}`)")]
+    UnknownFrame {
+        input: DepthSource,
+        seq: u64,
+        frame: String,
+        expected: String,
+    },
+    #[error("depth image {seq}: no calibration of camera `{frame}` yet")]
+    NoCalibration { seq: u64, frame: String },
+    #[error("depth image {seq}: {width} x {height} pixels, its calibration is for {calibrated_width} x {calibrated_height}")]
+    CalibrationSize {
+        seq: u64,
+        width: u32,
+        height: u32,
+        calibrated_width: u32,
+        calibrated_height: u32,
+    },
+    #[error("depth image {seq}: {reason}")]
+    Uncalibrated {
+        seq: u64,
+        #[source]
+        reason: Uncalibrated,
+    },
+    #[error("{input} {seq}: no valid point")]
+    Empty { input: DepthSource, seq: u64 },
+    #[error("{input} {seq}: no body pose at its timestamp {stamp_ns} ns")]
+    NoPose {
+        input: DepthSource,
+        seq: u64,
+        stamp_ns: u64,
+    },
 }
 
-/// Counters of the mapper's work, for logs and status.
+/// Counters of the mapper's work, for logs and status. A depth input is one cloud or one depth
+/// image.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Counters {
-    pub clouds_fused: u64,
-    pub clouds_invalid: u64,
-    pub clouds_unknown_frame: u64,
-    pub clouds_empty: u64,
-    pub clouds_without_pose: u64,
+    pub depth_fused: u64,
+    pub depth_invalid: u64,
+    pub depth_unknown_frame: u64,
+    /// Depth images without a usable calibration (none yet, another size, distorted).
+    pub depth_uncalibrated: u64,
+    pub depth_empty: u64,
+    pub depth_without_pose: u64,
     pub points_fused: u64,
     /// NaN or infinite points (invalid pixels).
     pub points_invalid: u64,
@@ -69,6 +121,8 @@ pub struct Mapper {
     pub counters: Counters,
     /// The version of the per-point loop used ([`InstructionSet::best`] unless set).
     pub isa: InstructionSet,
+    /// A depth image's points, unprojected (kept between images: no allocation per image).
+    unprojected: Vec<u8>,
 }
 
 /// Where the x, y, z float32 fields sit in each point.
@@ -278,58 +332,163 @@ impl Mapper {
             noise,
             counters: Counters::default(),
             isa: InstructionSet::best(),
+            unprojected: Vec::new(),
         }
     }
 
     /// Fuse one cloud: validated, placed by the body pose at its timestamp, then every valid
     /// point fused. The map is first recentred on the body.
-    pub fn fuse_cloud(&mut self, cloud: &PointCloud) -> Result<u64, CloudRejection> {
+    pub fn fuse_cloud(&mut self, cloud: &PointCloud) -> Result<u64, DepthRejection> {
+        let input = DepthSource::Cloud;
         let seq = cloud.header.seq;
         if let Err(reason) = cloud.validate() {
-            self.counters.clouds_invalid += 1;
-            return Err(CloudRejection::Invalid { seq, reason });
+            self.counters.depth_invalid += 1;
+            return Err(DepthRejection::Invalid { input, seq, reason });
         }
         if cloud.header.frame_id != CLOUD_FRAME {
-            self.counters.clouds_unknown_frame += 1;
-            return Err(CloudRejection::UnknownFrame {
+            self.counters.depth_unknown_frame += 1;
+            return Err(DepthRejection::UnknownFrame {
+                input,
                 seq,
                 frame: cloud.header.frame_id.clone(),
+                expected: CLOUD_FRAME.to_owned(),
             });
         }
         let stamp_ns = cloud.header.timestamp.as_nanos();
-        let Some(body) = self.poses.at(stamp_ns) else {
-            self.counters.clouds_without_pose += 1;
-            return Err(CloudRejection::NoPose { seq, stamp_ns });
-        };
+        let body = self.body_at(input, seq, stamp_ns)?;
         let offsets = xyz_offsets(cloud).expect("validated clouds have x, y, z");
-        // Sensor -> body (the cloud's pose) -> ground (the body pose): p_g = M p_s + t.
         let q = &cloud.pose.orientation;
         let sensor_rotation = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
             q.w, q.x, q.y, q.z,
         ))
         .to_rotation_matrix()
         .into_inner();
-        let sensor_origin = Vector3::new(
-            cloud.pose.position.x,
-            cloud.pose.position.y,
-            cloud.pose.position.z,
-        );
-        let body_rotation = body.orientation.rotation();
-        let body_position = body.position();
-        self.map.recentre(body_position.x, body_position.y);
-        // Sensor -> body (the cloud's pose) -> ground (the body pose).
-        let transform = self.map.grid_transform(
-            &(body_rotation * sensor_rotation),
-            &(body_rotation * sensor_origin + body_position),
-        );
+        let p = &cloud.pose.position;
+        let sensor = Placement {
+            input,
+            seq,
+            stamp_ns,
+            body,
+            sensor_rotation,
+            sensor_origin: Vector3::new(p.x, p.y, p.z),
+        };
+        self.fuse_placed(&sensor, &cloud.data.0, cloud.point_stride as usize, offsets)
+    }
 
+    /// Fuse one depth image: validated, unprojected through `calibration` (the camera's, of
+    /// the image's size, undistorted), placed by the camera's `mount` on the body at the body
+    /// pose of its timestamp, then every valid pixel fused as a point. The map is first
+    /// recentred on the body.
+    pub fn fuse_depth_image(
+        &mut self,
+        image: &DepthImage,
+        calibration: Option<&CameraCalibration>,
+        mount: &CameraMount,
+    ) -> Result<u64, DepthRejection> {
+        let input = DepthSource::Image;
+        let seq = image.header.seq;
+        if let Err(reason) = image.validate() {
+            self.counters.depth_invalid += 1;
+            return Err(DepthRejection::Invalid { input, seq, reason });
+        }
+        if image.header.frame_id != mount.frame_id {
+            self.counters.depth_unknown_frame += 1;
+            return Err(DepthRejection::UnknownFrame {
+                input,
+                seq,
+                frame: image.header.frame_id.clone(),
+                expected: mount.frame_id.clone(),
+            });
+        }
+        let pinhole = match Self::pinhole_of(image, calibration) {
+            Ok(pinhole) => pinhole,
+            Err(e) => {
+                self.counters.depth_uncalibrated += 1;
+                return Err(e);
+            }
+        };
+        let stamp_ns = image.header.timestamp.as_nanos();
+        let body = self.body_at(input, seq, stamp_ns)?;
+        let mut points = std::mem::take(&mut self.unprojected);
+        unproject(image, &pinhole, &mut points);
+        let sensor = Placement {
+            input,
+            seq,
+            stamp_ns,
+            body,
+            sensor_rotation: mount.optical_to_body(),
+            sensor_origin: mount.position_m,
+        };
+        let result = self.fuse_placed(&sensor, &points, 12, [0, 4, 8]);
+        self.unprojected = points;
+        result
+    }
+
+    /// The intrinsics to unproject `image` with: its camera's calibration, of its size.
+    fn pinhole_of(
+        image: &DepthImage,
+        calibration: Option<&CameraCalibration>,
+    ) -> Result<Pinhole, DepthRejection> {
+        let seq = image.header.seq;
+        let calibration = calibration
+            .filter(|c| c.header.frame_id == image.header.frame_id)
+            .ok_or_else(|| DepthRejection::NoCalibration {
+                seq,
+                frame: image.header.frame_id.clone(),
+            })?;
+        if (calibration.width, calibration.height) != (image.width, image.height) {
+            return Err(DepthRejection::CalibrationSize {
+                seq,
+                width: image.width,
+                height: image.height,
+                calibrated_width: calibration.width,
+                calibrated_height: calibration.height,
+            });
+        }
+        Pinhole::from_calibration(calibration)
+            .map_err(|reason| DepthRejection::Uncalibrated { seq, reason })
+    }
+
+    /// The body pose at a depth input's timestamp, counted when there is none.
+    fn body_at(
+        &mut self,
+        input: DepthSource,
+        seq: u64,
+        stamp_ns: u64,
+    ) -> Result<BodyPose, DepthRejection> {
+        self.poses.at(stamp_ns).ok_or_else(|| {
+            self.counters.depth_without_pose += 1;
+            DepthRejection::NoPose {
+                input,
+                seq,
+                stamp_ns,
+            }
+        })
+    }
+
+    /// Fuse points of `stride` bytes with x, y, z at `offsets`, in the sensor's frame.
+    fn fuse_placed(
+        &mut self,
+        sensor: &Placement,
+        data: &[u8],
+        stride: usize,
+        offsets: [usize; 3],
+    ) -> Result<u64, DepthRejection> {
+        let body_rotation = sensor.body.orientation.rotation();
+        let body_position = sensor.body.position();
+        self.map.recentre(body_position.x, body_position.y);
+        // Sensor -> body (the sensor's pose on it) -> ground (the body pose): p_g = M p_s + t.
+        let transform = self.map.grid_transform(
+            &(body_rotation * sensor.sensor_rotation),
+            &(body_rotation * sensor.sensor_origin + body_position),
+        );
         let points = CloudPoints {
             transform: &transform,
-            data: &cloud.data.0,
-            stride: cloud.point_stride as usize,
+            data,
+            stride,
             offsets,
             noise: self.noise,
-            stamp_ns,
+            stamp_ns: sensor.stamp_ns,
         };
         let outcome = fuse_points_with(self.isa, &mut self.map, &points);
         let fused = outcome.fused;
@@ -339,13 +498,51 @@ impl Mapper {
         counters.points_invalid += outcome.invalid;
         self.map.commit_batch();
         if fused == 0 && counters.points_deferred == self.counters.points_deferred {
-            counters.clouds_empty += 1;
+            counters.depth_empty += 1;
             self.counters = counters;
-            return Err(CloudRejection::Empty { seq });
+            return Err(DepthRejection::Empty {
+                input: sensor.input,
+                seq: sensor.seq,
+            });
         }
         counters.points_fused += fused;
-        counters.clouds_fused += 1;
+        counters.depth_fused += 1;
         self.counters = counters;
         Ok(fused)
+    }
+}
+
+/// Where a depth input's sensor was: on the body at the body's pose of its timestamp.
+struct Placement {
+    input: DepthSource,
+    seq: u64,
+    stamp_ns: u64,
+    body: BodyPose,
+    /// Sensor frame to body frame.
+    sensor_rotation: Matrix3<f64>,
+    sensor_origin: Vector3<f64>,
+}
+
+/// A validated depth image's pixels as optical-frame points, packed x, y, z float32 (NaN where
+/// the image has no depth), into `points`.
+fn unproject(image: &DepthImage, pinhole: &Pinhole, points: &mut Vec<u8>) {
+    points.clear();
+    points.reserve(12 * image.width as usize * image.height as usize);
+    // A pixel's ray at unit depth: its x depends on the column only, its y on the row.
+    let x_per_m: Vec<f32> = (0..image.width)
+        .map(|u| pinhole.ray(u, 0).x as f32)
+        .collect();
+    for (v, row) in image.rows_mm().enumerate() {
+        let y_per_m = pinhole.ray(0, v as u32).y as f32;
+        for (x_per_m, depth_mm) in x_per_m.iter().zip(row) {
+            let point = match depth_mm {
+                0 => [f32::NAN; 3],
+                mm => {
+                    let z = f32::from(mm) * 1e-3;
+                    [x_per_m * z, y_per_m * z, z]
+                }
+            };
+            points.extend(point.iter().flat_map(|c| c.to_le_bytes()));
+        }
     }
 }

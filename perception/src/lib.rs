@@ -1,4 +1,4 @@
-//! Perception: depth clouds and body poses into the robot-centric rolling elevation map that the
+//! Perception: depth (images or clouds) and body poses into the robot-centric rolling elevation map that the
 //! planner reads (paper, section 2.1). Every module but `node` is pure logic; `node` does the
 //! Zenoh I/O of the `hexapod-perception` process.
 
@@ -11,7 +11,8 @@ pub mod pose_history;
 pub mod process;
 
 pub use ingest::{
-    CloudPoints, CloudRejection, Counters, InstructionSet, Mapper, NoiseModel, CLOUD_FRAME,
+    CloudPoints, Counters, DepthRejection, DepthSource, InstructionSet, Mapper, NoiseModel,
+    CLOUD_FRAME,
 };
 pub use map::{BlockOutcome, ElevationMap, FuseOutcome, GridTransform, MapSettings, BLOCK_POINTS};
 pub use pose_history::PoseHistory;

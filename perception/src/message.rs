@@ -36,7 +36,7 @@ impl Mapper {
 }
 
 impl ElevationMap {
-    /// The window as a `hexapod.ElevationMap` message: rows along y from the lower-left cell,
+    /// The window as an elevation map message: rows along y from the lower-left cell,
     /// NaN where unseen.
     pub fn to_message(&self, stamp_ns: u64, seq: u64) -> messages::ElevationMap {
         messages::ElevationMap(Grid::pack(

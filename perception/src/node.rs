@@ -1,11 +1,16 @@
-//! The `perception` process's I/O: clouds and robot states in over Zenoh, the map out, a
-//! liveliness token. The policy lives in [`MappingLoop`], the mapping in [`crate::Mapper`].
+//! The `perception` process's I/O: depth (the camera's images and calibration, or clouds, as
+//! perception.toml's `[input]` says) and robot states in over Zenoh, the map out, a liveliness
+//! token. The policy lives in [`MappingLoop`], the mapping in [`crate::Mapper`].
 
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
+use hexapod_model::camera::CameraMount;
+use hexapod_model::config::DepthInput;
 use hexapod_model::keys::{Process, Topic};
-use hexapod_model::messages::{ElevationMap, PointCloud, RobotState};
+use hexapod_model::messages::{
+    CameraCalibration, DepthImage, ElevationMap, PointCloud, RobotState,
+};
 use hexapod_node::{with_sample, Event, Node, ProcessArgs};
 use tracing::{info, warn};
 
@@ -15,7 +20,7 @@ use crate::process::MappingLoop;
 #[derive(Debug, clap::Parser)]
 #[command(
     name = "hexapod-perception",
-    about = "Elevation mapping from depth clouds"
+    about = "Elevation mapping from depth images or clouds"
 )]
 pub struct Args {
     #[command(flatten)]
@@ -25,6 +30,8 @@ pub struct Args {
 #[derive(Debug, Clone, Copy)]
 enum Input {
     State,
+    Calibration,
+    Image,
     Cloud,
     Publish,
 }
@@ -35,15 +42,29 @@ pub async fn run(args: Args) -> Result<()> {
     // Stamps on the simulated clock when sim.toml scales it (the clouds and poses do).
     let clock = hexapod_node::clock::Clock::of_sim(&node.set.sim);
     node.subscribe(Topic::RobotState, Input::State).await?;
-    node.subscribe(Topic::DepthPoints, Input::Cloud).await?;
+    let depth_topic = match node.set.perception.input.depth {
+        DepthInput::Image => {
+            node.subscribe(Topic::DepthCalibration, Input::Calibration)
+                .await?;
+            node.subscribe(Topic::DepthImage, Input::Image).await?;
+            Topic::DepthImage
+        }
+        DepthInput::Points => {
+            node.subscribe(Topic::DepthPoints, Input::Cloud).await?;
+            Topic::DepthPoints
+        }
+    };
     let publisher = node.publisher::<ElevationMap>(Topic::ElevationMap).await?;
-    let mut mapping = MappingLoop::new(node.set.perception.clone());
+    let mut mapping = MappingLoop::new(
+        node.set.perception.clone(),
+        CameraMount::from_config(&node.set.robot.camera),
+    );
     node.every(
         Duration::from_secs_f64(mapping.publish_period_s()),
         Input::Publish,
     );
     info!(
-        cloud = %node.keys.topic(Topic::DepthPoints),
+        depth = %node.keys.topic(depth_topic),
         map = %node.keys.topic(Topic::ElevationMap),
         "perception started"
     );
@@ -56,6 +77,27 @@ pub async fn run(args: Args) -> Result<()> {
                 let result = with_sample(&sample, |state: RobotState| mapping.on_state(&state));
                 if let Err(e) = result {
                     warn!(count = mapping.refused, "robot state refused: {e}");
+                }
+            }
+            Event::Sample(Input::Calibration, sample) => {
+                let result = with_sample(&sample, |calibration: CameraCalibration| {
+                    mapping.on_calibration(calibration)
+                });
+                if let Err(e) = result {
+                    warn!(count = mapping.refused, "calibration refused: {e}");
+                }
+            }
+            Event::Sample(Input::Image, sample) => {
+                let result = with_sample(&sample, |image: DepthImage| {
+                    mapping.on_depth_image(&image, now_s)
+                });
+                match result {
+                    Ok(map) => publisher.put(&map).await?,
+                    Err(e) => warn!(
+                        count = mapping.refused,
+                        counters = ?mapping.mapper().map(|m| m.counters),
+                        "depth image refused: {e}"
+                    ),
                 }
             }
             Event::Sample(Input::Cloud, sample) => {

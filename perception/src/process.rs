@@ -1,14 +1,18 @@
 //! The `perception` process's policy without its I/O: when the map starts (at the first robot
 //! state, centred on the body), when the ground under the standing feet is filled in, which
-//! clouds are fused, and when a map is published (at once after each fused cloud, and at the
-//! configured rate when clouds are slower). The node only decodes, publishes and keeps time.
+//! depth inputs (images with the newest calibration of their camera, or clouds) are fused, and
+//! when a map is published (at once after each fused input, and at the configured rate when
+//! they are slower). The node only decodes, publishes and keeps time.
 
+use hexapod_model::camera::CameraMount;
 use hexapod_model::config::PerceptionConfig;
-use hexapod_model::messages::{ElevationMap, PointCloud, RobotState};
+use hexapod_model::messages::{
+    CameraCalibration, DepthImage, ElevationMap, Header, Message, PointCloud, RobotState,
+};
 use nalgebra::Vector3;
 use thiserror::Error;
 
-use crate::ingest::{CloudRejection, Mapper};
+use crate::ingest::{DepthRejection, DepthSource, Mapper};
 
 /// How far around the standing feet the footprint prior reaches: the foothold search box and
 /// the concave-corner box behind a rear foot (Table I).
@@ -21,10 +25,15 @@ const FOOTPRINT_VARIANCE_M2: f32 = 1e-4;
 pub enum Refused {
     #[error("robot state at {stamp_ns} ns is out of order or not finite")]
     StalePose { stamp_ns: u64 },
-    #[error("cloud {seq} dropped: no robot state yet")]
-    NoStateYet { seq: u64 },
+    #[error("{input} {seq} dropped: no robot state yet")]
+    NoStateYet { input: DepthSource, seq: u64 },
+    #[error("calibration of camera `{frame}` refused: {reason}")]
+    Calibration {
+        frame: String,
+        reason: hexapod_model::messages::Invalid,
+    },
     #[error(transparent)]
-    Cloud(#[from] CloudRejection),
+    Depth(#[from] DepthRejection),
     #[error("no map: {0}")]
     MapGeometry(hexapod_model::grid::GridGeometryError),
 }
@@ -33,6 +42,10 @@ pub enum Refused {
 #[derive(Debug)]
 pub struct MappingLoop {
     config: PerceptionConfig,
+    /// Where the depth camera is on the body (robot.toml's `[camera]`).
+    mount: CameraMount,
+    /// The newest calibration of the camera.
+    calibration: Option<CameraCalibration>,
     mapper: Option<Mapper>,
     seq: u64,
     /// The newest fused cloud's stamp: a map's timestamp is its data's time.
@@ -44,9 +57,11 @@ pub struct MappingLoop {
 }
 
 impl MappingLoop {
-    pub fn new(config: PerceptionConfig) -> Self {
+    pub fn new(config: PerceptionConfig, mount: CameraMount) -> Self {
         Self {
             config,
+            mount,
+            calibration: None,
             mapper: None,
             seq: 0,
             data_stamp_ns: None,
@@ -100,20 +115,72 @@ impl MappingLoop {
         Ok(())
     }
 
+    /// A calibration of the camera: kept for its images (another camera's is refused, as an
+    /// image of that camera would be).
+    pub fn on_calibration(&mut self, calibration: CameraCalibration) -> Result<(), Refused> {
+        let frame = &calibration.header.frame_id;
+        if *frame != self.mount.frame_id {
+            self.refused += 1;
+            return Err(Refused::Depth(DepthRejection::UnknownFrame {
+                input: DepthSource::Image,
+                seq: calibration.header.seq,
+                frame: frame.clone(),
+                expected: self.mount.frame_id.clone(),
+            }));
+        }
+        if let Err(reason) = calibration.validate() {
+            self.refused += 1;
+            return Err(Refused::Calibration {
+                frame: frame.clone(),
+                reason,
+            });
+        }
+        self.calibration = Some(calibration);
+        Ok(())
+    }
+
+    /// A depth image, at `now_s`: unprojected through the camera's newest calibration and
+    /// fused, and the map with it to publish at once.
+    pub fn on_depth_image(
+        &mut self,
+        image: &DepthImage,
+        now_s: f64,
+    ) -> Result<ElevationMap, Refused> {
+        // Both small: cloned so that the mapper may be borrowed beside them.
+        let (mount, calibration) = (self.mount.clone(), self.calibration.clone());
+        self.fuse((DepthSource::Image, &image.header), now_s, |mapper| {
+            mapper.fuse_depth_image(image, calibration.as_ref(), &mount)
+        })
+    }
+
     /// A cloud, at `now_s`: fused, and the map with it to publish at once (the planner gets each
     /// cloud's terrain without waiting).
     pub fn on_cloud(&mut self, cloud: &PointCloud, now_s: f64) -> Result<ElevationMap, Refused> {
+        self.fuse((DepthSource::Cloud, &cloud.header), now_s, |mapper| {
+            mapper.fuse_cloud(cloud)
+        })
+    }
+
+    /// One depth input fused by `fuse`, once a robot state has started the map (refusals
+    /// counted), and the map to publish.
+    fn fuse(
+        &mut self,
+        (input, header): (DepthSource, &Header),
+        now_s: f64,
+        fuse: impl FnOnce(&mut Mapper) -> Result<u64, DepthRejection>,
+    ) -> Result<ElevationMap, Refused> {
         let Some(mapper) = self.mapper.as_mut() else {
             self.refused += 1;
             return Err(Refused::NoStateYet {
-                seq: cloud.header.seq,
+                input,
+                seq: header.seq,
             });
         };
-        if let Err(e) = mapper.fuse_cloud(cloud) {
+        if let Err(e) = fuse(mapper) {
             self.refused += 1;
             return Err(e.into());
         }
-        let stamp_ns = cloud.header.timestamp.as_nanos();
+        let stamp_ns = header.timestamp.as_nanos();
         self.data_stamp_ns = Some(self.data_stamp_ns.map_or(stamp_ns, |s| s.max(stamp_ns)));
         self.seq += 1;
         self.last_publish_s = now_s;

@@ -1,18 +1,18 @@
-//! Cross-process: the `hexapod-perception` binary turns a cloud published over Zenoh into a map
-//! on the map key.
+//! Cross-process: the `hexapod-perception` binary turns a depth image and its calibration
+//! published over Zenoh into a map on the map key.
 
 use hexapod_model::messages::{
-    ElevationMap, Header, PointCloud, RobotState, StepPhase, Time, GROUND_FRAME,
+    CameraCalibration, DepthImage, ElevationMap, Header, RobotState, StepPhase, Time, GROUND_FRAME,
 };
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use hexapod_model::config::{load_file, SimConfig};
+use hexapod_model::config::ConfigSet;
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::{BodyPose, YawPitchRoll};
 use hexapod_node::hub::HubArgs;
 use hexapod_node::testing::{shipped_config, KillOnDrop};
-use hexapod_node::{decode_sample, JsonPublisher};
+use hexapod_node::{decode_sample, MessagePublisher};
 use hexapod_sim::DepthCamera;
 use hexapod_terrain::{Generator, GeneratorParams};
 use nalgebra::Vector3;
@@ -30,7 +30,7 @@ fn state(stamp_ns: u64, body: BodyPose) -> RobotState {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
+async fn a_depth_image_published_over_zenoh_comes_back_as_a_map() {
     let hub = HubArgs::loopback().open(&shipped_config()).await.unwrap();
     let endpoint = hub.endpoint().to_string();
     let robot_id = format!("xp{}", std::process::id());
@@ -49,15 +49,21 @@ async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
         .declare_subscriber(keys.topic(Topic::ElevationMap))
         .await
         .unwrap();
-    let clouds = JsonPublisher::<PointCloud>::declare(&session, keys.topic(Topic::DepthPoints))
+    let images = MessagePublisher::<DepthImage>::declare(&session, keys.topic(Topic::DepthImage))
         .await
         .unwrap();
-    let states = JsonPublisher::<RobotState>::declare(&session, keys.topic(Topic::RobotState))
+    let calibrations = MessagePublisher::<CameraCalibration>::declare(
+        &session,
+        keys.topic(Topic::DepthCalibration),
+    )
+    .await
+    .unwrap();
+    let states = MessagePublisher::<RobotState>::declare(&session, keys.topic(Topic::RobotState))
         .await
         .unwrap();
 
-    let sim: SimConfig = load_file(&shipped_config().join("sim.toml")).unwrap();
-    let camera = DepthCamera::from_config(&sim.camera, 1);
+    let set = ConfigSet::load(&shipped_config()).unwrap();
+    let camera = DepthCamera::from_config(&set.sim.camera, &set.robot.camera, 1);
     let terrain = GeneratorParams {
         length_m: 5.0,
         start_m: 1.5,
@@ -74,18 +80,17 @@ async fn a_cloud_published_over_zenoh_comes_back_as_a_map() {
             started.elapsed() < Duration::from_secs(30),
             "no map with data within 30 s"
         );
-        // Two poses around the cloud's timestamp, then the cloud.
+        // Two poses around the image's timestamp, then its calibration and the image.
         let t0 = 1_000_000_000 + k * 200_000_000;
         states.put(&state(t0, body)).await.unwrap();
         states.put(&state(t0 + 100_000_000, body)).await.unwrap();
         tokio::time::sleep(Duration::from_millis(20)).await;
-        clouds
-            .put(&camera.render(&terrain, &body, t0 + 50_000_000, k))
-            .await
-            .unwrap();
+        let frame = camera.render(&terrain, &body, t0 + 50_000_000, k);
+        calibrations.put(&camera.calibration(&frame)).await.unwrap();
+        images.put(&camera.image(&frame)).await.unwrap();
         k += 1;
-        // Drain every map that arrived (the node publishes per cloud and on its timer), so a
-        // slow reader does not fall behind and keep sending clouds.
+        // Drain every map that arrived (the node publishes per image and on its timer), so a
+        // slow reader does not fall behind and keep sending images.
         let deadline = tokio::time::Instant::now() + Duration::from_millis(300);
         let mut found = None;
         while let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, maps.recv_async()).await {

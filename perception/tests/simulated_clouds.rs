@@ -1,12 +1,14 @@
-//! Maps built from simulated depth clouds against the true terrain (paper: 2 cm accuracy).
+//! Maps built from the simulated depth camera's images (and, where said, its clouds) against
+//! the true terrain (paper: 2 cm accuracy).
 
-use hexapod_model::config::{load_file, SimConfig};
-use hexapod_model::messages::{PointCloud, Time};
+use hexapod_model::config::ConfigSet;
+use hexapod_model::messages::{DepthImage, PointCloud, Time};
 use hexapod_model::{BodyPose, YawPitchRoll};
 use hexapod_perception::evaluate::map_errors;
 use hexapod_perception::{
-    CloudRejection, ElevationMap, InstructionSet, MapSettings, Mapper, NoiseModel, PoseHistory,
+    DepthRejection, ElevationMap, InstructionSet, MapSettings, Mapper, NoiseModel, PoseHistory,
 };
+use hexapod_sim::camera::DepthFrame;
 use hexapod_sim::DepthCamera;
 use hexapod_terrain::{Generator, GeneratorParams, HeightField};
 use nalgebra::Vector3;
@@ -14,9 +16,9 @@ use nalgebra::Vector3;
 const BODY_HEIGHT_M: f64 = 0.69;
 
 fn camera(noise_m: f64) -> DepthCamera {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
-    let sim: SimConfig = load_file(&path).unwrap();
-    let mut camera = DepthCamera::from_config(&sim.camera, 11);
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+    let set = ConfigSet::load(&path).unwrap();
+    let mut camera = DepthCamera::from_config(&set.sim.camera, &set.robot.camera, 11);
     camera.depth_noise_m = noise_m;
     camera
 }
@@ -38,7 +40,7 @@ fn mapper(x: f64) -> Mapper {
 }
 
 /// Walk the body from x0 to x1 (at standstill height over the local terrain), fusing `frames`
-/// clouds.
+/// depth images.
 fn walk(terrain: &HeightField, x0: f64, x1: f64, frames: usize, noise_m: f64) -> Mapper {
     walk_with(InstructionSet::best(), terrain, x0, x1, frames, noise_m)
 }
@@ -64,8 +66,11 @@ fn walk_with(
         );
         let stamp = 1_000_000_000 + k as u64 * 100_000_000;
         assert!(mapper.poses.push(stamp, body));
-        let cloud = camera.render(terrain, &body, stamp, k as u64);
-        mapper.fuse_cloud(&cloud).unwrap();
+        let frame = camera.render(terrain, &body, stamp, k as u64);
+        let calibration = camera.calibration(&frame);
+        mapper
+            .fuse_depth_image(&camera.image(&frame), Some(&calibration), &camera.mount)
+            .unwrap();
     }
     mapper
 }
@@ -143,9 +148,9 @@ fn a_moving_robot_keeps_what_it_saw_and_never_invents_cells() {
     assert!(m.map.cell_at(0.0, 0.0).is_none());
 }
 
-#[test]
-fn bad_clouds_are_rejected_and_counted() {
-    let t = terrain(Generator::Flat);
+/// A mapper with the body standing on flat ground from 1 us to 2 us, the camera, and a frame
+/// of it at 1.5 us.
+fn one_frame_on_flat_ground() -> (Mapper, DepthCamera, DepthFrame) {
     let camera = camera(0.01);
     let mut m = mapper(1.0);
     let body = BodyPose::new(
@@ -154,32 +159,39 @@ fn bad_clouds_are_rejected_and_counted() {
     );
     m.poses.push(1_000, body);
     m.poses.push(2_000, body);
-    let good = camera.render(&t, &body, 1_500, 1);
+    let frame = camera.render(&terrain(Generator::Flat), &body, 1_500, 1);
+    (m, camera, frame)
+}
+
+#[test]
+fn bad_clouds_are_rejected_and_counted() {
+    let (mut m, camera, frame) = one_frame_on_flat_ground();
+    let good = camera.cloud(&frame);
 
     let mut late = good.clone();
     late.header.timestamp = Time::from_nanos(9_000);
     assert!(matches!(
         m.fuse_cloud(&late),
-        Err(CloudRejection::NoPose { .. })
+        Err(DepthRejection::NoPose { .. })
     ));
     let mut framed = good.clone();
     framed.header.frame_id = "map".into();
     assert!(matches!(
         m.fuse_cloud(&framed),
-        Err(CloudRejection::UnknownFrame { .. })
+        Err(DepthRejection::UnknownFrame { .. })
     ));
     let mut short = good.clone();
     short.data.0.truncate(12 * 10);
     assert!(matches!(
         m.fuse_cloud(&short),
-        Err(CloudRejection::Invalid { .. })
+        Err(DepthRejection::Invalid { .. })
     ));
     let mut empty: PointCloud = good.clone();
     empty.width = 0;
     empty.data.0.clear();
     assert!(matches!(
         m.fuse_cloud(&empty),
-        Err(CloudRejection::Empty { .. })
+        Err(DepthRejection::Empty { .. })
     ));
     let mut nan = good.clone();
     for (k, chunk) in nan.data.0.chunks_exact_mut(4).enumerate() {
@@ -188,20 +200,80 @@ fn bad_clouds_are_rejected_and_counted() {
     }
     assert!(matches!(
         m.fuse_cloud(&nan),
-        Err(CloudRejection::Empty { .. })
+        Err(DepthRejection::Empty { .. })
     ));
     assert_eq!(m.map.observed_cells(), 0, "a refused cloud changed the map");
     let c = m.counters;
     assert_eq!(
         (
-            c.clouds_without_pose,
-            c.clouds_unknown_frame,
-            c.clouds_invalid,
-            c.clouds_empty
+            c.depth_without_pose,
+            c.depth_unknown_frame,
+            c.depth_invalid,
+            c.depth_empty
         ),
         (1, 1, 1, 2)
     );
     assert_eq!(c.points_invalid, u64::from(good.width * good.height));
     assert!(m.fuse_cloud(&good).unwrap() > 1000);
-    assert_eq!(m.counters.clouds_fused, 1);
+    assert_eq!(m.counters.depth_fused, 1);
+}
+
+#[test]
+fn bad_depth_images_are_rejected_and_counted() {
+    let (mut m, camera, frame) = one_frame_on_flat_ground();
+    let (good, calibration) = (camera.image(&frame), camera.calibration(&frame));
+    let fuse = |m: &mut Mapper, image: &DepthImage| {
+        m.fuse_depth_image(image, Some(&calibration), &camera.mount)
+    };
+
+    let mut late = good.clone();
+    late.header.timestamp = Time::from_nanos(9_000);
+    assert!(matches!(
+        fuse(&mut m, &late),
+        Err(DepthRejection::NoPose { .. })
+    ));
+    let mut framed = good.clone();
+    framed.header.frame_id = "body".into();
+    let e = fuse(&mut m, &framed).unwrap_err().to_string();
+    assert!(
+        e.contains("depth image 1: unknown frame `body` (expected `depth_camera`)"),
+        "{e}"
+    );
+    let mut rgb = good.clone();
+    rgb.encoding = "rgb8".into();
+    assert!(matches!(
+        fuse(&mut m, &rgb),
+        Err(DepthRejection::Invalid { .. })
+    ));
+    let mut short = good.clone();
+    short.data.0.truncate(100);
+    assert!(matches!(
+        fuse(&mut m, &short),
+        Err(DepthRejection::Invalid { .. })
+    ));
+    let nothing = DepthImage::from_depths_mm(good.header.clone(), 320, 240, [0; 320 * 240]);
+    assert!(matches!(
+        fuse(&mut m, &nothing),
+        Err(DepthRejection::Empty { .. })
+    ));
+    assert!(matches!(
+        m.fuse_depth_image(&good, None, &camera.mount),
+        Err(DepthRejection::NoCalibration { .. })
+    ));
+    assert_eq!(m.map.observed_cells(), 0, "a refused image changed the map");
+    let c = m.counters;
+    assert_eq!(
+        (
+            c.depth_without_pose,
+            c.depth_unknown_frame,
+            c.depth_invalid,
+            c.depth_empty,
+            c.depth_uncalibrated
+        ),
+        (1, 1, 2, 1, 1)
+    );
+    // Every pixel of the empty image counted invalid, none fused.
+    assert_eq!(c.points_invalid, 320 * 240);
+    assert!(fuse(&mut m, &good).unwrap() > 1000);
+    assert_eq!(m.counters.depth_fused, 1);
 }

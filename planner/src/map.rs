@@ -147,7 +147,7 @@ impl TerrainMap {
         Self::new(origin, cell_m, n, heights, variances)
     }
 
-    /// As a `hexapod.ElevationMap` message (the layout the perception publishes).
+    /// As an elevation map message (the one the perception publishes).
     pub fn to_message(&self, stamp_ns: u64, seq: u64) -> ElevationMap {
         ElevationMap(Grid::pack(
             Header::new(Time::from_nanos(stamp_ns), seq, GROUND_FRAME),

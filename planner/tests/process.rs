@@ -12,7 +12,7 @@ use hexapod_model::messages::{
 use hexapod_model::RobotModel;
 use hexapod_node::hub::HubArgs;
 use hexapod_node::testing::{shipped_config, KillOnDrop};
-use hexapod_node::{decode_sample, JsonPublisher};
+use hexapod_node::{decode_sample, MessagePublisher};
 use hexapod_planner::{RobotSnapshot, TerrainMap};
 use hexapod_terrain::{Generator, GeneratorParams};
 
@@ -37,10 +37,10 @@ async fn a_state_and_a_map_over_zenoh_come_back_as_a_step_plan() {
         .declare_subscriber(keys.topic(Topic::StepPlan))
         .await
         .unwrap();
-    let maps = JsonPublisher::<ElevationMap>::declare(&session, keys.topic(Topic::ElevationMap))
+    let maps = MessagePublisher::<ElevationMap>::declare(&session, keys.topic(Topic::ElevationMap))
         .await
         .unwrap();
-    let states = JsonPublisher::<RobotState>::declare(&session, keys.topic(Topic::RobotState))
+    let states = MessagePublisher::<RobotState>::declare(&session, keys.topic(Topic::RobotState))
         .await
         .unwrap();
 

@@ -14,7 +14,7 @@ use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{RobotState, ServoStatus, StepComplete, StepPhase, StepPlan};
 use hexapod_node::hub::HubArgs;
 use hexapod_node::testing::{shipped_config, KillOnDrop};
-use hexapod_node::{decode_sample, JsonPublisher};
+use hexapod_node::{decode_sample, MessagePublisher};
 use hexapod_servo::testing::FirstStep;
 
 /// The shipped configuration with a longer heartbeat time-out and a 250 Hz cycle: seven
@@ -85,7 +85,7 @@ async fn a_plan_over_zenoh_is_executed_on_drives_in_other_processes() {
         .declare_subscriber(keys.topic(Topic::StepComplete))
         .await
         .unwrap();
-    let plans = JsonPublisher::<StepPlan>::declare(&session, keys.topic(Topic::StepPlan))
+    let plans = MessagePublisher::<StepPlan>::declare(&session, keys.topic(Topic::StepPlan))
         .await
         .unwrap();
 

@@ -16,12 +16,12 @@ use nalgebra::Vector3;
 
 /// The rays of every pixel cast patch by patch; the number of hits.
 fn fan_every_patch(camera: &DepthCamera, terrain: &HeightField, body: &BodyPose) -> usize {
-    let rotation = body.orientation.rotation() * camera.mount_rotation();
-    let origin = body.body_to_ground(&camera.mount_position_m);
+    let rotation = body.orientation.rotation() * camera.mount.optical_to_body();
+    let origin = body.body_to_ground(&camera.mount.position_m);
     let mut hits = 0;
-    for v in 0..camera.height_px {
-        for u in 0..camera.width_px {
-            let ray = camera.pixel_ray(u, v);
+    for v in 0..camera.pinhole.height_px {
+        for u in 0..camera.pinhole.width_px {
+            let ray = camera.pinhole.ray(u, v);
             let max_depth = camera.max_range_m / ray.norm();
             hits += usize::from(
                 terrain
@@ -36,7 +36,7 @@ fn fan_every_patch(camera: &DepthCamera, terrain: &HeightField, body: &BodyPose)
 fn camera(c: &mut Criterion) {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
     let set = ConfigSet::load(&dir).expect("config");
-    let camera = DepthCamera::from_config(&set.sim.camera, 7);
+    let camera = DepthCamera::from_config(&set.sim.camera, &set.robot.camera, 7);
     let terrain = GeneratorParams::default()
         .generate(Generator::Stairs)
         .expect("stairs");

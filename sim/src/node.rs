@@ -1,11 +1,13 @@
 //! The `hexapod-sim` process: the robot's hardware and world. It hosts the 18 simulated drives
 //! on the CAN buses of robot.toml (SocketCAN or the Zenoh virtual bus, as asked; never one for
 //! the other), moves the quasi-static robot by the drives' screw lengths, gives each drive the
-//! load its screw carries, and publishes what the robot's sensors would: the depth cloud
-//! (`sensors/depth/points`, 10 Hz), the IMU orientation (`sensors/imu`, 100 Hz), and the ground
-//! truth with the world's own checks (`sim/truth`, 50 Hz).
+//! load its screw carries, and publishes what the robot's sensors would: the depth camera's
+//! images and calibration (`sensors/depth/image`, `sensors/depth/calibration`, 10 Hz; the same
+//! frames as clouds on `sensors/depth/points` when sim.toml asks), the IMU orientation
+//! (`sensors/imu`, 100 Hz), and the ground truth with the world's own checks (`sim/truth`,
+//! 50 Hz).
 
-use hexapod_model::messages::{Imu, PointCloud, SimTruth};
+use hexapod_model::messages::{CameraCalibration, DepthImage, Imu, PointCloud, SimTruth};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -54,10 +56,18 @@ const CAMERA_NICE: i32 = 10;
 /// Messages from the simulation thread to the publishers.
 enum Outgoing {
     Imu(Imu),
-    Cloud(PointCloud),
+    Camera(Box<CameraFrame>),
     Truth(Box<SimTruth>),
     /// The simulation thread has ended.
     Ended,
+}
+
+/// One depth frame as the camera sends it.
+struct CameraFrame {
+    image: DepthImage,
+    calibration: CameraCalibration,
+    /// The same frame as a cloud, when sim.toml asks for it.
+    cloud: Option<PointCloud>,
 }
 
 /// The standing start: `X,Y,YAW` (metres, metres, degrees) when given, else 1 m in from the
@@ -153,7 +163,7 @@ pub fn main(args: Args) -> Result<()> {
 
     let stop = Arc::new(AtomicBool::new(false));
     let out_tx = node.local();
-    let camera = DepthCamera::from_config(&set.sim.camera, set.sim.terrain.seed);
+    let camera = DepthCamera::from_config(&set.sim.camera, &set.robot.camera, set.sim.terrain.seed);
     let loop_set = set.clone();
     let loop_stop = stop.clone();
     let sim = std::thread::Builder::new()
@@ -166,12 +176,26 @@ pub fn main(args: Args) -> Result<()> {
 
     runtime.block_on(async {
         let imu_out = node.publisher::<Imu>(Topic::Imu).await?;
-        let cloud_out = node.publisher::<PointCloud>(Topic::DepthPoints).await?;
+        let image_out = node.publisher::<DepthImage>(Topic::DepthImage).await?;
+        let calibration_out = node
+            .publisher::<CameraCalibration>(Topic::DepthCalibration)
+            .await?;
+        let cloud_out = match set.sim.camera.publish_cloud {
+            true => Some(node.publisher::<PointCloud>(Topic::DepthPoints).await?),
+            false => None,
+        };
         let truth_out = node.publisher::<SimTruth>(Topic::SimTruth).await?;
         loop {
             match node.next().await {
                 Event::Local(Outgoing::Imu(m)) => imu_out.put(&m).await?,
-                Event::Local(Outgoing::Cloud(m)) => cloud_out.put(&m).await?,
+                Event::Local(Outgoing::Camera(frame)) => {
+                    // The calibration first: a subscriber that has it can use the image at once.
+                    calibration_out.put(&frame.calibration).await?;
+                    image_out.put(&frame.image).await?;
+                    if let (Some(out), Some(cloud)) = (&cloud_out, &frame.cloud) {
+                        out.put(cloud).await?;
+                    }
+                }
                 Event::Local(Outgoing::Truth(m)) => truth_out.put(&m).await?,
                 Event::Local(Outgoing::Ended) | Event::Stop => break,
                 Event::Sample(..) | Event::Query(..) | Event::Tick(()) => {}
@@ -205,7 +229,8 @@ fn simulate(
     // The camera renders on its own thread: a frame takes longer than a cycle.
     let (frame_tx, frame_rx) = std::sync::mpsc::sync_channel::<FrameRequest>(1);
     let terrain = plant.world().terrain().clone();
-    let cloud_out = out.clone();
+    let camera_out = out.clone();
+    let publish_cloud = set.sim.camera.publish_cloud;
     std::thread::Builder::new()
         .name("camera".into())
         .spawn(move || {
@@ -213,9 +238,14 @@ fn simulate(
             // drive loop when they are short.
             hexapod_node::process::lower_priority("camera thread", CAMERA_NICE);
             while let Ok(frame) = frame_rx.recv() {
-                let cloud = camera.render(&terrain, &frame.body, frame.stamp_ns, frame.seq);
-                // A cloud the publishers have no room for is dropped, as a busy camera's is.
-                cloud_out.send(Outgoing::Cloud(cloud));
+                let frame = camera.render(&terrain, &frame.body, frame.stamp_ns, frame.seq);
+                let sent = CameraFrame {
+                    image: camera.image(&frame),
+                    calibration: camera.calibration(&frame),
+                    cloud: publish_cloud.then(|| camera.cloud(&frame)),
+                };
+                // A frame the publishers have no room for is dropped, as a busy camera's is.
+                camera_out.send(Outgoing::Camera(Box::new(sent)));
             }
         })?;
 

@@ -35,7 +35,9 @@ KEYRING = "/usr/share/keyrings/debian-archive-keyring.gpg"
 UML_SUITES = os.environ.get("HEXAPOD_UML_SUITES", "testing unstable").split()
 UML_MIN_MAJOR = 7
 # mcap (with the decompressors it reads chunks with) is the independent reader of the walk
-# tests' recordings (tests/walk/run).
+# tests' recordings (tests/walk/run); foxglove-schemas-protobuf (Foxglove's published classes)
+# the independent decoder of the bulk keys, from recordings and live over eclipse-zenoh (the
+# zenoh crate's version).
 PYTHON_PACKAGES = [
     "python-can==4.6.1",
     "canopen==2.4.1",
@@ -43,6 +45,9 @@ PYTHON_PACKAGES = [
     "mcap==1.6.0",
     "zstandard==0.26.0",
     "lz4==4.4.5",
+    "eclipse-zenoh==1.10.2",
+    "foxglove-schemas-protobuf==0.4.0",
+    "protobuf==7.37.1",
 ]
 
 

@@ -21,7 +21,7 @@ use hexapod_model::config::{load_file, RobotConfig};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{RobotState, ServoStatus, StepPhase, StepPlan, Time};
 use hexapod_node::hub::HubArgs;
-use hexapod_node::{decode_sample, JsonPublisher};
+use hexapod_node::{decode_sample, MessagePublisher};
 use hexapod_system_tests::{
     binary, first_step_plan, patched_config, Capture, LoggedFrame, Process, VcanEnv,
 };
@@ -90,7 +90,7 @@ struct Stack {
     session: zenoh::Session,
     states: Subscriber<RingChannelHandler<Sample>>,
     statuses: Subscriber<RingChannelHandler<Sample>>,
-    plans: JsonPublisher<StepPlan>,
+    plans: MessagePublisher<StepPlan>,
     cycle_hz: f64,
 }
 
@@ -130,7 +130,7 @@ impl Stack {
             .with(RingChannel::new(64))
             .await
             .unwrap();
-        let plans = JsonPublisher::<StepPlan>::declare(&session, keys.topic(Topic::StepPlan))
+        let plans = MessagePublisher::<StepPlan>::declare(&session, keys.topic(Topic::StepPlan))
             .await
             .unwrap();
         let dir = config_dir.to_str().unwrap().to_string();

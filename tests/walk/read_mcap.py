@@ -1,16 +1,60 @@
 """Reads an MCAP file with the mcap Python library (Foxglove's reference reader, independent of
 the Rust writer) and prints what it holds as JSON: each channel's topic, encodings, schema and
-message count, whether every message parses as JSON, the fields of its first message, and the
-number of chunks. Exit status 1 if the file does not read."""
+message count, whether every message decodes (JSON messages as JSON; protobuf messages twice,
+by Foxglove's published classes in foxglove-schemas-protobuf and by the FileDescriptorSet the
+recording itself carries, as Foxglove decodes them), the fields of its first message, the span
+of its log times and its closest two messages, and the number of chunks. Exit status 1 if the file does not read."""
 
 import json
 import sys
 
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+PUBLISHED = {
+    "foxglove.CameraCalibration": CameraCalibration,
+    "foxglove.Grid": Grid,
+    "foxglove.PointCloud": PointCloud,
+    "foxglove.RawImage": RawImage,
+}
+
+
+def class_from_descriptor_set(name, data):
+    """The message class that the recording's own schema (a FileDescriptorSet) defines."""
+    files = descriptor_pb2.FileDescriptorSet.FromString(data)
+    pool = descriptor_pool.DescriptorPool()
+    for file in files.file:
+        pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+
+
+def decode_protobuf(entry, schema, classes, data):
+    """Decode by both classes; count what either refuses or where they disagree."""
+    try:
+        if schema.name not in classes:
+            classes[schema.name] = class_from_descriptor_set(schema.name, schema.data)
+        own = classes[schema.name].FromString(data)
+        published = PUBLISHED[schema.name].FromString(data)
+    except Exception:  # noqa: BLE001 (any decode failure is a finding)
+        entry["protobuf_errors"] += 1
+        return
+    if own.SerializeToString(deterministic=True) != published.SerializeToString(
+        deterministic=True
+    ):
+        entry["protobuf_errors"] += 1
+        return
+    if entry["first_fields"] is None:
+        entry["first_fields"] = sorted(f.name for f, _ in published.ListFields())
+        entry["first_data_bytes"] = len(getattr(published, "data", b""))
 
 
 def main(path):
     channels = {}
+    classes = {}
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -28,12 +72,24 @@ def main(path):
                     "metadata": dict(channel.metadata),
                     "messages": 0,
                     "json_errors": 0,
+                    "protobuf_errors": 0,
                     "first_fields": None,
                 },
             )
+            entry["messages"] += 1
+            # The span of the channel's log times and its closest two messages.
+            t_s = message.log_time * 1e-9
+            if "first_s" not in entry:
+                entry["first_s"], entry["min_gap_s"] = t_s, None
+            else:
+                gap_s = t_s - entry["last_s"]
+                entry["min_gap_s"] = gap_s if entry["min_gap_s"] is None else min(entry["min_gap_s"], gap_s)
+            entry["last_s"] = t_s
+            if channel.message_encoding == "protobuf":
+                decode_protobuf(entry, schema, classes, message.data)
+                continue
             if schema is not None and entry["schema_title"] is None:
                 entry["schema_title"] = json.loads(schema.data).get("title")
-            entry["messages"] += 1
             try:
                 decoded = json.loads(message.data)
             except ValueError:

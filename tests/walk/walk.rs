@@ -145,20 +145,28 @@ fn python() -> PathBuf {
     )
 }
 
-/// The recording as the independent reader sees it.
-fn read_recording(path: &Path) -> Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("walk/read_mcap.py");
+/// What one of the independent Python readers (`tests/walk/SCRIPT`) prints, as JSON.
+fn python_reads(script: &str, args: &[&str]) -> Value {
     let output = Command::new(python())
-        .arg(script)
-        .arg(path)
+        .arg(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("walk")
+                .join(script),
+        )
+        .args(args)
         .output()
         .expect("python runs");
     assert!(
         output.status.success(),
-        "the mcap reader failed: {}",
+        "{script} failed: {}",
         String::from_utf8_lossy(&output.stderr)
     );
     serde_json::from_slice(&output.stdout).unwrap()
+}
+
+/// The recording as the independent reader sees it.
+fn read_recording(path: &Path) -> Value {
+    python_reads("read_mcap.py", &[path.to_str().unwrap()])
 }
 
 #[test]
@@ -182,7 +190,8 @@ fn the_stack_crosses_clustered_obstacles_and_the_recording_reads_back() {
         (topic.as_str(), channel)
     };
     let expected = [
-        ("sensors/depth/points", "foxglove.PointCloud"),
+        ("sensors/depth/image", "foxglove.RawImage"),
+        ("sensors/depth/calibration", "foxglove.CameraCalibration"),
         ("sensors/imu", "hexapod.Imu"),
         ("perception/elevation_map", "foxglove.Grid"),
         ("planner/step_plan", "hexapod.StepPlan"),
@@ -203,17 +212,27 @@ fn the_stack_crosses_clustered_obstacles_and_the_recording_reads_back() {
     for (suffix, schema) in expected {
         let (topic, channel) = schema_of(suffix);
         assert_eq!(channel["schema"], schema, "{topic}");
-        assert_eq!(channel["schema_encoding"], "jsonschema", "{topic}");
-        assert_eq!(channel["message_encoding"], "json", "{topic}");
+        // The bulk keys travel as Foxglove's protobuf, decoded by the reader both by Foxglove's
+        // published classes and by the recording's own descriptor set; the rest is JSON.
+        let bulk = schema.starts_with("foxglove.") && !suffix.starts_with('/');
+        let (schema_encoding, message_encoding, mime) = if bulk {
+            ("protobuf", "protobuf", "application/protobuf")
+        } else {
+            ("jsonschema", "json", "application/json")
+        };
+        assert_eq!(channel["schema_encoding"], schema_encoding, "{topic}");
+        assert_eq!(channel["message_encoding"], message_encoding, "{topic}");
         assert_eq!(channel["json_errors"], 0, "{topic}");
+        assert_eq!(channel["protobuf_errors"], 0, "{topic}");
         assert!(channel["messages"].as_u64().unwrap() > 0, "{topic}");
         if !suffix.starts_with('/') {
             // Raw channels keep the Zenoh encoding that replay publishes again.
             let encoding = channel["metadata"]["zenoh_encoding"].as_str().unwrap();
-            assert!(encoding.starts_with("application/json;hexapod."), "{topic}");
+            assert_eq!(encoding, format!("{mime};{schema}"), "{topic}");
         }
     }
-    // One plan and one completion per step; the map at about 10 Hz over the walk.
+    // One plan and one completion per step; the map and the depth images at record.toml's
+    // 2 Hz over the walk (sent at 10 Hz).
     let duration_s = report["duration_s"].as_f64().unwrap();
     assert!(
         schema_of("servo/step_complete").1["messages"]
@@ -221,28 +240,39 @@ fn the_stack_crosses_clustered_obstacles_and_the_recording_reads_back() {
             .unwrap()
             >= steps
     );
-    let maps = schema_of("perception/elevation_map").1["messages"]
-        .as_u64()
-        .unwrap() as f64;
-    assert!(
-        maps > 5.0 * duration_s * 0.5,
-        "{maps} maps in {duration_s} s"
-    );
-    // Foxglove reads the cloud and grid fields from the root object.
-    let cloud = &schema_of("sensors/depth/points").1["first_fields"];
-    for field in [
-        "timestamp",
-        "frame_id",
-        "pose",
-        "point_stride",
-        "fields",
-        "data",
-    ] {
+    for suffix in ["perception/elevation_map", "sensors/depth/image"] {
+        let channel = schema_of(suffix).1;
+        let kept = channel["messages"].as_u64().unwrap() as f64;
+        let span_s = channel["last_s"].as_f64().unwrap() - channel["first_s"].as_f64().unwrap();
         assert!(
-            cloud.as_array().unwrap().iter().any(|f| f == field),
-            "{field}"
+            span_s > 0.9 * duration_s
+                && (1.5 * span_s..=2.0 * span_s + 1.0).contains(&kept)
+                && channel["min_gap_s"].as_f64().unwrap() > 0.3,
+            "{suffix}: {kept} over {span_s} s of the {duration_s} s walk: {channel}"
         );
     }
+    // The depth image as Foxglove's class decodes it: every field of foxglove.RawImage there,
+    // and the camera's 320 x 240 pixels of 2 bytes.
+    let (_, image) = schema_of("sensors/depth/image");
+    let fields: Vec<&str> = image["first_fields"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        fields,
+        [
+            "data",
+            "encoding",
+            "frame_id",
+            "height",
+            "step",
+            "timestamp",
+            "width"
+        ]
+    );
+    assert_eq!(image["first_data_bytes"], 320 * 240 * 2);
     assert!(read["chunks"].as_u64().unwrap() > 1);
     let total: u64 = channels
         .values()
@@ -829,7 +859,7 @@ fn record_and_end_by(signal: nix::sys::signal::Signal, name: &str) -> PathBuf {
     let endpoint = hub.endpoint().to_string();
     let keys = Keys::new("rec").unwrap();
     let publisher = runtime
-        .block_on(hexapod_node::JsonPublisher::<RobotState>::declare(
+        .block_on(hexapod_node::MessagePublisher::<RobotState>::declare(
             &hub.session,
             keys.topic(Topic::RobotState),
         ))
@@ -918,6 +948,109 @@ fn recordings_are_finished_on_sigint_and_sigterm_and_recovered_after_sigkill() {
         (88..=150).contains(&states),
         "{states} of 150 states recovered"
     );
+}
+
+#[test]
+#[ignore = "a walk of its own; run by tests/walk/run"]
+fn the_bulk_keys_are_foxglove_protobuf_that_python_decodes_live() {
+    // One step on flat ground: the camera's depth images and calibrations and the maps stream
+    // from the start, and the planner publishes its cost map with the step's plan.
+    let run = Launched::start("flat", &["--goal-distance", "0.3", "--max-steps", "1"]);
+    let (endpoint, _) = run.hub_endpoint();
+    let seen = python_reads(
+        "read_live.py",
+        &[
+            &endpoint,
+            "120",
+            "hexapod/r1/sensors/depth/image=foxglove.RawImage=5",
+            "hexapod/r1/sensors/depth/calibration=foxglove.CameraCalibration=5",
+            "hexapod/r1/perception/elevation_map=foxglove.Grid=5",
+            "hexapod/r1/planner/debug/cost_map=foxglove.Grid=1",
+            "hexapod/r1/sensors/depth/points=foxglove.PointCloud=0",
+        ],
+    );
+    let (code, report, log) = run.finish();
+    assert!(
+        report["min_stability_margin_m"].as_f64().unwrap() >= d_stab_m(),
+        "{log}"
+    );
+    let key = |suffix: &str| &seen[format!("hexapod/r1/{suffix}")];
+    for (suffix, schema, count) in [
+        ("sensors/depth/image", "foxglove.RawImage", 5),
+        ("sensors/depth/calibration", "foxglove.CameraCalibration", 5),
+        ("perception/elevation_map", "foxglove.Grid", 5),
+        ("planner/debug/cost_map", "foxglove.Grid", 1),
+    ] {
+        let entry = key(suffix);
+        assert_eq!(entry["errors"], serde_json::json!([]), "{suffix}: {entry}");
+        assert!(
+            entry["decoded"].as_u64().unwrap() >= count,
+            "{suffix}: {entry} (exit {code:?})"
+        );
+        assert_eq!(
+            entry["encodings"],
+            serde_json::json!([format!("application/protobuf;{schema}")]),
+            "{suffix}"
+        );
+    }
+    // The point cloud is for viewing only: sim.toml does not ask for it.
+    assert_eq!(
+        key("sensors/depth/points")["decoded"],
+        0,
+        "the cloud was published"
+    );
+    // What Foxglove's classes read is what the stack sent: the camera's 320 x 240 image of
+    // 16-bit millimetres in its optical frame, seeing the flat ground ahead (the optical axis,
+    // 58 degrees down from 1.09 m up, meets it 1.285 m away; 1 % of pixels drop out);
+    // the pinhole of sim.toml's 58 x 45 degrees, undistorted; perception.toml's 4 m map of
+    // 0.025 m cells with its height and variance; the planner's one cost layer.
+    let image = &key("sensors/depth/image")["first"];
+    assert_eq!(image["frame_id"], "depth_camera");
+    assert_eq!(image["encoding"], "16UC1");
+    assert_eq!(
+        (image["width"].as_u64(), image["height"].as_u64()),
+        (Some(320), Some(240))
+    );
+    assert_eq!(image["step"], 640);
+    assert_eq!(image["data_bytes"], 320 * 240 * 2);
+    let centre_mm = image["centre_mm"].as_f64().unwrap();
+    assert!((1230.0..1330.0).contains(&centre_mm), "{image}");
+    let invalid = image["invalid_fraction"].as_f64().unwrap();
+    assert!((0.005..0.02).contains(&invalid), "{image}");
+    let calibration = &key("sensors/depth/calibration")["first"];
+    assert_eq!(calibration["frame_id"], "depth_camera");
+    let k: Vec<f64> = serde_json::from_value(calibration["K"].clone()).unwrap();
+    let fx = 160.0 / 29f64.to_radians().tan();
+    let fy = 120.0 / 22.5f64.to_radians().tan();
+    let expected = [fx, 0.0, 159.5, 0.0, fy, 119.5, 0.0, 0.0, 1.0];
+    assert!(
+        k.iter().zip(expected).all(|(a, b)| (a - b).abs() < 1e-9),
+        "K {k:?}, expected {expected:?}"
+    );
+    assert!(
+        calibration["D"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|d| d.as_f64() == Some(0.0)),
+        "{calibration}"
+    );
+    let map = &key("perception/elevation_map")["first"];
+    assert_eq!(map["frame_id"], "ground");
+    assert_eq!(map["column_count"], 160);
+    assert_eq!(map["cell_size"], serde_json::json!([0.025, 0.025]));
+    assert_eq!(
+        (map["cell_stride"].as_u64(), map["row_stride"].as_u64()),
+        (Some(8), Some(1280))
+    );
+    assert_eq!(map["data_bytes"], 160 * 160 * 8);
+    assert_eq!(
+        map["fields"],
+        serde_json::json!([["height", 0, 7], ["variance", 4, 7]])
+    );
+    let cost = &key("planner/debug/cost_map")["first"];
+    assert_eq!(cost["fields"], serde_json::json!([["cost", 0, 7]]));
+    assert!(cost["stamp_s"].as_f64().unwrap() > 0.0);
 }
 
 /// Processes of the run `hexapod sim` (process `launcher`) started whose program is `name`:

@@ -7,6 +7,7 @@
 mod keypath;
 mod perception;
 mod planner;
+mod record;
 mod robot;
 mod sim;
 
@@ -18,6 +19,7 @@ use serde::de::DeserializeOwned;
 pub use keypath::KeyPath;
 pub use perception::*;
 pub use planner::*;
+pub use record::*;
 pub use robot::*;
 pub use sim::*;
 
@@ -26,6 +28,8 @@ pub const ROBOT_FILE: &str = "robot.toml";
 pub const PLANNER_FILE: &str = "planner.toml";
 pub const PERCEPTION_FILE: &str = "perception.toml";
 pub const SIM_FILE: &str = "sim.toml";
+/// What recordings keep.
+pub const RECORD_FILE: &str = "record.toml";
 pub const ZENOH_FILE: &str = "zenoh.json5";
 /// The hub's (the Zenoh router's) configuration.
 pub const HUB_FILE: &str = "hub.json5";
@@ -204,6 +208,7 @@ pub struct ConfigSet {
     pub planner: PlannerConfig,
     pub perception: PerceptionConfig,
     pub sim: SimConfig,
+    pub record: RecordConfig,
     /// Path of the processes' Zenoh JSON5 configuration (read by Zenoh itself).
     pub zenoh_path: PathBuf,
     /// Path of the hub's Zenoh JSON5 configuration.
@@ -229,6 +234,10 @@ impl ConfigSet {
             &mut errors,
         );
         let sim = take(load_file::<SimConfig>(&dir.join(SIM_FILE)), &mut errors);
+        let record = take(
+            load_file::<RecordConfig>(&dir.join(RECORD_FILE)),
+            &mut errors,
+        );
         let zenoh_path = dir.join(ZENOH_FILE);
         let hub_path = dir.join(HUB_FILE);
         let deploy_path = dir.join(DEPLOY_FILE);
@@ -242,14 +251,17 @@ impl ConfigSet {
                 });
             }
         }
-        match (robot, planner, perception, sim) {
-            (Some(robot), Some(planner), Some(perception), Some(sim)) if errors.is_empty() => {
+        match (robot, planner, perception, sim, record) {
+            (Some(robot), Some(planner), Some(perception), Some(sim), Some(record))
+                if errors.is_empty() =>
+            {
                 Ok(Self {
                     dir: dir.to_owned(),
                     robot,
                     planner,
                     perception,
                     sim,
+                    record,
                     zenoh_path,
                     hub_path,
                     deploy_path,
@@ -283,6 +295,7 @@ impl ConfigSet {
         write(dir, PLANNER_FILE, &self.planner)?;
         write(dir, PERCEPTION_FILE, &self.perception)?;
         write(dir, SIM_FILE, &self.sim)?;
+        write(dir, RECORD_FILE, &self.record)?;
         for (from, file) in [
             (&self.zenoh_path, ZENOH_FILE),
             (&self.hub_path, HUB_FILE),

@@ -7,8 +7,31 @@ use super::{KeyPath, Problems, Validate};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PerceptionConfig {
+    /// What the map is made from. Absent: the depth camera's images.
+    #[serde(default)]
+    pub input: InputConfig,
     pub map: MapConfig,
     pub fusion: FusionConfig,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputConfig {
+    #[serde(default)]
+    pub depth: DepthInput,
+}
+
+/// Which depth data perception fuses (one of them, so that a camera publishing both for
+/// viewing is not fused twice).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DepthInput {
+    /// The depth camera's images (`sensors/depth/image`), unprojected through its calibration
+    /// (`sensors/depth/calibration`) and placed by robot.toml's camera mount.
+    #[default]
+    Image,
+    /// Point clouds (`sensors/depth/points`), placed by each cloud's own pose.
+    Points,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -19,7 +19,22 @@ pub struct RobotConfig {
     pub drives: DrivesConfig,
     pub touchdown: TouchdownConfig,
     pub stand_up: StandUpConfig,
+    pub camera: CameraMountConfig,
     pub legs: Vec<HipConfig>,
+}
+
+/// Where the depth camera is on the body: its extrinsics, which perception places each depth
+/// image by (its intrinsics come with the image, as the camera's calibration).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraMountConfig {
+    /// The camera's optical frame, as its images and calibration name it: x right in the
+    /// image, y down, z along the optical axis.
+    pub frame_id: String,
+    /// The optical centre in the body frame.
+    pub position_m: [f64; 3],
+    /// Downward tilt of the optical axis below the body x axis (the image's rows stay level).
+    pub pitch_deg: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -173,6 +188,19 @@ impl Validate for RobotConfig {
         p.positive(at.key("max_reach_m"), u.max_reach_m);
         p.non_negative(at.key("lift_m"), u.lift_m);
         p.non_negative(at.key("screw_margin_m"), u.screw_margin_m);
+        let at = root.key("camera");
+        let c = &self.camera;
+        if !crate::keys::is_valid_chunk(&c.frame_id) {
+            p.push(
+                at.key("frame_id"),
+                format!(
+                    "`{}` is not a frame name: use letters, digits, `_` or `-`",
+                    c.frame_id
+                ),
+            );
+        }
+        p.finite(at.key("position_m"), &c.position_m);
+        p.within(at.key("pitch_deg"), c.pitch_deg, 0.0, 90.0);
         self.validate_legs(&root.key("legs"), p);
     }
 }

@@ -42,20 +42,21 @@ fn default_max_cells() -> usize {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// The simulated depth camera's image, rate and errors; robot.toml `[camera]` places it.
 pub struct CameraConfig {
     pub width_px: u32,
     pub height_px: u32,
     pub horizontal_fov_deg: f64,
     pub vertical_fov_deg: f64,
-    /// Camera position in the body frame.
-    pub mount_position_m: [f64; 3],
-    /// Downward tilt of the optical axis below the body x axis.
-    pub mount_pitch_deg: f64,
     pub rate_hz: f64,
     pub depth_noise_m: f64,
     /// Fraction of pixels randomly invalid.
     pub dropout_fraction: f64,
     pub max_range_m: f64,
+    /// Also publish each frame as a point cloud (`sensors/depth/points`), for viewing; the map
+    /// is made from the depth image either way.
+    #[serde(default)]
+    pub publish_cloud: bool,
 }
 
 /// The stand the simulated robot starts on, before its stand-up.
@@ -209,8 +210,6 @@ impl Validate for SimConfig {
             170.0,
         );
         p.within(at.key("vertical_fov_deg"), c.vertical_fov_deg, 1.0, 170.0);
-        p.finite(at.key("mount_position_m"), &c.mount_position_m);
-        p.within(at.key("mount_pitch_deg"), c.mount_pitch_deg, 0.0, 90.0);
         p.positive(at.key("rate_hz"), c.rate_hz);
         p.non_negative(at.key("depth_noise_m"), c.depth_noise_m);
         p.within(at.key("dropout_fraction"), c.dropout_fraction, 0.0, 1.0);

@@ -179,3 +179,29 @@ fn a_written_set_loads_back_equal_with_its_changes() {
     let _ = std::fs::remove_dir_all(&out);
     assert!(refused.contains("cycle_hz"), "{refused}");
 }
+
+#[test]
+fn a_recording_limit_must_name_a_topic_and_a_positive_rate() {
+    let e = one_error::<RecordConfig>(
+        RECORD_FILE,
+        "\"sensors/depth/image\" = 2.0",
+        "\"sensors/depth/imag\" = 2.0",
+    );
+    assert!(
+        e.message.contains("not a topic") && e.message.contains("sensors/depth/image"),
+        "{e}"
+    );
+    let e = one_error::<RecordConfig>(
+        RECORD_FILE,
+        "\"perception/elevation_map\" = 2.0",
+        "\"perception/elevation_map\" = -1.0",
+    );
+    assert!(e.message.contains("positive"), "{e}");
+    let (path, text) = shipped(RECORD_FILE);
+    let config = parse_str::<RecordConfig>(&path, &text).unwrap();
+    assert_eq!(
+        config.max_rate_hz(crate::keys::Topic::DepthImage),
+        Some(2.0)
+    );
+    assert_eq!(config.max_rate_hz(crate::keys::Topic::RobotState), None);
+}

@@ -1,22 +1,23 @@
-//! Latency from a depth cloud published to its map published, over Zenoh on loopback, with the
+//! Latency from a depth image published to its map published, over Zenoh on loopback, with the
 //! `hexapod-perception` process in between; beside it, in the same run, the baseline of the same
-//! cloud published to a second session and decoded there (one hop, no mapping).
+//! image published to a second session and decoded there (one hop, no mapping).
 //!
-//! `cargo bench -p hexapod-perception --bench cloud_to_map [-- --clouds N --width W --height H]`
+//! `cargo bench -p hexapod-perception --bench depth_to_map [-- --images N --width W --height H]`
 //! prints the medians and percentiles.
 
+use hexapod_model::camera::Pinhole;
 use hexapod_model::messages::{
-    ElevationMap, Header, PointCloud, RobotState, StepPhase, Time, GROUND_FRAME,
+    CameraCalibration, DepthImage, ElevationMap, Header, RobotState, StepPhase, Time, GROUND_FRAME,
 };
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use hexapod_model::config::{load_file, SimConfig};
+use hexapod_model::config::ConfigSet;
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::{BodyPose, YawPitchRoll};
 use hexapod_node::hub::HubArgs;
 use hexapod_node::testing::{shipped_config, KillOnDrop};
-use hexapod_node::{decode_sample, JsonPublisher, SessionArgs};
+use hexapod_node::{decode_sample, MessagePublisher, SessionArgs};
 use hexapod_sim::DepthCamera;
 use hexapod_terrain::{Generator, GeneratorParams};
 use nalgebra::Vector3;
@@ -64,7 +65,7 @@ fn arg(name: &str, default: u32) -> u32 {
 async fn main() {
     // `cargo bench` passes `--bench`; `cargo test --benches` runs it once, quickly.
     let quick = !std::env::args().any(|a| a == "--bench");
-    let clouds_n = if quick { 3 } else { arg("--clouds", 100) };
+    let images_n = if quick { 3 } else { arg("--images", 100) };
     let hub = HubArgs::loopback()
         .open(&shipped_config())
         .await
@@ -91,22 +92,33 @@ async fn main() {
         .declare_subscriber(keys.topic(Topic::ElevationMap))
         .await
         .unwrap();
-    let clouds = JsonPublisher::<PointCloud>::declare(&session, keys.topic(Topic::DepthPoints))
+    let images = MessagePublisher::<DepthImage>::declare(&session, keys.topic(Topic::DepthImage))
         .await
         .unwrap();
-    let states = JsonPublisher::<RobotState>::declare(&session, keys.topic(Topic::RobotState))
+    let calibrations = MessagePublisher::<CameraCalibration>::declare(
+        &session,
+        keys.topic(Topic::DepthCalibration),
+    )
+    .await
+    .unwrap();
+    let states = MessagePublisher::<RobotState>::declare(&session, keys.topic(Topic::RobotState))
         .await
         .unwrap();
-    let baseline_key = format!("{}/bench/baseline", keys.topic(Topic::DepthPoints));
-    let baseline_out = JsonPublisher::<PointCloud>::declare(&session, baseline_key.clone())
+    let baseline_key = format!("{}/bench/baseline", keys.topic(Topic::DepthImage));
+    let baseline_out = MessagePublisher::<DepthImage>::declare(&session, baseline_key.clone())
         .await
         .unwrap();
     let baseline_in = peer.declare_subscriber(&baseline_key).await.unwrap();
 
-    let sim: SimConfig = load_file(&shipped_config().join("sim.toml")).unwrap();
-    let mut camera = DepthCamera::from_config(&sim.camera, 1);
-    camera.width_px = arg("--width", camera.width_px);
-    camera.height_px = arg("--height", camera.height_px);
+    let set = ConfigSet::load(&shipped_config()).unwrap();
+    let mut camera = DepthCamera::from_config(&set.sim.camera, &set.robot.camera, 1);
+    let c = &set.sim.camera;
+    camera.pinhole = Pinhole::from_fov(
+        arg("--width", c.width_px),
+        arg("--height", c.height_px),
+        c.horizontal_fov_deg.to_radians(),
+        c.vertical_fov_deg.to_radians(),
+    );
     let terrain = GeneratorParams {
         length_m: 5.0,
         start_m: 1.5,
@@ -115,39 +127,42 @@ async fn main() {
     .generate(Generator::Stairs)
     .unwrap();
     let body = BodyPose::new(Vector3::new(1.0, 0.0, 0.69), YawPitchRoll::default());
-    // Poses covering every cloud's stamp, published first (the history spans seconds).
     let t0 = 1_000_000_000u64;
     let period_ns = 100_000_000u64;
-    let rendered: Vec<PointCloud> = (0..u64::from(clouds_n) + 20)
-        .map(|k| camera.render(&terrain, &body, t0 + k * period_ns, k))
+    let rendered: Vec<(DepthImage, CameraCalibration)> = (0..u64::from(images_n) + 20)
+        .map(|k| {
+            let frame = camera.render(&terrain, &body, t0 + k * period_ns, k);
+            (camera.image(&frame), camera.calibration(&frame))
+        })
         .collect();
     println!(
-        "cloud {}x{} ({} bytes of points), {} clouds at 10 Hz",
-        camera.width_px,
-        camera.height_px,
-        rendered[0].data.0.len(),
-        clouds_n
+        "depth image {}x{} ({} bytes of pixels), {} images at 10 Hz",
+        camera.pinhole.width_px,
+        camera.pinhole.height_px,
+        rendered[0].0.data.0.len(),
+        images_n
     );
 
     let mut latencies = Vec::new();
     let mut baseline = Vec::new();
     let mut lost = 0;
     let started = Instant::now();
-    for (k, cloud) in rendered.iter().enumerate() {
+    for (k, (image, calibration)) in rendered.iter().enumerate() {
         let stamp = t0 + k as u64 * period_ns;
         states.put(&state(stamp, body)).await.unwrap();
         states.put(&state(stamp + period_ns, body)).await.unwrap();
         tokio::time::sleep(Duration::from_millis(20)).await;
-        // Before the process is up, clouds are lost: warm up until a map comes back, then
+        calibrations.put(calibration).await.unwrap();
+        // Before the process is up, images are lost: warm up until a map comes back, then
         // measure.
         let warm = !latencies.is_empty() || k >= 20;
         let sent = Instant::now();
-        clouds.put(cloud).await.unwrap();
+        images.put(image).await.unwrap();
         let deadline = tokio::time::Instant::now() + Duration::from_millis(1000);
         let mut got = None;
         while let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, maps.recv_async()).await {
             let map: ElevationMap = decode_sample(&sample).expect("a valid map");
-            if map.0.header.timestamp.as_nanos() == cloud.header.timestamp.as_nanos() {
+            if map.0.header.timestamp.as_nanos() == image.header.timestamp.as_nanos() {
                 got = Some(sent.elapsed());
                 break;
             }
@@ -157,16 +172,16 @@ async fn main() {
             None if warm => lost += 1,
             None => {}
         }
-        // The baseline: the same cloud, one hop to a second session, decoded.
+        // The baseline: the same image, one hop to a second session, decoded.
         let sent = Instant::now();
-        baseline_out.put(cloud).await.unwrap();
+        baseline_out.put(image).await.unwrap();
         if let Ok(Ok(sample)) =
             tokio::time::timeout(Duration::from_millis(1000), baseline_in.recv_async()).await
         {
-            let _: PointCloud = decode_sample(&sample).expect("a valid cloud");
+            let _: DepthImage = decode_sample(&sample).expect("a valid image");
             baseline.push(sent.elapsed());
         }
-        if latencies.len() >= clouds_n as usize {
+        if latencies.len() >= images_n as usize {
             break;
         }
         tokio::time::sleep(Duration::from_millis(60)).await;
@@ -178,10 +193,10 @@ async fn main() {
         !latencies.is_empty(),
         "no map came back from the perception process"
     );
-    let mapped = report("cloud -> map (perception)", latencies);
-    let hop = report("baseline: cloud, one hop", baseline);
+    let mapped = report("depth image -> map", latencies);
+    let hop = report("baseline: image, one hop", baseline);
     println!(
-        "ratio {:.1}x the one-hop baseline; {lost} clouds without a map",
+        "ratio {:.1}x the one-hop baseline; {lost} images without a map",
         mapped / hop
     );
     session.close().await.unwrap();
