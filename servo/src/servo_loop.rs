@@ -36,8 +36,7 @@ use crate::stand_up::{StandUp, StandUpEvent, StandUpStage};
 pub const BOOT_WAIT_MS: u64 = 10_000;
 /// The pause before a failed bring-up is started again.
 pub const BRING_UP_RETRY_MS: u64 = 200;
-/// Bring-up time-outs: one SDO transfer, and reaching Operation enabled.
-const SDO_TIMEOUT_MS: u64 = 100;
+/// The bring-up's time-out for reaching Operation enabled (one SDO's is robot.toml's).
 const ENABLE_TIMEOUT_MS: u64 = 2000;
 /// Frames kept per bus for a bring-up still to come (boot-ups and heartbeats of its drives).
 const INBOX_FRAMES: usize = 4096;
@@ -731,8 +730,9 @@ impl ServoLoop {
     }
 
     fn bring_up_bus(&self, bus: usize, now_ms: u64, first_try_ms: u64) -> Stage {
+        let sdo_timeout_ms = u64::from(self.config.drives.sdo_timeout_ms);
         let (bring_up, pending) =
-            BringUp::start(self.setups(bus), now_ms, SDO_TIMEOUT_MS, ENABLE_TIMEOUT_MS);
+            BringUp::start(self.setups(bus), now_ms, sdo_timeout_ms, ENABLE_TIMEOUT_MS);
         Stage::BringingUp(BringingUp {
             bus,
             bring_up,

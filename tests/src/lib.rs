@@ -31,6 +31,9 @@ pub struct VcanEnv {
     /// Linux can be descheduled for 150 ms); `None` keeps robot.toml's. The time-out stays
     /// robot.toml's number of periods.
     pub heartbeat_ms: Option<u16>,
+    /// The servo's time-out for one SDO of the bring-up where the harness lengthens it (the
+    /// whole guest stalls at times); `None` keeps robot.toml's.
+    pub sdo_timeout_ms: Option<u16>,
     /// The drives' following-error window where the harness widens it (a drive process
     /// descheduled for 50 ms at full screw speed lags 5 mm); `None` keeps robot.toml's.
     pub following_window_m: Option<f64>,
@@ -64,6 +67,7 @@ impl VcanEnv {
             python: PathBuf::from(var("HEXAPOD_VCAN_PYTHON")),
             cycle_hz: number("HEXAPOD_VCAN_CYCLE_HZ"),
             heartbeat_ms: number("HEXAPOD_VCAN_HEARTBEAT_MS"),
+            sdo_timeout_ms: number("HEXAPOD_VCAN_SDO_TIMEOUT_MS"),
             following_window_m: number("HEXAPOD_VCAN_FOLLOWING_WINDOW_M"),
             under_uml: std::env::var_os("HEXAPOD_VCAN_UML").is_some(),
         }

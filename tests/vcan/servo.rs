@@ -98,12 +98,18 @@ impl Stack {
     async fn start(tag: &str, env: &VcanEnv) -> Self {
         let rate = env.cycle_hz.map(|hz| format!("cycle_hz = {hz:.1}"));
         let heartbeat = env.heartbeat_ms.map(|ms| format!("heartbeat_ms = {ms}"));
+        let sdo_timeout = env
+            .sdo_timeout_ms
+            .map(|ms| format!("sdo_timeout_ms = {ms}"));
         let mut patches = Vec::new();
         if let Some(rate) = &rate {
             patches.push(("robot.toml", "cycle_hz = 1000.0", rate.as_str()));
         }
         if let Some(heartbeat) = &heartbeat {
             patches.push(("robot.toml", "heartbeat_ms = 50", heartbeat.as_str()));
+        }
+        if let Some(sdo_timeout) = &sdo_timeout {
+            patches.push(("robot.toml", "sdo_timeout_ms = 100", sdo_timeout.as_str()));
         }
         let window = env
             .following_window_m

@@ -91,6 +91,9 @@ pub struct DrivesConfig {
     pub master_node_id: u8,
     /// Following-error window (0x6065) as screw travel.
     pub following_window_m: f64,
+    /// How long the servo waits for a drive's answer to one SDO of its bring-up; a drive
+    /// that does not answer in time has its bring-up started again while the drives boot.
+    pub sdo_timeout_ms: u16,
     /// Screw load force that draws the rated motor current (1000 per mille in 0x6078).
     pub rated_force_n: f64,
     /// The oldest step plan the servo takes, by its stamp (the robot state it was planned
@@ -320,6 +323,9 @@ impl DrivesConfig {
         p.positive(at.key("plan_max_age_s"), self.plan_max_age_s);
         if self.heartbeat_ms == 0 {
             p.push(at.key("heartbeat_ms"), "must be at least 1 ms");
+        }
+        if self.sdo_timeout_ms == 0 {
+            p.push(at.key("sdo_timeout_ms"), "must be at least 1 ms");
         }
         if self.heartbeat_timeout_periods < 2 {
             p.push(
