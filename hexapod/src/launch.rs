@@ -11,7 +11,7 @@ use clap::Args;
 use hexapod_model::config::{ConfigSet, TruthConfig, TRUTH_PRESETS};
 use hexapod_model::keys::{Keys, Topic};
 use hexapod_model::messages::{
-    PlannerState, PlannerStatus, RobotState, ServoStatus, SimTruth, StepComplete,
+    PerceptionStatus, PlannerState, PlannerStatus, RobotState, ServoStatus, SimTruth, StepComplete,
 };
 use hexapod_node::clock::{wall_now_ns, Clock};
 use hexapod_node::decode_sample;
@@ -306,8 +306,10 @@ struct Tally {
     infeasible: std::collections::BTreeSet<u64>,
     plan_ms: Vec<f64>,
     qp_ms: Vec<f64>,
-    /// From a cloud's timestamp to the elevation map with it arriving here.
+    /// From a depth frame's exposure to the elevation map with it put by perception.
     perception_latency_ms: Vec<f64>,
+    /// Perception's latest status: where a frame's time went, stage by stage.
+    perception: Option<PerceptionStatus>,
     last_map_stamp_ns: u64,
     planned_steps: std::collections::BTreeSet<u64>,
     deadline_misses: u64,
@@ -496,13 +498,13 @@ impl Tally {
         }
     }
 
-    /// A map stamped `stamp_ns` (with its newest cloud) arrived at `now_ns`. One republished
-    /// without a new cloud says nothing of latency.
-    fn map(&mut self, stamp_ns: u64, now_ns: u64) {
+    /// A map stamped `stamp_ns` (with its newest frame) was put at `put_ns`. One republished
+    /// without a new frame says nothing of latency.
+    fn map(&mut self, stamp_ns: u64, put_ns: u64) {
         if stamp_ns > self.last_map_stamp_ns {
             self.last_map_stamp_ns = stamp_ns;
             self.perception_latency_ms
-                .push(now_ns.saturating_sub(stamp_ns) as f64 / 1e6);
+                .push((put_ns as f64 - stamp_ns as f64) / 1e6);
         }
     }
 
@@ -578,6 +580,7 @@ struct Subscriptions {
     servo_statuses: Subscriber<RingChannelHandler<Sample>>,
     completions: Subscriber<RingChannelHandler<Sample>>,
     maps: Subscriber<RingChannelHandler<Sample>>,
+    perception_statuses: Subscriber<RingChannelHandler<Sample>>,
     states: Subscriber<RingChannelHandler<Sample>>,
 }
 
@@ -596,6 +599,7 @@ impl Subscriptions {
             servo_statuses: subscribe(Topic::ServoStatus, 256).await?,
             completions: subscribe(Topic::StepComplete, 256).await?,
             maps: subscribe(Topic::ElevationMap, 16).await?,
+            perception_statuses: subscribe(Topic::PerceptionStatus, 16).await?,
             states: subscribe(Topic::RobotState, 4).await?,
         })
     }
@@ -618,8 +622,18 @@ impl Subscriptions {
             }
         }
         while let Ok(Some(s)) = self.maps.try_recv() {
-            if let Ok(m) = decode_sample::<hexapod_model::messages::ElevationMap>(&s) {
-                tally.map(m.0.header.timestamp.as_nanos(), clock.now_ns());
+            // Its put, not this loop's drain of it: the drain runs every 100 ms.
+            let put_ns = hexapod_node::put_wall_ns(&s).map(|wall_ns| clock.at(wall_ns));
+            if let (Ok(m), Some(put_ns)) = (
+                decode_sample::<hexapod_model::messages::ElevationMap>(&s),
+                put_ns,
+            ) {
+                tally.map(m.0.header.timestamp.as_nanos(), put_ns);
+            }
+        }
+        while let Ok(Some(s)) = self.perception_statuses.try_recv() {
+            if let Ok(p) = decode_sample::<PerceptionStatus>(&s) {
+                tally.perception = Some(p);
             }
         }
         while let Ok(Some(s)) = self.states.try_recv() {
@@ -1123,6 +1137,7 @@ fn report(
         "plan_ms": percentiles(t.plan_ms.clone()),
         "qp_ms": percentiles(t.qp_ms.clone()),
         "perception_latency_ms": percentiles(t.perception_latency_ms.clone()),
+        "perception_stages_ms": t.perception.as_ref().map(perception_stages),
         "cpu_share": cpu_share,
         "restarts": restarts,
         "speed_m_s": t.distance_m / duration_s,
@@ -1133,6 +1148,23 @@ fn report(
         "time_scale": args.time_scale,
         "wall_s": wall_s,
         "heartbeat_ms": heartbeat_ms,
+    })
+}
+
+/// Where a depth frame's time went on its way into a published map, from perception's status:
+/// the camera's (in simulation the rendering), the transport, and perception's own stages.
+fn perception_stages(p: &PerceptionStatus) -> Value {
+    json!({
+        "camera": p.camera_ms,
+        "transport": p.transport_ms,
+        "decode": p.decode_ms,
+        "pose_wait": p.pose_wait_ms,
+        "fuse": p.fuse_ms,
+        "publish": p.publish_ms,
+        "exposure_to_map": p.exposure_to_map_ms,
+        "inputs_fused": p.inputs_fused,
+        "inputs_refused": p.inputs_refused,
+        "inputs_held_for_pose": p.inputs_held_for_pose,
     })
 }
 

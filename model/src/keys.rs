@@ -72,6 +72,8 @@ pub enum Topic {
     /// IMU orientation (`sensors/imu`).
     Imu,
     ElevationMap,
+    /// The mapping process's health and stage times.
+    PerceptionStatus,
     StepPlan,
     /// Planner debug layers.
     CostMap,
@@ -93,12 +95,13 @@ pub enum Topic {
 }
 
 impl Topic {
-    pub const ALL: [Topic; 18] = [
+    pub const ALL: [Topic; 19] = [
         Topic::DepthPoints,
         Topic::DepthImage,
         Topic::DepthCalibration,
         Topic::Imu,
         Topic::ElevationMap,
+        Topic::PerceptionStatus,
         Topic::StepPlan,
         Topic::CostMap,
         Topic::Footholds,
@@ -122,6 +125,7 @@ impl Topic {
             Topic::DepthCalibration => "sensors/depth/calibration",
             Topic::Imu => "sensors/imu",
             Topic::ElevationMap => "perception/elevation_map",
+            Topic::PerceptionStatus => "perception/status",
             Topic::StepPlan => "planner/step_plan",
             Topic::CostMap => "planner/debug/cost_map",
             Topic::Footholds => "planner/debug/footholds",
@@ -146,7 +150,7 @@ impl Topic {
             | Topic::DepthCalibration
             | Topic::Imu
             | Topic::SimTruth => Process::Sim,
-            Topic::ElevationMap => Process::Perception,
+            Topic::ElevationMap | Topic::PerceptionStatus => Process::Perception,
             Topic::StepPlan
             | Topic::CostMap
             | Topic::Footholds

@@ -12,6 +12,7 @@ pub mod leg;
 pub mod messages;
 pub mod pose;
 pub mod robot;
+pub mod stats;
 pub mod trajectory;
 #[cfg(feature = "workspace")]
 pub mod workspace;

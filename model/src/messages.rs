@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::pose::{BodyPose, YawPitchRoll};
+use crate::stats::Percentiles;
 
 /// Why a received message was refused.
 #[derive(Debug, Error)]
@@ -1319,6 +1320,59 @@ impl Message for PlannerStatus {
     }
 }
 
+/// The mapping process's health (`perception/status`, 1 Hz, also answered to queries): what it
+/// fused and refused, and where a depth input's time went on its way into a published map.
+/// Times are milliseconds on the simulated clock (the wall clock outside simulation), over the
+/// latest inputs fused.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PerceptionStatus {
+    pub header: Header,
+    /// Depth inputs (images or clouds) fused into the map, and refused (any reason) so far.
+    pub inputs_fused: u64,
+    pub inputs_refused: u64,
+    /// Of the fused, those held until a robot state at or after their exposure came.
+    pub inputs_held_for_pose: u64,
+    pub maps_published: u64,
+    /// From the exposure stamp to the input's put by the camera (its Zenoh timestamp): the
+    /// camera's own readout (the simulator's rendering) and encoding.
+    pub camera_ms: Percentiles,
+    /// From the camera's put to the arrival here.
+    pub transport_ms: Percentiles,
+    pub decode_ms: Percentiles,
+    /// Waiting for a robot state at or after the exposure (the body pose the input is placed
+    /// at is interpolated, never extrapolated).
+    pub pose_wait_ms: Percentiles,
+    /// Unprojecting and fusing into the map.
+    pub fuse_ms: Percentiles,
+    /// Encoding the map and putting it.
+    pub publish_ms: Percentiles,
+    /// From the exposure stamp to the map holding the input put: the sum of the above.
+    pub exposure_to_map_ms: Percentiles,
+}
+
+impl Message for PerceptionStatus {
+    const SCHEMA: &'static str = "hexapod.PerceptionStatus";
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    fn validate(&self) -> Result<(), Invalid> {
+        let all = [
+            self.camera_ms,
+            self.transport_ms,
+            self.decode_ms,
+            self.pose_wait_ms,
+            self.fuse_ms,
+            self.publish_ms,
+            self.exposure_to_map_ms,
+        ];
+        let values: Vec<f64> = all.iter().flat_map(|p| [p.p50, p.p99, p.max]).collect();
+        finite("perception stage times", &values)
+    }
+}
+
 /// Candidate and chosen footholds of a step (planner debug layer).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -1435,7 +1489,8 @@ macro_rules! with_message_types {
             OperatorGoal,
             OperatorCommand,
             DepthImage,
-            CameraCalibration
+            CameraCalibration,
+            PerceptionStatus
         )
     };
 }
@@ -1595,6 +1650,7 @@ pub fn schema_of_topic(topic: crate::keys::Topic) -> Option<&'static str> {
         Topic::RobotState => RobotState::SCHEMA,
         Topic::ServoStatus => ServoStatus::SCHEMA,
         Topic::PlannerStatus => PlannerStatus::SCHEMA,
+        Topic::PerceptionStatus => PerceptionStatus::SCHEMA,
         Topic::StepComplete => StepComplete::SCHEMA,
         Topic::SimTruth => SimTruth::SCHEMA,
         Topic::OperatorGoal => OperatorGoal::SCHEMA,

@@ -252,6 +252,14 @@ pub fn seq_of(sample: &Sample) -> Option<u64> {
     Some(u64::from_le_bytes(bytes.as_ref().try_into().ok()?))
 }
 
+/// When a sample was put, by its publisher's clock (its Zenoh timestamp, which every session
+/// of the stack adds), nanoseconds since the Unix epoch.
+pub fn put_wall_ns(sample: &Sample) -> Option<u64> {
+    sample
+        .timestamp()
+        .map(|t| t.get_time().to_duration().as_nanos() as u64)
+}
+
 /// A publisher of one message type on one key.
 pub struct MessagePublisher<T: Message> {
     publisher: zenoh::pubsub::Publisher<'static>,

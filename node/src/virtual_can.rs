@@ -128,9 +128,7 @@ impl CanTransport for VirtualCanTransport {
             if sender == self.sender_id {
                 continue;
             }
-            let timestamp_ns = sample
-                .timestamp()
-                .map(|t| t.get_time().to_duration().as_nanos() as u64);
+            let timestamp_ns = crate::put_wall_ns(&sample);
             self.pending
                 .extend(frames.into_iter().map(|frame| Received {
                     frame,

@@ -9,12 +9,19 @@ use hexapod_model::camera::CameraMount;
 use hexapod_model::config::DepthInput;
 use hexapod_model::keys::{Process, Topic};
 use hexapod_model::messages::{
-    CameraCalibration, DepthImage, ElevationMap, PointCloud, RobotState,
+    self, CameraCalibration, DepthImage, ElevationMap, PerceptionStatus, PointCloud, RobotState,
 };
-use hexapod_node::{with_sample, Event, Node, ProcessArgs};
+use hexapod_node::clock::Clock;
+use hexapod_node::{
+    decode_sample, encoding_of, put_wall_ns, with_sample, Event, MessagePublisher, Node,
+    ProcessArgs,
+};
 use tracing::{info, warn};
 
-use crate::process::MappingLoop;
+use crate::process::{Arrival, Fused, MappingLoop, Refused, POSE_WAIT_MAX_S};
+
+/// How often the status goes out.
+const STATUS_PERIOD_S: f64 = 1.0;
 
 /// Command-line arguments of the perception process.
 #[derive(Debug, clap::Parser)]
@@ -59,16 +66,21 @@ pub async fn run(args: Args) -> Result<()> {
         node.set.perception.clone(),
         CameraMount::from_config(&node.set.robot.camera),
     );
-    node.every(
-        Duration::from_secs_f64(mapping.publish_period_s()),
-        Input::Publish,
-    );
+    let status_out = node
+        .publisher::<PerceptionStatus>(Topic::PerceptionStatus)
+        .await?;
+    node.answer(Topic::PerceptionStatus, Input::Publish).await?;
+    // The timer publishes maps when depth is slower than their rate, and lets a held frame
+    // go when no state comes for it.
+    let tick_s = mapping.publish_period_s().min(POSE_WAIT_MAX_S / 4.0);
+    node.every(Duration::from_secs_f64(tick_s), Input::Publish);
     info!(
         depth = %node.keys.topic(depth_topic),
         map = %node.keys.topic(Topic::ElevationMap),
         "perception started"
     );
     let started = Instant::now();
+    let mut status_due_s = 0.0;
     loop {
         let event = node.next().await;
         let now_s = started.elapsed().as_secs_f64();
@@ -77,6 +89,10 @@ pub async fn run(args: Args) -> Result<()> {
                 let result = with_sample(&sample, |state: RobotState| mapping.on_state(&state));
                 if let Err(e) = result {
                     warn!(count = mapping.refused, "robot state refused: {e}");
+                }
+                let released = timed(|| mapping.release_held(now_s));
+                if let (Some(result), fuse_ms) = released {
+                    publish(&mut mapping, &publisher, &clock, result.map(Some), fuse_ms).await?;
                 }
             }
             Event::Sample(Input::Calibration, sample) => {
@@ -88,37 +104,60 @@ pub async fn run(args: Args) -> Result<()> {
                 }
             }
             Event::Sample(Input::Image, sample) => {
-                let result = with_sample(&sample, |image: DepthImage| {
-                    mapping.on_depth_image(&image, now_s)
-                });
-                match result {
-                    Ok(map) => publisher.put(&map).await?,
-                    Err(e) => warn!(
-                        count = mapping.refused,
-                        counters = ?mapping.mapper().map(|m| m.counters),
-                        "depth image refused: {e}"
-                    ),
+                let arrived_ns = clock.now_ns();
+                let (image, decode_ms) = timed(|| decode_sample::<DepthImage>(&sample));
+                let arrival = arrival_of(&sample, &clock, arrived_ns, decode_ms);
+                match image {
+                    Ok(image) => {
+                        let (result, fuse_ms) =
+                            timed(|| mapping.on_depth_image(image, arrival, now_s));
+                        publish(&mut mapping, &publisher, &clock, result, fuse_ms).await?;
+                    }
+                    Err(e) => {
+                        mapping.refused += 1;
+                        warn!(count = mapping.refused, "depth image refused: {e}");
+                    }
                 }
             }
             Event::Sample(Input::Cloud, sample) => {
-                let result =
-                    with_sample(&sample, |cloud: PointCloud| mapping.on_cloud(&cloud, now_s));
-                match result {
-                    Ok(map) => publisher.put(&map).await?,
-                    Err(e) => warn!(
-                        count = mapping.refused,
-                        counters = ?mapping.mapper().map(|m| m.counters),
-                        "cloud refused: {e}"
-                    ),
+                let arrived_ns = clock.now_ns();
+                let (cloud, decode_ms) = timed(|| decode_sample::<PointCloud>(&sample));
+                let arrival = arrival_of(&sample, &clock, arrived_ns, decode_ms);
+                match cloud {
+                    Ok(cloud) => {
+                        let (result, fuse_ms) = timed(|| mapping.on_cloud(cloud, arrival, now_s));
+                        publish(&mut mapping, &publisher, &clock, result, fuse_ms).await?;
+                    }
+                    Err(e) => {
+                        mapping.refused += 1;
+                        warn!(count = mapping.refused, "cloud refused: {e}");
+                    }
                 }
             }
             Event::Tick(_) => {
+                if let (Some(result), fuse_ms) = timed(|| mapping.release_held(now_s)) {
+                    publish(&mut mapping, &publisher, &clock, result.map(Some), fuse_ms).await?;
+                }
                 if let Some(map) = mapping.on_tick(now_s, clock.now_ns()) {
                     publisher.put(&map).await?;
                 }
+                if now_s >= status_due_s {
+                    status_due_s = now_s + STATUS_PERIOD_S;
+                    status_out.put(&mapping.status(clock.now_ns())).await?;
+                }
+            }
+            Event::Query(_, query) => {
+                let status = mapping.status(clock.now_ns());
+                let reply = query
+                    .reply(query.key_expr().clone(), messages::encode(&status))
+                    .encoding(encoding_of::<PerceptionStatus>())
+                    .await;
+                if let Err(e) = reply {
+                    warn!("query reply failed: {e}");
+                }
             }
             Event::Stop => break,
-            Event::Sample(Input::Publish, _) | Event::Query(..) | Event::Local(()) => {}
+            Event::Sample(Input::Publish, _) | Event::Local(()) => {}
         }
     }
     info!(
@@ -127,5 +166,53 @@ pub async fn run(args: Args) -> Result<()> {
         "perception stopping"
     );
     node.close().await?;
+    Ok(())
+}
+
+/// `f`'s result and how long it took, milliseconds.
+fn timed<R>(f: impl FnOnce() -> R) -> (R, f64) {
+    let start = Instant::now();
+    let result = f();
+    (result, start.elapsed().as_secs_f64() * 1e3)
+}
+
+/// A depth sample's times as it came, on the stamps' clock.
+fn arrival_of(
+    sample: &zenoh::sample::Sample,
+    clock: &Clock,
+    arrived_ns: u64,
+    decode_ms: f64,
+) -> Arrival {
+    Arrival {
+        put_ns: put_wall_ns(sample).map(|wall_ns| clock.at(wall_ns)),
+        arrived_ns,
+        decode_ms,
+    }
+}
+
+/// A fused input's map out, and its times into the status; a refusal logged.
+async fn publish(
+    mapping: &mut MappingLoop,
+    publisher: &MessagePublisher<ElevationMap>,
+    clock: &Clock,
+    result: Result<Option<Fused>, Refused>,
+    fuse_ms: f64,
+) -> Result<()> {
+    match result {
+        Ok(Some(fused)) => {
+            let start = Instant::now();
+            publisher.put(&fused.map).await?;
+            let publish_ms = start.elapsed().as_secs_f64() * 1e3;
+            let stamp_ns = fused.map.0.header.timestamp.as_nanos();
+            let exposure_to_map_ms = (clock.now_ns() as f64 - stamp_ns as f64) / 1e6;
+            mapping.record(&fused, fuse_ms, publish_ms, exposure_to_map_ms);
+        }
+        Ok(None) => {}
+        Err(e) => warn!(
+            count = mapping.refused,
+            counters = ?mapping.mapper().map(|m| m.counters),
+            "depth refused: {e}"
+        ),
+    }
     Ok(())
 }

@@ -140,9 +140,8 @@ pub async fn run(args: Args) -> Result<()> {
         match node.next().await {
             Event::Sample(Topics::Plan, sample) => match decode_sample::<StepPlan>(&sample) {
                 Ok(plan) => {
-                    let latency_ms = sample.timestamp().map(|t| {
-                        let sent_ns = t.get_time().to_duration().as_nanos() as f64;
-                        (hexapod_node::clock::wall_now_ns() as f64 - sent_ns) / 1e6
+                    let latency_ms = hexapod_node::put_wall_ns(&sample).map(|sent_ns| {
+                        (hexapod_node::clock::wall_now_ns() as f64 - sent_ns as f64) / 1e6
                     });
                     let _ = inputs.send(Input::Plan(Box::new(plan), latency_ms));
                 }

@@ -132,6 +132,32 @@ fn assert_safe_walk_of(
         latency["max"].as_f64().unwrap(),
     );
     assert!(p50 > 0.0 && p50 <= max, "perception latency {latency}");
+    // Its stages, from perception's status: every frame fused took its camera time (the
+    // rendering) and more on its way to the map, which the total holds.
+    let stages = &report["perception_stages_ms"];
+    assert!(stages["inputs_fused"].as_u64().unwrap() > 0, "{stages}");
+    let stage = |name: &str, q: &str| stages[name][q].as_f64().unwrap();
+    for name in [
+        "camera",
+        "transport",
+        "decode",
+        "pose_wait",
+        "fuse",
+        "publish",
+    ] {
+        assert!(
+            stage(name, "p50") >= 0.0 && stage(name, "p50") <= stage(name, "max"),
+            "{name}: {stages}"
+        );
+    }
+    assert!(
+        stage("camera", "p50") > 0.0 && stage("fuse", "p50") > 0.0,
+        "{stages}"
+    );
+    assert!(
+        stage("exposure_to_map", "p50") >= stage("camera", "p50"),
+        "{stages}"
+    );
     let speed = report["speed_m_s"].as_f64().unwrap();
     let expected = report["distance_m"].as_f64().unwrap() / report["duration_s"].as_f64().unwrap();
     assert!((speed - expected).abs() < 1e-9 && speed > 0.0);
@@ -194,6 +220,7 @@ fn the_stack_crosses_clustered_obstacles_and_the_recording_reads_back() {
         ("sensors/depth/calibration", "foxglove.CameraCalibration"),
         ("sensors/imu", "hexapod.Imu"),
         ("perception/elevation_map", "foxglove.Grid"),
+        ("perception/status", "hexapod.PerceptionStatus"),
         ("planner/step_plan", "hexapod.StepPlan"),
         ("planner/debug/cost_map", "foxglove.Grid"),
         ("planner/debug/footholds", "hexapod.Footholds"),
