@@ -76,16 +76,28 @@ pub fn asc(data: &[u8]) {
     }
 }
 
-/// The virtual CAN bus's burst decoder. A burst it accepts holds at least one classic frame,
-/// and is exactly what the encoder makes of its frames: the wire form has one spelling.
+/// The virtual CAN bus's burst decoder. A burst it accepts names each bus once, holds at least
+/// one classic frame for each, and is exactly what the encoder makes of its buses' frames: the
+/// wire form has one spelling.
 pub fn can_burst(data: &[u8]) {
-    if let Some((sender, frames)) = burst::decode(data) {
-        assert!(!frames.is_empty());
-        for frame in &frames {
-            assert!(frame.id() <= hexapod_bridge::CanFrame::MAX_ID);
-            assert!(frame.data().len() <= 8);
+    if let Some(b) = burst::decode(data) {
+        assert!(!b.buses.is_empty());
+        for (k, bus) in b.buses.iter().enumerate() {
+            assert!(burst::is_valid_interface(bus.interface));
+            assert!(b.buses[..k].iter().all(|o| o.interface != bus.interface));
+            assert!(!bus.frames.is_empty());
+            for frame in &bus.frames {
+                assert!(frame.id() <= hexapod_bridge::CanFrame::MAX_ID);
+                assert!(frame.data().len() <= 8);
+            }
         }
-        assert_eq!(burst::encode(sender, &frames), data, "a second spelling");
+        let again = burst::encode(
+            b.sender_id,
+            b.buses
+                .iter()
+                .map(|bus| (bus.interface, bus.frames.as_slice())),
+        );
+        assert_eq!(again.as_deref(), Ok(data), "a second spelling");
     }
 }
 

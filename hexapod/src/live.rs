@@ -104,14 +104,18 @@ pub fn echo_line(
             "bytes": payload.len(),
             "error": e.to_string(),
         }),
-        None => match hexapod_node::virtual_can::decode(payload) {
-            Some((_, frames)) if key.contains("/can/") => json!({
+        None => match hexapod_node::virtual_can::burst::decode(payload) {
+            // One sender's frames of a cycle, by bus.
+            Some(burst) if key.contains("/can/") => json!({
                 "key": key,
                 "received_ns": received_ns,
-                "can": frames.iter().map(|frame| json!({
-                    "id": format!("0x{:03X}", frame.id()),
-                    "data": frame.data().iter().map(|b| format!("{b:02X}")).collect::<String>(),
-                })).collect::<Vec<_>>(),
+                "can": burst.buses.iter().map(|bus| (
+                    bus.interface.to_string(),
+                    bus.frames.iter().map(|frame| json!({
+                        "id": format!("0x{:03X}", frame.id()),
+                        "data": frame.data().iter().map(|b| format!("{b:02X}")).collect::<String>(),
+                    })).collect::<serde_json::Value>(),
+                )).collect::<serde_json::Map<String, serde_json::Value>>(),
             }),
             _ => json!({
                 "key": key,
@@ -357,25 +361,32 @@ mod tests {
     fn echo_shows_a_virtual_can_burst_as_ids_and_data() {
         let payload = burst_payload();
         let line: serde_json::Value = serde_json::from_str(&echo_line(
-            "hexapod/r1/can/vcan0",
+            "hexapod/r1/can/frames",
             "zenoh/bytes",
             &payload,
             None,
             0,
         ))
         .unwrap();
-        assert_eq!(line["can"][0]["id"], "0x201");
-        assert_eq!(line["can"][0]["data"], "0F00");
-        assert_eq!(line["can"][1]["id"], "0x080");
-        assert_eq!(line["can"][1]["data"], "");
-        assert!(line["can"].get(2).is_none());
+        let vcan0 = &line["can"]["vcan0"];
+        assert_eq!(vcan0[0]["id"], "0x201");
+        assert_eq!(vcan0[0]["data"], "0F00");
+        assert_eq!(vcan0[1]["id"], "0x080");
+        assert_eq!(vcan0[1]["data"], "");
+        assert!(vcan0.get(2).is_none());
+        assert_eq!(line["can"]["vcan1"][0]["id"], "0x080");
+        assert_eq!(line["can"].as_object().unwrap().len(), 2);
     }
 
-    /// A burst as the virtual bus carries it (sender id, then each frame's id, length and
-    /// data): an RPDO to node 1 with controlword 0x000F, then a SYNC.
+    /// A burst as the virtual buses carry it (sender id, then each bus's name, frame count
+    /// and frames, each its id, length and data): on vcan0 an RPDO to node 1 with controlword
+    /// 0x000F, then a SYNC; on vcan1 a SYNC.
     fn burst_payload() -> Vec<u8> {
         let mut payload = 9u64.to_le_bytes().to_vec();
+        payload.extend([5, b'v', b'c', b'a', b'n', b'0', 2, 0]);
         payload.extend([0x01, 0x02, 2, 0x0F, 0x00]);
+        payload.extend([0x80, 0x00, 0]);
+        payload.extend([5, b'v', b'c', b'a', b'n', b'1', 1, 0]);
         payload.extend([0x80, 0x00, 0]);
         payload
     }

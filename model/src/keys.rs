@@ -220,10 +220,10 @@ impl Keys {
         format!("{ROOT}/{}/**", self.robot_id)
     }
 
-    /// The virtual CAN bus of an interface name (hosts without SocketCAN), e.g.
-    /// `hexapod/r1/can/vcan0`.
-    pub fn virtual_can(&self, interface: &str) -> Option<String> {
-        is_valid_chunk(interface).then(|| format!("{ROOT}/{}/can/{interface}", self.robot_id))
+    /// The virtual CAN buses (hosts without SocketCAN): one key for every bus of the robot,
+    /// each message one sender's frames of a cycle for all its buses, `hexapod/r1/can/frames`.
+    pub fn virtual_can(&self) -> String {
+        format!("{ROOT}/{}/can/frames", self.robot_id)
     }
 
     /// The topic a concrete key belongs to, if it is one of this robot's data keys.
@@ -251,7 +251,7 @@ mod tests {
         assert_eq!(Topic::StepPlan.publisher(), Process::Planner);
         assert_eq!(Topic::RobotState.publisher(), Process::Servo);
         assert_eq!(parse_topic("hexapod/r1/alive/servo"), None);
-        assert_eq!(parse_topic("hexapod/r1/can/vcan0"), None);
+        assert_eq!(parse_topic("hexapod/r1/can/frames"), None);
         assert_eq!(parse_topic("other/r1/servo/state"), None);
         assert_eq!(parse_topic("hexapod/servo/state"), None);
     }
@@ -282,7 +282,7 @@ mod tests {
         let keys = Keys::new("robot-7").unwrap();
         let mut all: Vec<String> = Topic::ALL.iter().map(|t| keys.topic(*t)).collect();
         all.extend(Process::ALL.iter().map(|p| keys.alive(*p)));
-        all.push(keys.virtual_can("vcan0").unwrap());
+        all.push(keys.virtual_can());
         for key in &all {
             for chunk in key.split('/') {
                 assert!(is_valid_chunk(chunk), "bad chunk `{chunk}` in {key}");

@@ -208,7 +208,7 @@ mod tests {
             .into_iter()
             .all(|who| !may_put(who, &theirs, &acl)));
         // The buses: the two ends only.
-        let bus = keys.virtual_can("can0").unwrap();
+        let bus = keys.virtual_can();
         let ends: Vec<&str> = client_identities()
             .into_iter()
             .filter(|who| may_put(who, &bus, &acl))

@@ -2,11 +2,11 @@
 //! chosen explicitly, and the exit status from the result.
 
 use hexapod_bridge::socketcan_transport::SocketCanTransport;
-use hexapod_bridge::transport::{CanTransport, TransportError};
+use hexapod_bridge::transport::{CanBuses, CanTransport, EachBus, TransportError};
 use hexapod_model::keys::Keys;
 use tracing::{info, warn};
 
-use crate::virtual_can::VirtualCanTransport;
+use crate::virtual_can::{VirtualCanBuses, VirtualCanTransport};
 
 /// `tracing` to stderr, filtered by `RUST_LOG` (default `info`, Zenoh's own logs at `warn`).
 pub fn init_tracing() {
@@ -82,6 +82,38 @@ impl TransportChoice {
                 Box::new(VirtualCanTransport::open(session, keys, interface)?)
             }
         })
+    }
+
+    /// Open a robot's buses `interfaces` as one endpoint: on the virtual bus, one message per
+    /// direction per cycle for all of them.
+    pub fn open_buses(
+        self,
+        session: Option<&zenoh::Session>,
+        keys: &Keys,
+        interfaces: &[String],
+    ) -> Result<Box<dyn CanBuses>, TransportError> {
+        Ok(match self {
+            TransportChoice::Socketcan => {
+                let mut each: Vec<Box<dyn CanTransport>> = Vec::with_capacity(interfaces.len());
+                for interface in interfaces {
+                    each.push(Box::new(SocketCanTransport::open(interface)?));
+                }
+                Box::new(EachBus::new(each))
+            }
+            TransportChoice::Virtual => {
+                let session = session.ok_or_else(|| TransportError::Bus {
+                    interface: interfaces.join(","),
+                    detail: "the virtual bus needs a Zenoh session".into(),
+                })?;
+                Box::new(VirtualCanBuses::open(session, keys, interfaces)?)
+            }
+        })
+    }
+
+    /// The buses `interfaces` named, with [`TransportChoice::hint`]: the context of a failure to
+    /// open them.
+    pub fn naming(self, interfaces: &[String]) -> String {
+        format!("CAN interfaces {}{}", interfaces.join(", "), self.hint())
     }
 
     /// What to say when it cannot be opened.

@@ -1,51 +1,68 @@
 //! A virtual CAN bus for hosts without SocketCAN: frames between processes on one machine over
-//! Zenoh, one key per bus (`hexapod/<id>/can/<interface>`), with the semantics of a broadcast
-//! bus (every other endpoint receives every frame, in order from each sender; no endpoint hears
-//! itself). It says it is virtual ([`TransportKind::Virtual`]), so it is never mistaken for
-//! SocketCAN.
+//! Zenoh, with the semantics of broadcast buses (every other endpoint on a bus receives every
+//! frame, in order from each sender; no endpoint hears itself). It says it is virtual
+//! ([`TransportKind::Virtual`]), so it is never mistaken for SocketCAN.
 //!
-//! Payload: the sender's endpoint id (u64 LE), then one or more frames, each its identifier
-//! (u16 LE), its length (u8, 0-8) and its data bytes. A cycle's frames for one bus (a master's
-//! targets and SYNC, a drive's answers) travel as one message: a loaded host then carries a
-//! few hundred messages a second per bus rather than thousands, and the frames of a burst
-//! cannot be reordered or split. They go at Zenoh's real-time priority, ahead of the clouds and
-//! maps that share the link.
+//! All of a robot's buses share one key (`hexapod/<id>/can/frames`), and an endpoint sends a
+//! cycle's frames for all its buses as one message ([`hexapod_bridge::burst`]): the servo's
+//! targets and SYNCs for six buses, or the six buses' answers, are one put each way per cycle,
+//! not six. At 1 kHz a loaded two-core host then carries two messages a millisecond between
+//! the servo and the simulated drives rather than twelve, and a cycle's frames cannot be
+//! reordered or split. They go at Zenoh's real-time priority, ahead of the images and maps
+//! that share the link. Shared memory is not used: a cycle's burst is a few hundred bytes, and
+//! Zenoh's cost is per message, not per byte, at that size.
 
 use std::collections::VecDeque;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
-use hexapod_bridge::transport::{CanTransport, Received, TransportError, TransportKind};
+pub use hexapod_bridge::burst;
+use hexapod_bridge::burst::EncodeError;
+use hexapod_bridge::transport::{
+    BusError, CanBuses, CanTransport, Received, TransportError, TransportKind,
+};
 use hexapod_bridge::CanFrame;
 use hexapod_model::keys::Keys;
+use tracing::warn;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::sample::Sample;
 use zenoh::Wait;
 
-/// One endpoint on a virtual bus.
-pub struct VirtualCanTransport {
-    interface: String,
+/// One endpoint on a robot's virtual buses: the buses it is on, by interface name.
+pub struct VirtualCanBuses {
+    interfaces: Vec<String>,
     sender_id: u64,
     publisher: Publisher<'static>,
     subscriber: Subscriber<FifoChannelHandler<Sample>>,
-    /// Frames of a received burst not yet handed out.
-    pending: VecDeque<Received>,
+    /// Frames of received bursts not yet handed out, with their bus.
+    pending: VecDeque<(usize, Received)>,
+    /// Messages on the key that were not valid bursts.
+    refused: u64,
 }
 
-impl VirtualCanTransport {
-    /// Join the virtual bus `interface` of this robot through `session`.
+impl VirtualCanBuses {
+    /// Join the virtual buses `interfaces` of this robot through `session`.
     pub fn open(
         session: &zenoh::Session,
         keys: &Keys,
-        interface: &str,
+        interfaces: &[String],
     ) -> Result<Self, TransportError> {
+        let all = interfaces.join(",");
         let bus_error = |detail: String| TransportError::Bus {
-            interface: interface.to_string(),
+            interface: all.clone(),
             detail,
         };
-        let key = keys
-            .virtual_can(interface)
-            .ok_or_else(|| bus_error(format!("`{interface}` cannot be a key chunk")))?;
+        for (k, interface) in interfaces.iter().enumerate() {
+            if !burst::is_valid_interface(interface) {
+                return Err(bus_error(format!(
+                    "`{interface}` is not an interface name (1-255 bytes)"
+                )));
+            }
+            if interfaces[..k].contains(interface) {
+                return Err(bus_error(format!("`{interface}` named twice")));
+            }
+        }
+        let key = keys.virtual_can();
         let publisher = session
             .declare_publisher(key.clone())
             .congestion_control(zenoh::qos::CongestionControl::Block)
@@ -68,20 +85,187 @@ impl VirtualCanTransport {
         });
         let sender_id = hash ^ NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         Ok(Self {
-            interface: interface.to_string(),
+            interfaces: interfaces.to_vec(),
             sender_id,
             publisher,
             subscriber,
             pending: VecDeque::new(),
+            refused: 0,
         })
+    }
+
+    /// Messages on the buses' key that were not valid bursts, so far.
+    pub fn bursts_refused(&self) -> u64 {
+        self.refused
+    }
+
+    /// One message with each bus's frames; nothing when no bus has any.
+    fn publish<'a>(
+        &self,
+        buses: impl IntoIterator<Item = (&'a str, &'a [CanFrame])>,
+    ) -> Result<(), String> {
+        let payload =
+            burst::encode(self.sender_id, buses).map_err(|e: EncodeError| e.to_string())?;
+        if burst::is_empty(&payload) {
+            return Ok(());
+        }
+        self.publisher
+            .put(payload)
+            .wait()
+            .map_err(|e| e.to_string())
+    }
+
+    /// The frames of one received message that are on our buses, queued.
+    fn take(&mut self, sample: &Sample) {
+        let payload = sample.payload().to_bytes();
+        let Some(burst) = burst::decode(&payload) else {
+            self.refused += 1;
+            if self.refused == 1 || self.refused % 1000 == 0 {
+                warn!(
+                    key = %sample.key_expr(),
+                    bytes = payload.len(),
+                    refused = self.refused,
+                    "virtual CAN: a message that is not a valid burst, dropped"
+                );
+            }
+            return;
+        };
+        if burst.sender_id == self.sender_id {
+            return;
+        }
+        let timestamp_ns = crate::put_wall_ns(sample);
+        for on_bus in burst.buses {
+            // Buses we are not on are not ours to hear.
+            let Some(bus) = self.interfaces.iter().position(|i| i == on_bus.interface) else {
+                continue;
+            };
+            self.pending.extend(on_bus.frames.into_iter().map(|frame| {
+                (
+                    bus,
+                    Received {
+                        frame,
+                        timestamp_ns,
+                    },
+                )
+            }));
+        }
+    }
+
+    /// Wait until a message comes or `timeout` passes; what it holds for us is queued.
+    fn receive(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        let sample = self
+            .subscriber
+            .recv_timeout(timeout)
+            .map_err(|_| TransportError::Closed {
+                interface: self.interfaces.join(","),
+            })?;
+        if let Some(sample) = sample {
+            self.take(&sample);
+        }
+        Ok(())
+    }
+
+    /// Queue what has come, without waiting.
+    fn receive_ready(&mut self) -> Result<(), TransportError> {
+        loop {
+            match self.subscriber.try_recv() {
+                Ok(Some(sample)) => self.take(&sample),
+                Ok(None) => return Ok(()),
+                Err(_) => {
+                    return Err(TransportError::Closed {
+                        interface: self.interfaces.join(","),
+                    })
+                }
+            }
+        }
+    }
+
+    /// Every bus's error: the key's put or subscriber failed for all of them at once.
+    fn on_every_bus(&self, detail: impl Fn(&str) -> TransportError) -> Vec<BusError> {
+        self.interfaces
+            .iter()
+            .enumerate()
+            .map(|(bus, interface)| BusError {
+                bus,
+                error: detail(interface),
+            })
+            .collect()
     }
 }
 
-pub use hexapod_bridge::burst::{decode, encode};
+impl CanBuses for VirtualCanBuses {
+    fn kind(&self) -> TransportKind {
+        TransportKind::Virtual
+    }
+
+    fn interfaces(&self) -> &[String] {
+        &self.interfaces
+    }
+
+    fn send_bursts(&mut self, bursts: &[Vec<CanFrame>]) -> Vec<BusError> {
+        let buses = self
+            .interfaces
+            .iter()
+            .zip(bursts)
+            .map(|(i, b)| (i.as_str(), b.as_slice()));
+        match self.publish(buses) {
+            Ok(()) => Vec::new(),
+            Err(detail) => self.on_every_bus(|interface| TransportError::Bus {
+                interface: interface.to_string(),
+                detail: detail.clone(),
+            }),
+        }
+    }
+
+    fn drain(&mut self, sink: &mut dyn FnMut(usize, Received)) -> Vec<BusError> {
+        let closed = self.receive_ready().is_err();
+        for (bus, received) in self.pending.drain(..) {
+            sink(bus, received);
+        }
+        match closed {
+            false => Vec::new(),
+            true => self.on_every_bus(|interface| TransportError::Closed {
+                interface: interface.to_string(),
+            }),
+        }
+    }
+
+    fn wait(&mut self, bus: usize, timeout: Duration) -> Result<(), BusError> {
+        // One queue for every bus: whatever comes first ends the wait.
+        if !self.pending.is_empty() {
+            return Ok(());
+        }
+        self.receive(timeout)
+            .map_err(|error| BusError { bus, error })
+    }
+}
+
+/// One bus of the virtual buses, for an endpoint on a single bus (a drive process).
+pub struct VirtualCanTransport {
+    buses: VirtualCanBuses,
+}
+
+impl VirtualCanTransport {
+    /// Join the virtual bus `interface` of this robot through `session`.
+    pub fn open(
+        session: &zenoh::Session,
+        keys: &Keys,
+        interface: &str,
+    ) -> Result<Self, TransportError> {
+        Ok(Self {
+            buses: VirtualCanBuses::open(session, keys, &[interface.to_string()])?,
+        })
+    }
+
+    /// Messages on the buses' key that were not valid bursts, so far.
+    pub fn bursts_refused(&self) -> u64 {
+        self.buses.bursts_refused()
+    }
+}
 
 impl CanTransport for VirtualCanTransport {
     fn interface(&self) -> &str {
-        &self.interface
+        &self.buses.interfaces[0]
     }
 
     fn kind(&self) -> TransportKind {
@@ -93,47 +277,27 @@ impl CanTransport for VirtualCanTransport {
     }
 
     fn send_burst(&mut self, frames: &[CanFrame]) -> Result<(), TransportError> {
-        if frames.is_empty() {
-            return Ok(());
-        }
-        self.publisher
-            .put(encode(self.sender_id, frames))
-            .wait()
-            .map_err(|e| TransportError::Bus {
-                interface: self.interface.clone(),
-                detail: e.to_string(),
+        let interface = self.buses.interfaces[0].as_str();
+        self.buses
+            .publish([(interface, frames)])
+            .map_err(|detail| TransportError::Bus {
+                interface: interface.to_string(),
+                detail,
             })
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
-        let deadline = std::time::Instant::now() + timeout;
+        let deadline = Instant::now() + timeout;
         loop {
-            if let Some(r) = self.pending.pop_front() {
-                return Ok(Some(r));
+            if let Some((_, received)) = self.buses.pending.pop_front() {
+                return Ok(Some(received));
             }
-            let left = deadline.saturating_duration_since(std::time::Instant::now());
-            let sample =
-                self.subscriber
-                    .recv_timeout(left)
-                    .map_err(|_| TransportError::Closed {
-                        interface: self.interface.clone(),
-                    })?;
-            let Some(sample) = sample else {
-                return Ok(None);
-            };
-            // Bursts that do not decode, and our own, are not on the bus for us.
-            let Some((sender, frames)) = decode(&sample.payload().to_bytes()) else {
-                continue;
-            };
-            if sender == self.sender_id {
-                continue;
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                self.buses.receive_ready()?;
+                return Ok(self.buses.pending.pop_front().map(|(_, r)| r));
             }
-            let timestamp_ns = crate::put_wall_ns(&sample);
-            self.pending
-                .extend(frames.into_iter().map(|frame| Received {
-                    frame,
-                    timestamp_ns,
-                }));
+            self.buses.receive(left)?;
         }
     }
 }

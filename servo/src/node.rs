@@ -8,7 +8,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use hexapod_bridge::transport::CanTransport;
+use hexapod_bridge::transport::{BusError, CanBuses};
 use hexapod_model::keys::{Process, Topic};
 use hexapod_model::messages::{Imu, OperatorVerb, RobotState, ServoStatus, StepComplete, StepPlan};
 use hexapod_model::{RobotKinematics, YawPitchRoll};
@@ -91,14 +91,11 @@ pub async fn run(args: Args) -> Result<()> {
         .filter(|v| v.iter().all(|x| x.is_finite()))
         .context("--start: give X,Y,YAW (three finite numbers)")?;
     let layouts = BusLayout::of_robot(&set.robot)?;
-    let mut transports = Vec::with_capacity(layouts.len());
-    for bus in &layouts {
-        let transport = args
-            .transport
-            .open(Some(&node.session), &node.keys, &bus.interface)
-            .with_context(|| format!("CAN interface {}{}", bus.interface, args.transport.hint()))?;
-        transports.push(transport);
-    }
+    let interfaces: Vec<String> = layouts.iter().map(|b| b.interface.clone()).collect();
+    let buses = args
+        .transport
+        .open_buses(Some(&node.session), &node.keys, &interfaces)
+        .with_context(|| args.transport.naming(&interfaces))?;
     let transport_name = format!("{:?}", args.transport).to_lowercase();
     info!(transport = %transport_name, buses = layouts.len(), "servo starting");
     let start = StartPose {
@@ -115,7 +112,7 @@ pub async fn run(args: Args) -> Result<()> {
         .name("servo-control".into())
         .spawn(move || {
             hexapod_node::process::apply_realtime("control thread", realtime.0, realtime.1);
-            let result = control_thread(servo, transports, inputs_rx, &events, clock);
+            let result = control_thread(servo, buses, inputs_rx, &events, clock);
             // The thread's end is an event too: the node stops on it.
             events.send_last(Control::Ended);
             result
@@ -276,12 +273,12 @@ fn log(event: &ServoEvent) {
     }
 }
 
-/// The control thread: moves frames between the transports and the loop, inputs in and
+/// The control thread: moves frames between the buses and the loop, inputs in and
 /// events out, on absolute deadlines. Ends when the inputs close (the process is stopping),
 /// with every drive quick-stopped, or when the bring-up fails.
 fn control_thread(
     mut servo: ServoLoop,
-    mut transports: Vec<Box<dyn CanTransport>>,
+    mut buses: Box<dyn CanBuses>,
     inputs: mpsc::Receiver<Input>,
     events: &LocalSender<Topics, Control>,
     clock: Clock,
@@ -305,7 +302,7 @@ fn control_thread(
                 Err(mpsc::TryRecvError::Empty) => break,
                 Err(mpsc::TryRecvError::Disconnected) => {
                     servo.stop(&mut out);
-                    send(&mut servo, &mut transports, &out);
+                    send(&mut servo, buses.as_mut(), &out);
                     for event in out.events.drain(..) {
                         events.send(Control::Event(event));
                     }
@@ -321,28 +318,16 @@ fn control_thread(
         // this cycle rather than hold for the next.
         let wait_until = cycle_start + period / 2;
         loop {
-            for (b, transport) in transports.iter_mut().enumerate() {
-                loop {
-                    match transport.recv(Duration::ZERO) {
-                        Ok(Some(r)) => servo.receive(b, &r.frame, now),
-                        Ok(None) => break,
-                        Err(e) => {
-                            servo.bus_error(b, &e.to_string());
-                            break;
-                        }
-                    }
-                }
-            }
+            let errors = buses.drain(&mut |b, r| servo.receive(b, &r.frame, now));
+            report(&mut servo, errors);
             let left = wait_until.saturating_duration_since(Instant::now());
-            // Wait on a bus still owing answers (not a polling sleep); the others are
-            // drained on the next pass.
+            // Wait on a bus still owing answers (not a polling sleep); what comes is drained
+            // on the next pass.
             let Some(b) = servo.awaiting_answers().filter(|_| !left.is_zero()) else {
                 break;
             };
-            match transports[b].recv(left) {
-                Ok(Some(r)) => servo.receive(b, &r.frame, now),
-                Ok(None) => {}
-                Err(e) => servo.bus_error(b, &e.to_string()),
+            if let Err(e) = buses.wait(b, left) {
+                report(&mut servo, vec![e]);
             }
         }
         // The cycle's own time runs from here: the wait for feedback is the bus's.
@@ -355,7 +340,7 @@ fn control_thread(
             },
             &mut out,
         )?;
-        send(&mut servo, &mut transports, &out);
+        send(&mut servo, buses.as_mut(), &out);
         for event in out.events.drain(..) {
             events.send(Control::Event(event));
         }
@@ -373,14 +358,15 @@ fn control_thread(
     }
 }
 
-/// Each bus's burst; a bus that fails to send is a fault of the loop's (which quick-stops).
-fn send(servo: &mut ServoLoop, transports: &mut [Box<dyn CanTransport>], out: &Outbox) {
-    for (b, burst) in out.bursts.iter().enumerate() {
-        if burst.is_empty() {
-            continue;
-        }
-        if let Err(e) = transports[b].send_burst(burst) {
-            servo.bus_error(b, &e.to_string());
-        }
+/// Every bus's burst of the cycle, together; a bus that fails to send is a fault of the loop's
+/// (which quick-stops).
+fn send(servo: &mut ServoLoop, buses: &mut dyn CanBuses, out: &Outbox) {
+    let errors = buses.send_bursts(&out.bursts);
+    report(servo, errors);
+}
+
+fn report(servo: &mut ServoLoop, errors: Vec<BusError>) {
+    for e in errors {
+        servo.bus_error(e.bus, &e.error.to_string());
     }
 }

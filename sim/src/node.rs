@@ -16,7 +16,7 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use hexapod_bridge::canopen::NodeId;
 use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
-use hexapod_bridge::transport::CanTransport;
+use hexapod_bridge::transport::CanBuses;
 use hexapod_model::config::ConfigSet;
 use hexapod_model::keys::{Process, Topic};
 use hexapod_model::{LegId, RobotModel};
@@ -48,6 +48,10 @@ pub struct Args {
     pub start: Option<String>,
     #[arg(long, value_enum, default_value = "virtual")]
     pub transport: TransportChoice,
+    /// Run the drive loop (the simulated drives' own timing, which real drives keep in
+    /// hardware) under SCHED_FIFO at this priority (1-99), where permitted.
+    #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub rt_priority: Option<i32>,
 }
 
 /// The camera thread's nice value: below the drive loop's.
@@ -85,12 +89,6 @@ pub fn start_pose(
     Ok((x, y, yaw_deg.to_radians()))
 }
 
-/// One CAN bus of the robot: its name and transport.
-struct Bus {
-    name: String,
-    transport: Box<dyn CanTransport>,
-}
-
 pub fn main(args: Args) -> Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -110,29 +108,16 @@ pub fn main(args: Args) -> Result<()> {
     // The drives, at the RCMKM standstill, on their buses.
     let standstill = model.screws_from_leg(&model.rcmkm_leg_m)?;
     let c = &set.robot;
-    let mut buses: Vec<Bus> = Vec::new();
+    let mut interfaces: Vec<String> = Vec::new();
     let mut drives: Vec<BusDrives> = Vec::new();
     for leg in LegId::all() {
         let hip = &c.legs[leg.index()];
-        let k = match buses.iter().position(|b| b.name == hip.can_interface) {
+        let k = match interfaces.iter().position(|i| *i == hip.can_interface) {
             Some(k) => k,
             None => {
-                let transport = args
-                    .transport
-                    .open(Some(&session), &keys, &hip.can_interface)
-                    .with_context(|| {
-                        format!(
-                            "CAN interface {}{}",
-                            hip.can_interface,
-                            args.transport.hint()
-                        )
-                    })?;
-                buses.push(Bus {
-                    name: hip.can_interface.clone(),
-                    transport,
-                });
+                interfaces.push(hip.can_interface.clone());
                 drives.push(Vec::new());
-                buses.len() - 1
+                interfaces.len() - 1
             }
         };
         for (s, n) in hip.node_ids.iter().enumerate() {
@@ -140,6 +125,10 @@ pub fn main(args: Args) -> Result<()> {
             drives[k].push((drive, leg.index(), s));
         }
     }
+    let buses = args
+        .transport
+        .open_buses(Some(&session), &keys, &interfaces)
+        .with_context(|| args.transport.naming(&interfaces))?;
     let robot = TrueRobot::of(&model, &set)?;
     info!(truth = ?robot.summary(), "sim: the true robot");
     let world = World::on_stand(
@@ -156,8 +145,8 @@ pub fn main(args: Args) -> Result<()> {
     info!(
         terrain = %terrain_spec,
         x, y, yaw_deg = yaw.to_degrees(),
-        transport = %buses[0].transport.kind(),
-        buses = buses.len(),
+        transport = %buses.kind(),
+        buses = interfaces.len(),
         "sim: robot on its stand"
     );
 
@@ -166,10 +155,19 @@ pub fn main(args: Args) -> Result<()> {
     let camera = DepthCamera::from_config(&set.sim.camera, &set.robot.camera, set.sim.terrain.seed);
     let loop_set = set.clone();
     let loop_stop = stop.clone();
+    let rt_priority = args.rt_priority;
     let sim = std::thread::Builder::new()
         .name("sim".into())
         .spawn(move || {
-            let result = simulate(&loop_set, plant, buses, camera, &out_tx, &loop_stop);
+            let result = simulate(
+                &loop_set,
+                plant,
+                buses,
+                camera,
+                &out_tx,
+                &loop_stop,
+                rt_priority,
+            );
             out_tx.send_last(Outgoing::Ended);
             result
         })?;
@@ -212,14 +210,16 @@ pub fn main(args: Args) -> Result<()> {
     result
 }
 
-/// The simulation loop at the drives' cycle rate on absolute deadlines.
+/// The simulation loop: a cycle for each of the servo's SYNCs, and at the drives' cycle rate on
+/// absolute deadlines while none come.
 fn simulate(
     set: &ConfigSet,
     mut plant: Plant,
-    mut buses: Vec<Bus>,
+    mut buses: Box<dyn CanBuses>,
     camera: DepthCamera,
     out: &LocalSender<(), Outgoing>,
     stop: &AtomicBool,
+    rt_priority: Option<i32>,
 ) -> Result<()> {
     // The cycle and every time the drives see run on the simulated clock (sim.toml's time
     // scale); the loop waits the wall-clock share of a period.
@@ -249,38 +249,54 @@ fn simulate(
             }
         })?;
 
+    // Real time for this thread only, after the camera's has started: a thread inherits its
+    // creator's policy, and the rendering is to yield to everything.
+    hexapod_node::process::apply_realtime("drive loop", rt_priority, None);
     let start = Instant::now();
     let ms = |at: Instant| clock.simulated(at.duration_since(start)).as_millis() as u64;
-    send_all(&mut buses, plant.boot(0))?;
+    send_all(buses.as_mut(), plant.boot(0))?;
     let mut deadline = start + period;
     let mut plant_clock = crate::PlantClock::new(start, period);
     let mut cycle: u64 = 0;
     let mut failure_logged = false;
     let mut last_contacts = [true; 6];
-    let mut received: Vec<Vec<hexapod_bridge::CanFrame>> = vec![Vec::new(); buses.len()];
+    let mut received: Vec<Vec<hexapod_bridge::CanFrame>> =
+        vec![Vec::new(); buses.interfaces().len()];
+    let n_buses = buses.interfaces().len();
+    let mut synced = vec![false; n_buses];
     while !stop.load(Ordering::Relaxed) {
-        // The drives answer at the cycle, so the loop sleeps to the deadline and then takes
-        // every bus's frames; the cycle applies them SYNC by SYNC.
-        std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
-        for (b, bus) in buses.iter_mut().enumerate() {
-            loop {
-                match bus.transport.recv(Duration::ZERO) {
-                    Ok(Some(r)) => received[b].push(r.frame),
-                    Ok(None) => break,
-                    Err(e) => {
-                        warn!(bus = %bus.name, "{e}");
-                        break;
-                    }
-                }
+        // The drives answer a SYNC as it comes, as real drives do: the cycle runs once every
+        // bus has its SYNC (on the virtual bus they come in one message), or at the deadline
+        // when none comes (before the servo's first, after it is gone), so that the drives
+        // keep time on their own.
+        synced.iter_mut().for_each(|s| *s = false);
+        loop {
+            let errors = buses.drain(&mut |b, r| {
+                synced[b] |= crate::plant::is_sync(&r.frame);
+                received[b].push(r.frame);
+            });
+            for e in errors {
+                warn!("{e}");
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            let Some(b) = synced.iter().position(|s| !s).filter(|_| !left.is_zero()) else {
+                break;
+            };
+            if let Err(e) = buses.wait(b, left) {
+                // A closed bus: the deadline keeps the time, not the bus.
+                warn!("{e}");
+                std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
+                break;
             }
         }
+        let on_sync = synced.iter().all(|s| *s);
         let elapsed_s = plant_clock.step_s() * clock.scale();
-        let now = ms(deadline);
-        let output = plant.cycle(&received, now, elapsed_s, sensors.world_due(cycle));
+        let now = ms(Instant::now());
+        let output = plant.cycle(&received, now, elapsed_s, true);
         for r in received.iter_mut() {
             r.clear();
         }
-        send_all(&mut buses, output.frames)?;
+        send_all(buses.as_mut(), output.frames)?;
         if let Some(e) = plant.failure() {
             if !failure_logged {
                 error!("the simulated robot: {e}");
@@ -325,35 +341,43 @@ fn simulate(
             out.send(Outgoing::Truth(truth));
         }
         cycle += 1;
-        deadline += period;
-        let lag = Instant::now().saturating_duration_since(deadline);
-        if lag > period {
-            deadline = Instant::now() + period;
+        if on_sync {
+            // The servo keeps the time while it sends SYNCs; the deadline only stands in
+            // when one is a period overdue.
+            deadline = Instant::now() + 2 * period;
+        } else {
+            deadline += period;
+            let lag = Instant::now().saturating_duration_since(deadline);
+            if lag > period {
+                deadline = Instant::now() + period;
+            }
         }
     }
     Ok(())
 }
 
-/// Send each bus its frames, in order, as one burst; the drives' EMCYs are logged (a drive
-/// faulting by itself, e.g. when the servo is gone, is news the servo may not be there to tell).
-fn send_all(buses: &mut [Bus], frames: Vec<Vec<hexapod_bridge::CanFrame>>) -> Result<()> {
-    for (bus, frames) in buses.iter_mut().zip(frames) {
+/// Send each bus its frames, in order, every bus's together; the drives' EMCYs are logged (a
+/// drive faulting by itself, e.g. when the servo is gone, is news the servo may not be there
+/// to tell).
+fn send_all(buses: &mut dyn CanBuses, frames: Vec<Vec<hexapod_bridge::CanFrame>>) -> Result<()> {
+    for (interface, frames) in buses.interfaces().iter().zip(&frames) {
         for (node, emcy) in frames
             .iter()
             .filter_map(|f| hexapod_bridge::canopen::Emcy::parse(f).ok())
             .filter(|(_, e)| e.error_code != hexapod_bridge::canopen::Emcy::NO_ERROR)
         {
             warn!(
-                bus = %bus.name,
+                bus = %interface,
                 "drive {}: EMCY 0x{:04X} ({}): fault reaction",
                 node.get(),
                 emcy.error_code,
                 hexapod_bridge::canopen::Emcy::meaning(emcy.error_code)
             );
         }
-        bus.transport
-            .send_burst(&frames)
-            .with_context(|| format!("bus {}", bus.name))?;
     }
-    Ok(())
+    // The error names its bus.
+    match buses.send_bursts(&frames).into_iter().next() {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
 }

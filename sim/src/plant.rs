@@ -54,7 +54,8 @@ pub struct CycleOutput {
     pub replayed: usize,
 }
 
-fn is_sync(frame: &CanFrame) -> bool {
+/// Whether `frame` is the SYNC.
+pub fn is_sync(frame: &CanFrame) -> bool {
     matches!(Function::of(frame.id()), Some((Function::Sync, _)))
 }
 

@@ -1,6 +1,6 @@
-//! The simulated robot's sensors as a core: at which control cycle each one reads (the world's
-//! contact solve at 200 Hz, the IMU and the depth camera at sim.toml's rates, the ground truth at
-//! 50 Hz) and the messages they make of the plant: the IMU with its noise, the camera's frame
+//! The simulated robot's sensors as a core: at which control cycle each one reads (the IMU and
+//! the depth camera at sim.toml's rates, the ground truth at 50 Hz; the world's contact solve,
+//! and with it every screw's load and drive current, runs every cycle) and the messages they make of the plant: the IMU with its noise, the camera's frame
 //! requests, the truth with the world's own checks, each numbered as published. The shell renders
 //! the frames on its own thread and publishes; the times come in.
 
@@ -14,8 +14,7 @@ use thiserror::Error;
 
 use crate::plant::{Plant, WorldEvents};
 
-/// The world's contact solve, and the truth's publication.
-pub const WORLD_HZ: f64 = 200.0;
+/// The truth's publication.
 pub const TRUTH_HZ: f64 = 50.0;
 
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -41,7 +40,6 @@ pub struct Readings {
 /// The sensors' schedule and state.
 #[derive(Debug)]
 pub struct Sensors {
-    world_every: u64,
     imu_every: u64,
     camera_every: u64,
     truth_every: u64,
@@ -62,7 +60,6 @@ impl Sensors {
         let every = |hz: f64| ((cycle_hz / hz).round() as u64).max(1);
         let sigma = set.sim.imu.orientation_noise_rad.max(0.0);
         Ok(Self {
-            world_every: every(WORLD_HZ),
             imu_every: every(set.sim.imu.rate_hz),
             camera_every: every(set.sim.camera.rate_hz),
             truth_every: every(TRUTH_HZ),
@@ -73,11 +70,6 @@ impl Sensors {
             frame_seq: 0,
             truth_seq: 0,
         })
-    }
-
-    /// Whether the plant solves its world's contacts at `cycle`.
-    pub fn world_due(&self, cycle: u64) -> bool {
-        cycle % self.world_every == 0
     }
 
     /// What the sensors read of `plant` after `cycle`, at `stamp_ns`.

@@ -240,12 +240,10 @@ fn the_sensors_read_at_their_rates_and_number_what_they_publish() {
     set.robot.drives.cycle_hz = CYCLE_HZ;
     let mut sensors = Sensors::new(&set, [0.0; 3]).unwrap();
     let hold = cycle_frames(&c, &plant.screw_lengths());
-    let (mut world, mut imu, mut truths, mut frames) = (0, Vec::new(), Vec::new(), Vec::new());
+    let (mut imu, mut truths, mut frames) = (Vec::new(), Vec::new(), Vec::new());
     // One simulated second.
     for cycle in 0..CYCLE_HZ as u64 {
-        let observe = sensors.world_due(cycle);
-        world += usize::from(observe);
-        plant.cycle(&hold, 2000 + 4 * cycle, 1.0 / CYCLE_HZ, observe);
+        plant.cycle(&hold, 2000 + 4 * cycle, 1.0 / CYCLE_HZ, true);
         let stamp_ns = 1_000_000_000 + cycle * 4_000_000;
         let readings = sensors.read(&mut plant, cycle, stamp_ns);
         let truth_yaw = plant.observation().unwrap().body.orientation.yaw_rad;
@@ -265,8 +263,7 @@ fn the_sensors_read_at_their_rates_and_number_what_they_publish() {
             truths.push(t.header.seq);
         }
     }
-    // 200 Hz of contact solves at 250 Hz is every cycle; 50 Hz of truth is every fifth.
-    assert_eq!(world, 250);
+    // 50 Hz of truth at 250 Hz is every fifth cycle.
     assert_eq!(truths, (1..=50).collect::<Vec<_>>());
     // 10 Hz of frames, numbered by the frames the camera took.
     assert_eq!(frames, [1, 2, 2, 3, 3, 4, 4, 5, 5, 6]);

@@ -598,40 +598,44 @@ fn goal_reached(hosts: &Hosts, statuses: &Receiver<Value>) -> u64 {
         .unwrap_or_else(|| panic!("the goal was not reached\n{}", hosts.logs()))
 }
 
-/// One servo burst on a virtual bus, as `hexapod echo` shows it: when it arrived, whether it
-/// carries the SYNC, and the controlword of each RPDO1 in it.
+/// One bus's share of a servo burst on the virtual buses, as `hexapod echo` shows it: when it
+/// arrived, whether it carries the SYNC, and the controlword of each RPDO1 in it.
 struct Burst {
     received_ns: u64,
     sync: bool,
     controlwords: Vec<u16>,
 }
 
+/// The servo's bursts, bus by bus: each message on the buses' key holds one sender's frames
+/// of a cycle for every bus it is on.
 fn bursts_by_bus(lines: &[Value]) -> std::collections::BTreeMap<String, Vec<Burst>> {
     let mut by_bus: std::collections::BTreeMap<String, Vec<Burst>> = Default::default();
     for line in lines {
-        let (Some(key), Some(frames)) = (line["key"].as_str(), line["can"].as_array()) else {
+        let Some(buses) = line["can"].as_object() else {
             continue;
         };
-        let mut burst = Burst {
-            received_ns: line["received_ns"].as_u64().unwrap_or(0),
-            sync: false,
-            controlwords: Vec::new(),
-        };
-        for frame in frames {
-            let id =
-                u16::from_str_radix(frame["id"].as_str().unwrap().trim_start_matches("0x"), 16)
-                    .unwrap();
-            let data = frame["data"].as_str().unwrap();
-            burst.sync |= id == 0x080;
-            // RPDO1 (0x200 + node): the controlword first, little-endian.
-            if (0x201..=0x27F).contains(&id) && data.len() >= 4 {
-                let word = u16::from_str_radix(&data[..4], 16).unwrap();
-                burst.controlwords.push(word.swap_bytes());
+        for (bus, frames) in buses {
+            let mut burst = Burst {
+                received_ns: line["received_ns"].as_u64().unwrap_or(0),
+                sync: false,
+                controlwords: Vec::new(),
+            };
+            for frame in frames.as_array().into_iter().flatten() {
+                let id =
+                    u16::from_str_radix(frame["id"].as_str().unwrap().trim_start_matches("0x"), 16)
+                        .unwrap();
+                let data = frame["data"].as_str().unwrap();
+                burst.sync |= id == 0x080;
+                // RPDO1 (0x200 + node): the controlword first, little-endian.
+                if (0x201..=0x27F).contains(&id) && data.len() >= 4 {
+                    let word = u16::from_str_radix(&data[..4], 16).unwrap();
+                    burst.controlwords.push(word.swap_bytes());
+                }
             }
-        }
-        // The drives' answers share the key: only the servo's bursts carry RPDOs.
-        if !burst.controlwords.is_empty() {
-            by_bus.entry(key.to_owned()).or_default().push(burst);
+            // The drives' answers share the key: only the servo's bursts carry RPDOs.
+            if !burst.controlwords.is_empty() {
+                by_bus.entry(bus.to_owned()).or_default().push(burst);
+            }
         }
     }
     by_bus
