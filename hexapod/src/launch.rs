@@ -47,10 +47,14 @@ pub struct SimArgs {
     #[arg(long, default_value_t = 90.0)]
     pub stall_s: f64,
     /// Control cycle rate of the run (robot.toml's `drives.cycle_hz` in a copy of the
-    /// configuration). The drives here are on the Zenoh virtual bus, which on a two-core
-    /// machine carries 250 Hz of six buses' traffic besides the stack, not 1 kHz.
-    #[arg(long, default_value_t = 250.0)]
+    /// configuration).
+    #[arg(long, default_value_t = 1000.0)]
     pub cycle_hz: f64,
+    /// SCHED_FIFO priority of the servo's control thread and of the simulated drives' loop
+    /// (1-99; 0: normal scheduling). Where it is not permitted the processes say so and run at
+    /// normal priority; on two cores the 1 kHz loop then misses about 0.3 % of its deadlines.
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(i32).range(0..=99))]
+    pub rt_priority: i32,
     /// Drive heartbeat period of the run (robot.toml's `drives.heartbeat_ms`; the time-out stays
     /// its number of periods) [default: 150 ms of wall time, times the time scale]. On a loaded
     /// two-core machine the virtual bus has gone silent for 300 ms.
@@ -959,6 +963,10 @@ async fn walk(
     let start_arg = format!("{},{},{}", start.0, start.1, start.2.to_degrees());
     let goal_arg = format!("{},{}", goal.0, goal.1);
     let owned = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let realtime = match args.rt_priority {
+        0 => Vec::new(),
+        p => owned(&["--rt-priority", &p.to_string()]),
+    };
     let mut binaries = vec!["hexapod-sim"];
     binaries.extend(all_in_one(set)?);
     let mut stack = Stack {
@@ -968,18 +976,26 @@ async fn walk(
         commands: vec![
             (
                 "hexapod-sim",
-                owned(&[
-                    "--terrain",
-                    &args.terrain,
-                    "--start",
-                    &start_arg,
-                    "--transport",
-                    transport,
-                ]),
+                [
+                    owned(&[
+                        "--terrain",
+                        &args.terrain,
+                        "--start",
+                        &start_arg,
+                        "--transport",
+                        transport,
+                    ]),
+                    realtime.clone(),
+                ]
+                .concat(),
             ),
             (
                 "hexapod-servo",
-                owned(&["--transport", transport, "--start", &start_arg]),
+                [
+                    owned(&["--transport", transport, "--start", &start_arg]),
+                    realtime,
+                ]
+                .concat(),
             ),
             ("hexapod-planner", owned(&["--goal", &goal_arg])),
         ],
@@ -1145,6 +1161,7 @@ fn report(
         "servo_accel_lag_m": t.peak_accel_lag_m,
         "can_transport": t.can_transport,
         "cycle_hz": args.cycle_hz,
+        "rt_priority": args.rt_priority,
         "time_scale": args.time_scale,
         "wall_s": wall_s,
         "heartbeat_ms": heartbeat_ms,

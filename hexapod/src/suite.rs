@@ -41,7 +41,7 @@ pub struct SuiteArgs {
     #[arg(long, default_value = "suite")]
     pub out: PathBuf,
     /// The control cycle rate of every walk, as `hexapod sim --cycle-hz`.
-    #[arg(long, default_value_t = 250.0)]
+    #[arg(long, default_value_t = 1000.0)]
     pub cycle_hz: f64,
     /// Simulated seconds per wall-clock second in every walk, as `hexapod sim --time-scale`.
     #[arg(long, default_value_t = 1.0)]

@@ -35,6 +35,10 @@ pub struct UpArgs {
     /// toward a `hexapod-sim` standing in for the drives.
     #[arg(long, value_enum, default_value = "socketcan")]
     pub can: TransportChoice,
+    /// SCHED_FIFO priority of the servo's control thread (1-99; 0: normal scheduling), where
+    /// permitted (the servo says when it is not).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(i32).range(0..=99))]
+    pub rt_priority: i32,
     /// Where the robot stands, X,Y,YAW (metres, metres, degrees), the servo's odometry origin.
     #[arg(long, allow_hyphen_values = true, default_value = "0,0,0")]
     pub start: String,
@@ -96,7 +100,17 @@ pub fn run(set: &ConfigSet, args: &UpArgs) -> Result<()> {
             commands: vec![
                 (
                     "hexapod-servo",
-                    owned(&["--transport", transport, "--start", &args.start]),
+                    match args.rt_priority {
+                        0 => owned(&["--transport", transport, "--start", &args.start]),
+                        p => owned(&[
+                            "--transport",
+                            transport,
+                            "--start",
+                            &args.start,
+                            "--rt-priority",
+                            &p.to_string(),
+                        ]),
+                    },
                 ),
                 // A robot brought up stands until an operator gives it somewhere to go.
                 ("hexapod-planner", owned(&["--await-goal"])),
