@@ -38,6 +38,15 @@ impl Window {
         true
     }
 
+    /// The samples kept.
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+
     /// p50, p99 and max of the kept samples (nearest rank), zeros when there are none.
     pub fn percentiles(&self) -> Percentiles {
         let mut sorted: Vec<f64> = self.samples.iter().copied().collect();

@@ -9,7 +9,7 @@ use hexapod_model::camera::CameraMount;
 use hexapod_model::config::DepthInput;
 use hexapod_model::keys::{Process, Topic};
 use hexapod_model::messages::{
-    self, CameraCalibration, DepthImage, ElevationMap, PerceptionStatus, PointCloud, RobotState,
+    self, CameraCalibration, ElevationMap, PerceptionStatus, RobotState,
 };
 use hexapod_node::clock::Clock;
 use hexapod_node::{
@@ -104,35 +104,15 @@ pub async fn run(args: Args) -> Result<()> {
                 }
             }
             Event::Sample(Input::Image, sample) => {
-                let arrived_ns = clock.now_ns();
-                let (image, decode_ms) = timed(|| decode_sample::<DepthImage>(&sample));
-                let arrival = arrival_of(&sample, &clock, arrived_ns, decode_ms);
-                match image {
-                    Ok(image) => {
-                        let (result, fuse_ms) =
-                            timed(|| mapping.on_depth_image(image, arrival, now_s));
-                        publish(&mut mapping, &publisher, &clock, result, fuse_ms).await?;
-                    }
-                    Err(e) => {
-                        mapping.refused += 1;
-                        warn!(count = mapping.refused, "depth image refused: {e}");
-                    }
-                }
+                let take = |m: &mut MappingLoop, image, arrival, now_s| {
+                    m.on_depth_image(image, arrival, now_s)
+                };
+                on_depth(&mut mapping, &publisher, &clock, &sample, now_s, take).await?;
             }
             Event::Sample(Input::Cloud, sample) => {
-                let arrived_ns = clock.now_ns();
-                let (cloud, decode_ms) = timed(|| decode_sample::<PointCloud>(&sample));
-                let arrival = arrival_of(&sample, &clock, arrived_ns, decode_ms);
-                match cloud {
-                    Ok(cloud) => {
-                        let (result, fuse_ms) = timed(|| mapping.on_cloud(cloud, arrival, now_s));
-                        publish(&mut mapping, &publisher, &clock, result, fuse_ms).await?;
-                    }
-                    Err(e) => {
-                        mapping.refused += 1;
-                        warn!(count = mapping.refused, "cloud refused: {e}");
-                    }
-                }
+                let take =
+                    |m: &mut MappingLoop, cloud, arrival, now_s| m.on_cloud(cloud, arrival, now_s);
+                on_depth(&mut mapping, &publisher, &clock, &sample, now_s, take).await?;
             }
             Event::Tick(_) => {
                 if let (Some(result), fuse_ms) = timed(|| mapping.release_held(now_s)) {
@@ -176,17 +156,33 @@ fn timed<R>(f: impl FnOnce() -> R) -> (R, f64) {
     (result, start.elapsed().as_secs_f64() * 1e3)
 }
 
-/// A depth sample's times as it came, on the stamps' clock.
-fn arrival_of(
-    sample: &zenoh::sample::Sample,
+/// A depth sample (an image or a cloud) at `now_s`: decoded, its times as it came taken (on
+/// the stamps' clock), given to the loop by `take`, and its map out; a refusal counted.
+async fn on_depth<T: messages::Message>(
+    mapping: &mut MappingLoop,
+    publisher: &MessagePublisher<ElevationMap>,
     clock: &Clock,
-    arrived_ns: u64,
-    decode_ms: f64,
-) -> Arrival {
-    Arrival {
+    sample: &zenoh::sample::Sample,
+    now_s: f64,
+    take: impl FnOnce(&mut MappingLoop, T, Arrival, f64) -> Result<Option<Fused>, Refused>,
+) -> Result<()> {
+    let arrived_ns = clock.now_ns();
+    let (decoded, decode_ms) = timed(|| decode_sample::<T>(sample));
+    let arrival = Arrival {
         put_ns: put_wall_ns(sample).map(|wall_ns| clock.at(wall_ns)),
         arrived_ns,
         decode_ms,
+    };
+    match decoded {
+        Ok(input) => {
+            let (result, fuse_ms) = timed(|| take(mapping, input, arrival, now_s));
+            publish(mapping, publisher, clock, result, fuse_ms).await
+        }
+        Err(e) => {
+            mapping.refused += 1;
+            warn!(count = mapping.refused, "{} refused: {e}", T::SCHEMA);
+            Ok(())
+        }
     }
 }
 

@@ -297,6 +297,7 @@ impl MappingLoop {
         // A frame exposed after the newest body pose is placed when a pose after it comes:
         // interpolated then, never extrapolated now.
         if mapper.poses.latest().is_some_and(|(t, _)| *t < stamp_ns) {
+            let by = depth.header().seq;
             let held = Held {
                 depth,
                 arrival,
@@ -304,7 +305,6 @@ impl MappingLoop {
             };
             if let Some(older) = self.held.replace(held) {
                 self.refused += 1;
-                let by = self.held.as_ref().map_or(0, |h| h.depth.header().seq);
                 return Err(Refused::Superseded {
                     input: older.depth.source(),
                     seq: older.depth.header().seq,

@@ -23,6 +23,7 @@ use hexapod_model::messages::{
     Header, OperatorAck, OperatorCommand, OperatorGoal, OperatorVerb, RobotState, ServoStatus,
     StepComplete, StepPhase, StepPlan, Time, GROUND_FRAME,
 };
+use hexapod_model::stats::Window;
 use hexapod_model::{BodyPose, KinematicsError, LegId, RobotKinematics, Screws, YawPitchRoll};
 use nalgebra::Vector3;
 use thiserror::Error;
@@ -320,12 +321,22 @@ enum Stage {
 }
 
 /// Cycle times and deadline misses, as the shell measured them, for the status.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 struct CycleStats {
     work_us: Vec<f64>,
     misses: u64,
     /// From each plan's put to its arrival here, the last [`PLAN_LATENCIES`].
-    plan_latency_ms: std::collections::VecDeque<f64>,
+    plan_latency_ms: Window,
+}
+
+impl Default for CycleStats {
+    fn default() -> Self {
+        Self {
+            work_us: Vec::new(),
+            misses: 0,
+            plan_latency_ms: Window::new(PLAN_LATENCIES),
+        }
+    }
 }
 
 /// Plan latencies kept for the status's percentiles: a long walk's worth.
@@ -639,14 +650,8 @@ impl ServoLoop {
     /// How long a plan took from its publisher to this process (the shell's measurement, by
     /// the Zenoh timestamp it was put with), for the status.
     pub fn plan_latency(&mut self, latency_ms: f64) {
-        if !latency_ms.is_finite() {
-            return;
-        }
-        let kept = &mut self.stats.plan_latency_ms;
-        if kept.len() >= PLAN_LATENCIES {
-            kept.pop_front();
-        }
-        kept.push_back(latency_ms);
+        // A non-finite latency is not kept.
+        self.stats.plan_latency_ms.push(latency_ms);
     }
 
     /// How long the last cycle's work took and whether it missed its deadline (the shell's
@@ -1123,14 +1128,7 @@ impl ServoLoop {
             self.status_seq += 1;
             let mut times = std::mem::take(&mut self.stats.work_us);
             times.sort_by(f64::total_cmp);
-            let mut latencies: Vec<f64> = self.stats.plan_latency_ms.iter().copied().collect();
-            latencies.sort_by(f64::total_cmp);
-            let at = |q: f64| {
-                latencies
-                    .get(((latencies.len() as f64 * q) as usize).min(latencies.len().max(1) - 1))
-                    .copied()
-                    .unwrap_or(0.0)
-            };
+            let latency = self.stats.plan_latency_ms.percentiles();
             out.events.push(ServoEvent::Status(ServoStatus {
                 header: Header::new(timestamp, self.status_seq, GROUND_FRAME),
                 cycle_hz: self.config.drives.cycle_hz,
@@ -1146,9 +1144,9 @@ impl ServoLoop {
                 plans_refused: self.plans_refused,
                 plans_repeated: self.plans_repeated,
                 peak_accel_lag_m: r.core.peak_accel_lag_m(),
-                plan_latency_p50_ms: at(0.5),
-                plan_latency_p99_ms: at(0.99),
-                plan_latencies: latencies.len() as u64,
+                plan_latency_p50_ms: latency.p50,
+                plan_latency_p99_ms: latency.p99,
+                plan_latencies: self.stats.plan_latency_ms.len() as u64,
             }));
             times.clear();
             self.stats.work_us = times;
