@@ -660,14 +660,14 @@ fn start_recorder(
     path: &Path,
     stop: tokio::sync::watch::Receiver<bool>,
 ) -> Result<tokio::task::JoinHandle<Result<crate::record::RecordStats>>> {
-    let model = hexapod_model::RobotModel::from_config(&set.robot)?;
+    let views = crate::foxglove::Views::from_set(set)?;
     let session = session.clone();
     // The stack's topics; not the virtual CAN buses' frames (thousands a second).
     let keys: Vec<String> = Topic::ALL.iter().map(|t| keys.topic(*t)).collect();
     let path = path.to_owned();
     let limits = crate::record::RateLimits::from_config(&set.record);
     Ok(tokio::spawn(async move {
-        crate::recording::record_until(&session, &keys, &path, (Some(model), limits), stop, false)
+        crate::recording::record_until(&session, &keys, &path, (views, limits), stop, false)
             .await
             .with_context(|| format!("recording {}", path.display()))
     }))

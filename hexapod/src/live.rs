@@ -60,7 +60,7 @@ fn positive(name: &str, value: f64) -> Result<()> {
 }
 
 /// Resolves on SIGINT, SIGTERM, or after `duration_s` when given.
-async fn until_stopped(duration_s: Option<f64>) {
+pub(crate) async fn until_stopped(duration_s: Option<f64>) {
     let mut terminate =
         match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
             Ok(t) => t,

@@ -16,6 +16,7 @@ mod suite;
 #[cfg(test)]
 mod testing;
 mod up;
+mod view;
 
 use std::process::ExitCode;
 
@@ -136,6 +137,15 @@ enum Command {
         config: ConfigArgs,
         #[command(flatten)]
         args: live::MonitorArgs,
+    },
+    /// A robot live in Foxglove: Foxglove's WebSocket server with the bulk data (depth image,
+    /// maps) and the views of the robot, its support polygon and margin, plan, footholds and
+    /// terrain profiles. In Foxglove: Open connection, ws://HOST:PORT.
+    View {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: view::ViewArgs,
     },
     /// Print the messages on a key expression, decoded and validated, as JSON lines.
     Echo {
@@ -557,8 +567,11 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Record { config, args } => {
             // The robot drawn in the recording's scene, when the configuration loads.
-            let model = load_model(&config).ok();
-            recording::record(&config.config_dir, model, &args)?;
+            let views = ConfigSet::load(&config.config_dir)
+                .ok()
+                .and_then(|set| foxglove::Views::from_set(&set).ok())
+                .unwrap_or_default();
+            recording::record(&config.config_dir, views, &args)?;
         }
         Command::Plot {
             config,
@@ -573,6 +586,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Replay { config, args } => recording::replay(&config.config_dir, &args)?,
         Command::Monitor { config, args } => live::monitor(&config.config_dir, &args)?,
         Command::Echo { config, args } => live::echo(&config.config_dir, &args)?,
+        Command::View { config, args } => view::view(&config.config_dir, &args)?,
         Command::Certs {
             command:
                 CertsCommand::Init {

@@ -6,9 +6,8 @@
 //! bulk messages their Foxglove protobuf schema (`foxglove.PointCloud`, `foxglove.Grid`: schema
 //! and message encoding `protobuf`, the schema's `FileDescriptorSet` from the `foxglove` crate),
 //! so Foxglove decodes and draws them natively. Each channel's metadata keeps the sample's Zenoh
-//! encoding, which replay publishes again. Views for Foxglove are added beside them: `/tf`
-//! (`foxglove.FrameTransform`, the estimated and the true body) and `/scene/robot`,
-//! `/scene/plan` (`foxglove.SceneUpdate`).
+//! encoding, which replay publishes again. The Foxglove views of [`crate::foxglove`] are added
+//! beside them (`/tf` and the `/scene/...` topics, protobuf in Foxglove's schemas).
 //!
 //! A recording keeps at most record.toml's rate of the topics it limits ([`RateLimits`]: the
 //! camera's images and the maps, sent at 10 Hz, are kept at 2 Hz by default), every message of
@@ -30,11 +29,9 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use hexapod_model::config::RecordConfig;
 use hexapod_model::keys::{parse_topic, Topic};
-use hexapod_model::messages::{self, Message, RobotState, SimTruth, StepPlan};
-use hexapod_model::RobotModel;
-use serde::Serialize;
+use hexapod_model::messages;
 
-use crate::foxglove;
+use crate::foxglove::{View, ViewMessage, Views};
 
 /// The longest a chunk stays open, seconds of log time.
 pub const CHUNK_PERIOD_S: f64 = 1.0;
@@ -107,7 +104,7 @@ pub struct Recorder<W: Write + Seek> {
     /// schema name -> schema id.
     schemas: HashMap<String, u16>,
     sequences: HashMap<u16, u32>,
-    model: Option<RobotModel>,
+    views: Views,
     limits: RateLimits,
     chunk_started_ns: Option<u64>,
     pub stats: RecordStats,
@@ -134,17 +131,17 @@ impl Seek for SyncedFile {
 }
 
 impl Recorder<BufWriter<SyncedFile>> {
-    /// Create (or truncate) `path`. With `model`, the robot is drawn in `/scene/robot`.
-    pub fn create(path: &Path, model: Option<RobotModel>) -> Result<Self> {
+    /// Create (or truncate) `path`, adding the samples' `views`.
+    pub fn create(path: &Path, views: Views) -> Result<Self> {
         let file =
             File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
-        Self::new(BufWriter::new(SyncedFile(file)), model)
+        Self::new(BufWriter::new(SyncedFile(file)), views)
             .with_context(|| format!("{}: cannot start the recording", path.display()))
     }
 }
 
 impl<W: Write + Seek> Recorder<W> {
-    pub fn new(sink: W, model: Option<RobotModel>) -> Result<Self> {
+    pub fn new(sink: W, views: Views) -> Result<Self> {
         let writer = mcap::WriteOptions::new()
             .profile("")
             .library(concat!("hexapod ", env!("CARGO_PKG_VERSION")))
@@ -154,7 +151,7 @@ impl<W: Write + Seek> Recorder<W> {
             channels: HashMap::new(),
             schemas: HashMap::new(),
             sequences: HashMap::new(),
-            model,
+            views,
             limits: RateLimits::default(),
             chunk_started_ns: None,
             stats: RecordStats::default(),
@@ -233,28 +230,25 @@ impl<W: Write + Seek> Recorder<W> {
         Ok(())
     }
 
-    fn write_view<T: Serialize + schemars::JsonSchema>(
-        &mut self,
-        topic: &str,
-        view: &T,
-        log_time_ns: u64,
-    ) -> Result<()> {
-        let key = (topic.to_owned(), String::new());
+    fn write_view(&mut self, view: &View, log_time_ns: u64) -> Result<()> {
+        let key = (view.topic.to_owned(), String::new());
         let id = match self.channels.get(&key) {
             Some(id) => *id,
             None => {
-                let (name, schema) = foxglove::schema_of::<T>();
-                let schema_id =
-                    self.schema_id(&name, "jsonschema", &serde_json::to_vec(&schema)?)?;
-                let id = self
-                    .writer
-                    .add_channel(schema_id, topic, "json", &Default::default())?;
+                let schema = view.message.schema();
+                let schema_id = self.schema_id(&schema.name, &schema.encoding, &schema.data)?;
+                let id = self.writer.add_channel(
+                    schema_id,
+                    view.topic,
+                    &ViewMessage::message_encoding(),
+                    &Default::default(),
+                )?;
                 self.channels.insert(key, id);
                 self.stats.channels += 1;
                 id
             }
         };
-        self.write(id, &serde_json::to_vec(view)?, log_time_ns)
+        self.write(id, &view.message.encode(), log_time_ns)
     }
 
     /// Record one sample of `key` with its Zenoh `encoding` (e.g.
@@ -272,29 +266,9 @@ impl<W: Write + Seek> Recorder<W> {
         }
         let id = self.channel_id(key, encoding)?;
         self.write(id, payload, log_time_ns)?;
-        let schema = encoding.split_once(';').map(|(_, s)| s);
         // Views are best effort: a sample that does not decode is still recorded as it came.
-        match schema {
-            Some(RobotState::SCHEMA) => {
-                if let Ok(state) = messages::decode::<RobotState>(payload, schema) {
-                    self.write_view("/tf", &foxglove::state_transform(&state), log_time_ns)?;
-                    if let Some(model) = &self.model {
-                        let scene = foxglove::robot_scene(&state, model);
-                        self.write_view("/scene/robot", &scene, log_time_ns)?;
-                    }
-                }
-            }
-            Some(SimTruth::SCHEMA) => {
-                if let Ok(truth) = messages::decode::<SimTruth>(payload, schema) {
-                    self.write_view("/tf", &foxglove::truth_transform(&truth), log_time_ns)?;
-                }
-            }
-            Some(StepPlan::SCHEMA) => {
-                if let Ok(plan) = messages::decode::<StepPlan>(payload, schema) {
-                    self.write_view("/scene/plan", &foxglove::plan_scene(&plan), log_time_ns)?;
-                }
-            }
-            _ => {}
+        for view in self.views.of(encoding, payload) {
+            self.write_view(&view, log_time_ns)?;
         }
         self.chunk_started_ns.get_or_insert(log_time_ns);
         self.cut_if_due(log_time_ns)
@@ -443,23 +417,10 @@ pub fn recover<W: Write + Seek>(bytes: &[u8], sink: W) -> Result<Recovered> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hexapod_model::messages::{encode, encode_json, Header, GROUND_FRAME};
+    use hexapod_model::messages::{encode, encode_json, Header, Message, RobotState, GROUND_FRAME};
     use std::io::Cursor;
 
-    fn state(seq: u64) -> RobotState {
-        RobotState {
-            header: Header::new(messages::Time { sec: 1, nsec: 0 }, seq, GROUND_FRAME),
-            screws_m: [[0.9; 3]; 6],
-            feet_body_m: [[0.6, 0.2, -0.7]; 6],
-            contacts: [true; 6],
-            body_pose: hexapod_model::BodyPose::new(
-                nalgebra::Vector3::new(1.0, 2.0, 0.8),
-                hexapod_model::YawPitchRoll::new(0.5, 0.0, 0.0),
-            ),
-            step_index: 3,
-            phase: messages::StepPhase::Holding,
-        }
-    }
+    use crate::testing::robot_state as state;
 
     #[test]
     fn a_limited_topic_is_kept_at_its_rate_and_the_others_whole() {
@@ -494,7 +455,7 @@ mod tests {
         let config = RecordConfig {
             max_rate_hz: [("servo/state".to_owned(), 1.0)].into(),
         };
-        let mut recorder = Recorder::new(&mut sink, None)
+        let mut recorder = Recorder::new(&mut sink, Views::default())
             .unwrap()
             .with_rate_limits(RateLimits::from_config(&config));
         let encoding = messages::encoding::<RobotState>();
@@ -510,14 +471,15 @@ mod tests {
                 .unwrap();
         }
         let stats = recorder.finish().unwrap();
-        // States at 0, 1 and 2 s kept, each with its /tf view; seven left out.
-        assert_eq!((stats.messages, stats.left_out), (6, 7));
+        // States at 0, 1 and 2 s kept, each with its /tf and /scene/support views; seven left
+        // out.
+        assert_eq!((stats.messages, stats.left_out), (9, 7));
     }
 
     #[test]
     fn samples_round_trip_with_their_encodings_and_the_views_are_added() {
         let mut sink = Cursor::new(Vec::new());
-        let mut recorder = Recorder::new(&mut sink, None).unwrap();
+        let mut recorder = Recorder::new(&mut sink, Views::default()).unwrap();
         let key = "hexapod/r1/servo/state";
         let encoding = format!("application/json;{}", RobotState::SCHEMA);
         for (k, t) in [10u64, 2_000_000_000, 2_500_000_000].iter().enumerate() {
@@ -528,7 +490,11 @@ mod tests {
             .record("hexapod/r1/other", "text/plain", b"hello", 3_000_000_000)
             .unwrap();
         let stats = recorder.finish().unwrap();
-        assert_eq!(stats.messages, 3 + 3 + 1, "3 states, 3 transforms, 1 text");
+        assert_eq!(
+            stats.messages,
+            3 + 3 + 3 + 1,
+            "3 states, 3 transforms, 3 support polygons, 1 text"
+        );
         let bytes = sink.into_inner();
 
         let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
@@ -536,9 +502,14 @@ mod tests {
             summary.channels.values().map(|c| c.topic.clone()).collect();
         assert_eq!(
             topics,
-            ["/tf", "hexapod/r1/other", "hexapod/r1/servo/state"]
-                .map(String::from)
-                .into()
+            [
+                "/scene/support",
+                "/tf",
+                "hexapod/r1/other",
+                "hexapod/r1/servo/state"
+            ]
+            .map(String::from)
+            .into()
         );
         let state_channel = summary.channels.values().find(|c| c.topic == key).unwrap();
         let schema = state_channel.schema.as_ref().unwrap();
@@ -552,7 +523,10 @@ mod tests {
             .values()
             .find(|c| c.topic == "/tf")
             .unwrap();
-        assert_eq!(tf.schema.as_ref().unwrap().name, "foxglove.FrameTransform");
+        let tf_schema = tf.schema.as_ref().unwrap();
+        assert_eq!(tf_schema.name, "foxglove.FrameTransform");
+        assert_eq!(tf_schema.encoding, "protobuf");
+        assert_eq!(tf.message_encoding, "protobuf");
 
         // The transform carries the body pose: yaw 0.5 about z.
         let stream = mcap::MessageStream::new(&bytes).unwrap();
@@ -560,12 +534,13 @@ mod tests {
             .map(Result::unwrap)
             .find(|m| m.channel.topic == "/tf")
             .unwrap();
-        let tf: serde_json::Value = serde_json::from_slice(&first_tf.data).unwrap();
-        assert_eq!(tf["parent_frame_id"], "ground");
-        assert_eq!(tf["child_frame_id"], "body");
-        assert_eq!(tf["translation"]["y"], 2.0);
-        let w = tf["rotation"]["w"].as_f64().unwrap();
-        let z = tf["rotation"]["z"].as_f64().unwrap();
+        use foxglove::Decode;
+        let tf = foxglove::messages::FrameTransform::decode(&first_tf.data[..]).unwrap();
+        assert_eq!(tf.parent_frame_id, "ground");
+        assert_eq!(tf.child_frame_id, "body");
+        assert_eq!(tf.translation.unwrap().y, 2.0);
+        let rotation = tf.rotation.unwrap();
+        let (w, z) = (rotation.w, rotation.z);
         assert!((w - 0.25f64.cos()).abs() < 1e-12 && (z - 0.25f64.sin()).abs() < 1e-12);
 
         // A chunk was cut after a second of log time: more than one chunk.
@@ -581,7 +556,7 @@ mod tests {
         let key = "hexapod/r1/servo/state";
         let encoding = format!("application/json;{}", RobotState::SCHEMA);
         let mut sink = Cursor::new(Vec::new());
-        let mut recorder = Recorder::new(&mut sink, None).unwrap();
+        let mut recorder = Recorder::new(&mut sink, Views::default()).unwrap();
         // Ten samples a second for 3.5 s (a chunk is cut with the sample a second after it
         // began: 0-1.0 s, 1.1-2.1 s, 2.2-3.2 s); a second after the open chunk began (3.3 s),
         // the clock cuts it though no sample came; then two more samples, in the open chunk
@@ -608,11 +583,11 @@ mod tests {
         );
         let mut fixed = Cursor::new(Vec::new());
         let recovered = recover(&torn, &mut fixed).unwrap();
-        // Every state sample and its /tf view up to the clock's cut.
-        assert_eq!(recovered.messages, 2 * 35);
+        // Every state sample and its /tf and /scene/support views up to the clock's cut.
+        assert_eq!(recovered.messages, 3 * 35);
         let bytes = fixed.into_inner();
         let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
-        assert_eq!(summary.stats.unwrap().message_count, 70);
+        assert_eq!(summary.stats.unwrap().message_count, 105);
         let states: Vec<u64> = mcap::MessageStream::new(&bytes)
             .unwrap()
             .map(Result::unwrap)
@@ -649,7 +624,7 @@ mod tests {
     fn grids_are_recorded_as_foxglove_protobuf_with_the_descriptor_set() {
         use messages::ElevationMap;
         let mut sink = Cursor::new(Vec::new());
-        let mut recorder = Recorder::new(&mut sink, None).unwrap();
+        let mut recorder = Recorder::new(&mut sink, Views::default()).unwrap();
         let key = "hexapod/r1/perception/elevation_map";
         let encoding = messages::encoding::<ElevationMap>();
         assert_eq!(encoding, "application/protobuf;foxglove.Grid");
@@ -684,7 +659,7 @@ mod tests {
     #[test]
     fn an_older_recordings_json_maps_are_read_as_protobuf_and_a_broken_one_is_left_out() {
         let mut sink = Cursor::new(Vec::new());
-        let mut recorder = Recorder::new(&mut sink, None).unwrap();
+        let mut recorder = Recorder::new(&mut sink, Views::default()).unwrap();
         let key = "hexapod/r1/perception/elevation_map";
         let legacy = "application/json;hexapod.ElevationMap";
         recorder

@@ -8,12 +8,12 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use hexapod_model::config::{load_file, RecordConfig, RECORD_FILE};
 use hexapod_model::keys::Process;
-use hexapod_model::RobotModel;
 use hexapod_node::clock::wall_now_ns;
 use hexapod_node::SessionArgs;
 use tokio::sync::{mpsc, watch};
 use zenoh::bytes::Encoding;
 
+use crate::foxglove::Views;
 use crate::record::{read_file, read_samples, RateLimits, RecordStats, Recorder};
 
 #[derive(Debug, Args)]
@@ -55,11 +55,11 @@ pub async fn record_until(
     session: &zenoh::Session,
     keys: &[String],
     path: &Path,
-    (model, limits): (Option<RobotModel>, RateLimits),
+    (views, limits): (Views, RateLimits),
     mut stop: watch::Receiver<bool>,
     progress: bool,
 ) -> Result<RecordStats> {
-    let mut recorder = Recorder::create(path, model)?.with_rate_limits(limits);
+    let mut recorder = Recorder::create(path, views)?.with_rate_limits(limits);
     let (tx, mut rx) = mpsc::unbounded_channel::<Incoming>();
     let mut subscribers = Vec::new();
     for key in keys {
@@ -139,7 +139,7 @@ fn recover(input: &Path, output: &Path) -> Result<()> {
 }
 
 /// `hexapod record`: until SIGINT or SIGTERM.
-pub fn record(config_dir: &Path, model: Option<RobotModel>, args: &RecordArgs) -> Result<()> {
+pub fn record(config_dir: &Path, views: Views, args: &RecordArgs) -> Result<()> {
     if let Some([input, output]) = args.recover.as_deref() {
         return recover(input, output);
     }
@@ -181,7 +181,7 @@ pub fn record(config_dir: &Path, model: Option<RobotModel>, args: &RecordArgs) -
             &session,
             &args.keys,
             output,
-            (model, limits),
+            (views, limits),
             stop_rx,
             true,
         )

@@ -1,6 +1,11 @@
 //! Fixtures shared by the binary's unit tests.
 
-use hexapod_model::messages::{Header, SimTruth, Time, GROUND_FRAME};
+use hexapod_model::messages::{
+    self, ElevationMap, Grid, Header, PackedBytes, PackedElementField, Pose, RobotState, SimTruth,
+    StepPhase, Time, Vector2Msg, GROUND_FRAME,
+};
+use hexapod_model::{BodyPose, YawPitchRoll};
+use nalgebra::Vector3;
 
 /// A ground truth at `second` with the margin and contacts given, off the stand, nothing
 /// violated.
@@ -26,4 +31,48 @@ pub fn truth_with(margin_m: f64, contacts: [bool; 6], second: u64) -> SimTruth {
         slid_m: [0.0; 6],
         failure: None,
     }
+}
+
+/// A robot state standing on six feet 0.7 m below the body, at (1, 2, 0.8), yawed 0.5 rad.
+pub fn robot_state(seq: u64) -> RobotState {
+    RobotState {
+        header: Header::new(Time { sec: 1, nsec: 0 }, seq, GROUND_FRAME),
+        screws_m: [[0.9; 3]; 6],
+        feet_body_m: [[0.6, 0.2, -0.7]; 6],
+        contacts: [true; 6],
+        body_pose: BodyPose::new(
+            Vector3::new(1.0, 2.0, 0.8),
+            YawPitchRoll::new(0.5, 0.0, 0.0),
+        ),
+        step_index: 3,
+        phase: StepPhase::Holding,
+    }
+}
+
+/// The encoding and payload of [`robot_state`] as the servo publishes it.
+pub fn robot_state_sample() -> (String, Vec<u8>) {
+    (
+        messages::encoding::<RobotState>(),
+        messages::encode(&robot_state(1)),
+    )
+}
+
+/// The encoding and payload of a 4 x 3 elevation map as perception publishes it.
+pub fn elevation_map_sample() -> (String, Vec<u8>) {
+    let (columns, rows) = (4u32, 3u32);
+    let data: Vec<u8> = (0..columns * rows)
+        .flat_map(|i| [i as f32 * 0.01, 1e-4])
+        .flat_map(f32::to_le_bytes)
+        .collect();
+    let map = ElevationMap(Grid {
+        header: Header::new(Time::from_nanos(42), 1, GROUND_FRAME),
+        pose: Pose::identity(),
+        column_count: columns,
+        cell_size: Vector2Msg { x: 0.025, y: 0.025 },
+        row_stride: columns * 8,
+        cell_stride: 8,
+        fields: PackedElementField::float32_fields(&["height", "variance"]),
+        data: PackedBytes(data),
+    });
+    (messages::encoding::<ElevationMap>(), messages::encode(&map))
 }

@@ -73,6 +73,11 @@ impl ConvexPolygon {
         Self { vertices }
     }
 
+    /// The corners, counter-clockwise.
+    pub fn vertices(&self) -> &[Vector2<f64>] {
+        &self.vertices
+    }
+
     /// Signed distance of `p` inside (negative outside: the distance to the polygon); minus
     /// infinity for a polygon of fewer than three vertices.
     pub fn margin(&self, p: &Vector2<f64>) -> f64 {

@@ -47,6 +47,8 @@ PYTHON_PACKAGES = [
     "lz4==4.4.5",
     "eclipse-zenoh==1.10.2",
     "foxglove-schemas-protobuf==0.4.0",
+    # The independent Foxglove WebSocket client of `hexapod view` (tests/walk/read_view.py).
+    "websockets==15.0.1",
     "protobuf==7.37.1",
 ]
 

@@ -8,28 +8,9 @@ of its log times and its closest two messages, and the number of chunks. Exit st
 import json
 import sys
 
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
-from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
-from foxglove_schemas_protobuf.Grid_pb2 import Grid
-from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
-from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 
-PUBLISHED = {
-    "foxglove.CameraCalibration": CameraCalibration,
-    "foxglove.Grid": Grid,
-    "foxglove.PointCloud": PointCloud,
-    "foxglove.RawImage": RawImage,
-}
-
-
-def class_from_descriptor_set(name, data):
-    """The message class that the recording's own schema (a FileDescriptorSet) defines."""
-    files = descriptor_pb2.FileDescriptorSet.FromString(data)
-    pool = descriptor_pool.DescriptorPool()
-    for file in files.file:
-        pool.Add(file)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+from foxglove_decode import class_from_descriptor_set, decode_twice
 
 
 def decode_protobuf(entry, schema, classes, data):
@@ -37,14 +18,11 @@ def decode_protobuf(entry, schema, classes, data):
     try:
         if schema.name not in classes:
             classes[schema.name] = class_from_descriptor_set(schema.name, schema.data)
-        own = classes[schema.name].FromString(data)
-        published = PUBLISHED[schema.name].FromString(data)
-    except Exception:  # noqa: BLE001 (any decode failure is a finding)
+    except Exception:  # noqa: BLE001 (a schema that does not load is a finding)
         entry["protobuf_errors"] += 1
         return
-    if own.SerializeToString(deterministic=True) != published.SerializeToString(
-        deterministic=True
-    ):
+    published = decode_twice(schema.name, classes[schema.name], data)
+    if published is None:
         entry["protobuf_errors"] += 1
         return
     if entry["first_fields"] is None:

@@ -83,7 +83,8 @@ fn assert_safe_walk_of(
     min_distance_m: f64,
     min_steps: u64,
 ) {
-    let context = format!("report {report:#}\nstderr:\n{stderr}");
+    // The stderr first: it names what went wrong, and a long context is cut at its end.
+    let context = format!("stderr:\n{stderr}\nreport {report}");
     assert_eq!(code, Some(0), "{context}");
     assert_eq!(report["reached_goal"], true, "{context}");
     assert!(report["failure"].is_null(), "{context}");
@@ -233,16 +234,19 @@ fn the_stack_crosses_clustered_obstacles_and_the_recording_reads_back() {
         ("/tf", "foxglove.FrameTransform"),
         ("/scene/robot", "foxglove.SceneUpdate"),
         ("/scene/plan", "foxglove.SceneUpdate"),
+        ("/scene/support", "foxglove.SceneUpdate"),
+        ("/scene/footholds", "foxglove.SceneUpdate"),
+        ("/scene/profiles", "foxglove.SceneUpdate"),
     ];
     assert_eq!(channels.len(), expected.len(), "{:?}", channels.keys());
     let steps = report["steps"].as_u64().unwrap();
     for (suffix, schema) in expected {
         let (topic, channel) = schema_of(suffix);
         assert_eq!(channel["schema"], schema, "{topic}");
-        // The bulk keys travel as Foxglove's protobuf, decoded by the reader both by Foxglove's
-        // published classes and by the recording's own descriptor set; the rest is JSON.
-        let bulk = schema.starts_with("foxglove.") && !suffix.starts_with('/');
-        let (schema_encoding, message_encoding, mime) = if bulk {
+        // The bulk keys travel as Foxglove's protobuf and the views are written so, decoded by
+        // the reader both by Foxglove's published classes and by the recording's own
+        // descriptor set; the rest is JSON.
+        let (schema_encoding, message_encoding, mime) = if schema.starts_with("foxglove.") {
             ("protobuf", "protobuf", "application/protobuf")
         } else {
             ("jsonschema", "json", "application/json")
@@ -445,7 +449,8 @@ fn a_walk_at_twice_the_wall_clock_keeps_every_process_in_step() {
         ],
     );
     let test_wall_s = started.elapsed().as_secs_f64();
-    let context = format!("report {report:#}\nstderr:\n{stderr}");
+    // The stderr first: it names what went wrong, and a long context is cut at its end.
+    let context = format!("stderr:\n{stderr}\nreport {report}");
     assert_eq!(code, Some(0), "{context}");
     assert_eq!(report["reached_goal"], true, "{context}");
     assert_eq!(report["time_scale"], 2.0);
@@ -1110,4 +1115,167 @@ fn children_named(launcher: u32, name: &str) -> Vec<u32> {
         }
     }
     found
+}
+
+#[test]
+#[ignore = "a walk of its own; run by tests/walk/run"]
+fn the_live_view_serves_foxglove_s_schemas_to_a_websocket_client() {
+    // Two steps on flat ground, `hexapod view` on the launcher's hub, and an independent
+    // Foxglove WebSocket client (Python websockets) subscribed to all it advertises.
+    let run = Launched::start("flat", &["--goal-distance", "0.6", "--max-steps", "2"]);
+    let (endpoint, _) = run.hub_endpoint();
+    let mut view = Command::new(binary("hexapod"))
+        .args(["view", "--listen", "127.0.0.1:0", "--duration", "150"])
+        .args(["--connect", &endpoint, "--config-dir"])
+        .arg(shipped_config())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut view_err = std::io::BufReader::new(view.stderr.take().unwrap());
+    let mut first = String::new();
+    std::io::BufRead::read_line(&mut view_err, &mut first).unwrap();
+    let at = first
+        .find("ws://")
+        .unwrap_or_else(|| panic!("no address: {first}"));
+    let url = first[at..].split(' ').next().unwrap().to_string();
+    let seen = python_reads(
+        "read_view.py",
+        &[
+            &url,
+            "120",
+            "/tf=20",
+            "/scene/robot=20",
+            "/scene/support=20",
+            "/scene/plan=1",
+            "/scene/footholds=1",
+            "/scene/profiles=1",
+            "hexapod/r1/perception/elevation_map=3",
+            "hexapod/r1/sensors/depth/image=3",
+            "hexapod/r1/planner/debug/cost_map=1",
+        ],
+    );
+    let (code, report, log) = run.finish();
+    let _ = view.kill();
+    let _ = view.wait();
+    // Two steps, then the step limit (exit 2) ends the walk short of its goal.
+    assert_eq!(code, Some(2), "{log}");
+    assert_eq!(report["steps"], 2, "{log}");
+    assert_eq!(seen["server"], "hexapod r1", "{seen}");
+    let channels = seen["channels"].as_object().unwrap();
+    // Every channel advertised from the start: the five bulk keys and the six views, each in
+    // its Foxglove protobuf schema.
+    let expected = [
+        ("/tf", "foxglove.FrameTransform", 20),
+        ("/scene/robot", "foxglove.SceneUpdate", 20),
+        ("/scene/support", "foxglove.SceneUpdate", 20),
+        ("/scene/plan", "foxglove.SceneUpdate", 1),
+        ("/scene/footholds", "foxglove.SceneUpdate", 1),
+        ("/scene/profiles", "foxglove.SceneUpdate", 1),
+        ("hexapod/r1/perception/elevation_map", "foxglove.Grid", 3),
+        ("hexapod/r1/sensors/depth/image", "foxglove.RawImage", 3),
+        ("hexapod/r1/planner/debug/cost_map", "foxglove.Grid", 1),
+        (
+            "hexapod/r1/sensors/depth/calibration",
+            "foxglove.CameraCalibration",
+            0,
+        ),
+        ("hexapod/r1/sensors/depth/points", "foxglove.PointCloud", 0),
+    ];
+    assert_eq!(channels.len(), expected.len(), "{seen}");
+    for (topic, schema, count) in expected {
+        let channel = &channels[topic];
+        assert_eq!(channel["schema"], schema, "{topic}: {channel}");
+        assert_eq!(channel["encoding"], "protobuf", "{topic}");
+        assert_eq!(channel["schema_encoding"], "protobuf", "{topic}");
+        assert_eq!(channel["errors"], 0, "{topic}: {channel}");
+        assert!(
+            channel["messages"].as_u64().unwrap() >= count,
+            "{topic}: {channel}"
+        );
+    }
+    // The transforms of both bodies, the estimate's and the truth's.
+    let frames = &channels["/tf"]["child_frames"];
+    for frame in ["body", "body_truth"] {
+        assert!(
+            frames.as_array().unwrap().iter().any(|f| f == frame),
+            "{frames}"
+        );
+    }
+    // The robot: its body box, one line list of six legs (12 points), six feet.
+    let robot = &channels["/scene/robot"]["last"]["entities"][0];
+    assert_eq!(robot["frame_id"], "body");
+    assert_eq!(
+        (robot["cubes"].as_u64(), robot["spheres"].as_u64()),
+        (Some(1), Some(6))
+    );
+    assert_eq!(robot["lines"], serde_json::json!([12]));
+    // The support polygon: the margin the servo's state gives, at D_stab or more as the
+    // walk measured it, and green for it.
+    let support = &channels["/scene/support"]["last"]["entities"][0];
+    let margin: f64 = support["metadata"]["stability_margin_m"]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(margin >= d_stab_m(), "{support}");
+    assert_eq!(
+        support["metadata"]["d_stab_m"],
+        format!("{:.4}", d_stab_m())
+    );
+    assert_eq!(
+        support["sphere_colours"][0],
+        serde_json::json!([0.1, 0.8, 0.2])
+    );
+    assert!(
+        report["min_stability_margin_m"].as_f64().unwrap() >= d_stab_m(),
+        "{log}"
+    );
+    // The plan: the body's path and three swing feet's, three footholds; one foothold search
+    // and one pair of profile lines (the profile and its trapezoid) per swing leg.
+    let plan = &channels["/scene/plan"]["last"]["entities"][0];
+    assert_eq!(plan["lines"].as_array().unwrap().len(), 4, "{plan}");
+    assert_eq!(plan["spheres"], 3);
+    let searches = channels["/scene/footholds"]["last"]["entities"]
+        .as_array()
+        .unwrap();
+    assert_eq!(searches.len(), 3, "{searches:?}");
+    for search in searches {
+        let candidates: u64 = search["metadata"]["candidates"]
+            .as_str()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert_eq!(
+            search["spheres"].as_u64().unwrap(),
+            candidates + 2,
+            "{search}"
+        );
+    }
+    let profiles = channels["/scene/profiles"]["last"]["entities"]
+        .as_array()
+        .unwrap();
+    assert_eq!(profiles.len(), 3, "{profiles:?}");
+    for profile in profiles {
+        let lines = profile["lines"].as_array().unwrap();
+        assert_eq!(lines.len(), 2, "{profile}");
+        assert!(
+            lines[0].as_u64().unwrap() >= 2 && lines[1] == 4,
+            "{profile}"
+        );
+    }
+    // The bulk as it travels: perception.toml's 4 m map of 0.025 m cells, the camera's image.
+    let map = &channels["hexapod/r1/perception/elevation_map"]["last"];
+    assert_eq!(map["column_count"], 160, "{map}");
+    assert_eq!(map["fields"], serde_json::json!(["height", "variance"]));
+    let image = &channels["hexapod/r1/sensors/depth/image"]["last"];
+    assert_eq!(
+        (
+            image["width"].as_u64(),
+            image["height"].as_u64(),
+            image["encoding"].as_str()
+        ),
+        (Some(320), Some(240), Some("16UC1"))
+    );
 }
