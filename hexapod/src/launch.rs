@@ -317,6 +317,8 @@ struct Tally {
     last_map_stamp_ns: u64,
     planned_steps: std::collections::BTreeSet<u64>,
     deadline_misses: u64,
+    /// The servo's control cycle work over the run, microseconds.
+    cycle_time_us: hexapod_model::stats::Percentiles,
     /// The furthest the servo's acceleration limit held a command off the plan.
     peak_accel_lag_m: f64,
     can_transport: String,
@@ -495,6 +497,7 @@ impl Tally {
 
     fn servo(&mut self, st: &ServoStatus) {
         self.deadline_misses = st.deadline_misses;
+        self.cycle_time_us = st.run_cycle_time_us;
         self.peak_accel_lag_m = self.peak_accel_lag_m.max(st.peak_accel_lag_m);
         self.can_transport = st.can_transport.clone();
         if let Some(f) = &st.fault {
@@ -1158,6 +1161,8 @@ fn report(
         "restarts": restarts,
         "speed_m_s": t.distance_m / duration_s,
         "servo_deadline_misses": t.deadline_misses,
+        // Each control cycle's work (the period is 1 / cycle_hz), over the whole run.
+        "servo_cycle_time_us": t.cycle_time_us,
         "servo_accel_lag_m": t.peak_accel_lag_m,
         "can_transport": t.can_transport,
         "cycle_hz": args.cycle_hz,

@@ -1186,8 +1186,12 @@ impl Message for SimTruth {
 pub struct ServoStatus {
     pub header: Header,
     pub cycle_hz: f64,
+    /// The control cycle's work over the last status period, microseconds.
     pub cycle_time_p50_us: f64,
     pub cycle_time_max_us: f64,
+    /// ... and over the whole run (to the microsecond), with the cycles counted.
+    #[serde(default)]
+    pub run_cycle_time_us: Percentiles,
     pub deadline_misses: u64,
     /// CAN transport in use (`socketcan` or `virtual`).
     pub can_transport: String,
@@ -1258,6 +1262,9 @@ impl Message for ServoStatus {
                 self.plan_latency_p99_ms,
             ],
         )?;
+        if !self.run_cycle_time_us.is_finite() {
+            return Err(Invalid::NotFiniteValue("run_cycle_time_us"));
+        }
         if let Some(ack) = &self.operator_ack {
             issued_by(&ack.issued_by)?;
         }

@@ -1,5 +1,6 @@
-//! Percentiles of a process's own timings (plan latency at the servo, the stages of a depth
-//! image in perception) over a bounded window of its latest samples, for its status.
+//! Percentiles of a process's own timings for its status: over a bounded window of its latest
+//! samples (plan latency at the servo, the stages of a depth image in perception), or over its
+//! whole run in fixed memory (the servo's cycle times, a thousand a second).
 
 use std::collections::VecDeque;
 
@@ -80,9 +81,98 @@ impl Percentiles {
     }
 }
 
+/// Every sample of a run in buckets of `bucket` width from 0 up to `limit` (the ones above
+/// counted apart): percentiles to a bucket's width, in fixed memory, however long the run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Histogram {
+    bucket: f64,
+    counts: Vec<u64>,
+    above: u64,
+    count: u64,
+    max: f64,
+}
+
+impl Histogram {
+    /// Buckets of `bucket` (positive) up to `limit`.
+    pub fn new(bucket: f64, limit: f64) -> Self {
+        let bucket = if bucket > 0.0 { bucket } else { 1.0 };
+        let n = (limit / bucket).ceil().clamp(1.0, 1e7) as usize;
+        Self {
+            bucket,
+            counts: vec![0; n],
+            above: 0,
+            count: 0,
+            max: 0.0,
+        }
+    }
+
+    /// Add a sample; a negative or non-finite one is ignored (returns false).
+    pub fn push(&mut self, sample: f64) -> bool {
+        if !(sample.is_finite() && sample >= 0.0) {
+            return false;
+        }
+        match self.counts.get_mut((sample / self.bucket) as usize) {
+            Some(c) => *c += 1,
+            None => self.above += 1,
+        }
+        self.count += 1;
+        self.max = self.max.max(sample);
+        true
+    }
+
+    /// p50 and p99 (nearest rank, as the upper edge of their bucket, at most the max) and the
+    /// exact max; zeros when there are no samples.
+    pub fn percentiles(&self) -> Percentiles {
+        let at = |q: f64| {
+            let rank = ((self.count as f64 * q).ceil() as u64).max(1);
+            let mut seen = 0;
+            for (k, c) in self.counts.iter().enumerate() {
+                seen += c;
+                if seen >= rank {
+                    return ((k + 1) as f64 * self.bucket).min(self.max);
+                }
+            }
+            self.max
+        };
+        if self.count == 0 {
+            return Percentiles::default();
+        }
+        Percentiles {
+            p50: at(0.5),
+            p99: at(0.99),
+            max: self.max,
+            count: self.count,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_histogram_s_percentiles_are_its_samples_to_a_bucket() {
+        let mut h = Histogram::new(1.0, 1000.0);
+        assert_eq!(h.percentiles(), Percentiles::default());
+        // 1000 samples 0.5, 1.5, ..., 999.5 and two beyond the limit.
+        for k in 0..1000 {
+            h.push(f64::from(k) + 0.5);
+        }
+        h.push(5000.0);
+        h.push(2500.0);
+        assert!(!h.push(f64::NAN) && !h.push(-1.0));
+        let p = h.percentiles();
+        // Of 1002, the 501st is 500.5 (bucket 500, upper edge 501), the 992nd 991.5.
+        assert_eq!((p.p50, p.p99, p.max, p.count), (501.0, 992.0, 5000.0, 1002));
+        // Everything beyond the limit: the max.
+        let mut high = Histogram::new(1.0, 10.0);
+        high.push(50.0);
+        high.push(70.0);
+        assert_eq!(
+            (high.percentiles().p50, high.percentiles().max),
+            (70.0, 70.0)
+        );
+    }
 
     #[test]
     fn nearest_rank_percentiles_of_the_latest_samples() {

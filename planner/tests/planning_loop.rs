@@ -129,6 +129,7 @@ fn a_restarted_planner_takes_up_the_operator_goal_from_the_servos_status() {
         cycle_hz: 1000.0,
         cycle_time_p50_us: 4.0,
         cycle_time_max_us: 9.0,
+        run_cycle_time_us: Default::default(),
         deadline_misses: 0,
         can_transport: "virtual".into(),
         fault: None,

@@ -23,7 +23,7 @@ use hexapod_model::messages::{
     Header, OperatorAck, OperatorCommand, OperatorGoal, OperatorVerb, RobotState, ServoStatus,
     StepComplete, StepPhase, StepPlan, Time, GROUND_FRAME,
 };
-use hexapod_model::stats::Window;
+use hexapod_model::stats::{Histogram, Window};
 use hexapod_model::{BodyPose, KinematicsError, LegId, RobotKinematics, Screws, YawPitchRoll};
 use nalgebra::Vector3;
 use thiserror::Error;
@@ -324,6 +324,8 @@ enum Stage {
 #[derive(Debug, Clone)]
 struct CycleStats {
     work_us: Vec<f64>,
+    /// Every cycle's work over the run, to the microsecond up to 20 ms.
+    run_work_us: Histogram,
     misses: u64,
     /// From each plan's put to its arrival here, the last [`PLAN_LATENCIES`].
     plan_latency_ms: Window,
@@ -333,6 +335,7 @@ impl Default for CycleStats {
     fn default() -> Self {
         Self {
             work_us: Vec::new(),
+            run_work_us: Histogram::new(1.0, 20_000.0),
             misses: 0,
             plan_latency_ms: Window::new(PLAN_LATENCIES),
         }
@@ -658,6 +661,7 @@ impl ServoLoop {
     /// measurements), for the status.
     pub fn record_cycle(&mut self, work_us: f64, missed: bool) {
         self.stats.work_us.push(work_us);
+        self.stats.run_work_us.push(work_us);
         self.stats.misses += u64::from(missed);
     }
 
@@ -1134,6 +1138,7 @@ impl ServoLoop {
                 cycle_hz: self.config.drives.cycle_hz,
                 cycle_time_p50_us: times.get(times.len() / 2).copied().unwrap_or(0.0),
                 cycle_time_max_us: times.last().copied().unwrap_or(0.0),
+                run_cycle_time_us: self.stats.run_work_us.percentiles(),
                 deadline_misses: self.stats.misses,
                 can_transport: self.transport.clone(),
                 fault: r.core.current_fault().map(ToString::to_string),

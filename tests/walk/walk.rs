@@ -127,6 +127,19 @@ fn assert_safe_walk_of(
         let share = cpu[name].as_f64().unwrap();
         assert!(share > 0.0 && share <= 2.0, "{name} CPU share {share}");
     }
+    // The servo's control cycles over the whole run: their work inside the period at the
+    // median, its percentiles in order.
+    let cycle = &report["servo_cycle_time_us"];
+    let at = |q: &str| cycle[q].as_f64().unwrap();
+    let period_us = 1e6 / report["cycle_hz"].as_f64().unwrap();
+    assert!(
+        cycle["count"].as_u64().unwrap() > 0
+            && at("p50") > 0.0
+            && at("p50") <= at("p99")
+            && at("p99") <= at("max")
+            && at("p50") < period_us,
+        "servo cycle time {cycle}"
+    );
     let latency = &report["perception_latency_ms"];
     let (p50, max) = (
         latency["p50"].as_f64().unwrap(),
