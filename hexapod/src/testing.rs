@@ -1,8 +1,7 @@
 //! Fixtures shared by the binary's unit tests.
 
 use hexapod_model::messages::{
-    self, ElevationMap, Grid, Header, PackedBytes, PackedElementField, Pose, RobotState, SimTruth,
-    StepPhase, Time, Vector2Msg, GROUND_FRAME,
+    self, ElevationMap, Grid, Header, RobotState, SimTruth, StepPhase, Time, GROUND_FRAME,
 };
 use hexapod_model::{BodyPose, YawPitchRoll};
 use nalgebra::Vector3;
@@ -59,20 +58,13 @@ pub fn robot_state_sample() -> (String, Vec<u8>) {
 
 /// The encoding and payload of a 4 x 3 elevation map as perception publishes it.
 pub fn elevation_map_sample() -> (String, Vec<u8>) {
-    let (columns, rows) = (4u32, 3u32);
-    let data: Vec<u8> = (0..columns * rows)
-        .flat_map(|i| [i as f32 * 0.01, 1e-4])
-        .flat_map(f32::to_le_bytes)
-        .collect();
-    let map = ElevationMap(Grid {
-        header: Header::new(Time::from_nanos(42), 1, GROUND_FRAME),
-        pose: Pose::identity(),
-        column_count: columns,
-        cell_size: Vector2Msg { x: 0.025, y: 0.025 },
-        row_stride: columns * 8,
-        cell_stride: 8,
-        fields: PackedElementField::float32_fields(&["height", "variance"]),
-        data: PackedBytes(data),
-    });
+    let map = ElevationMap(Grid::pack(
+        Header::new(Time::from_nanos(42), 1, GROUND_FRAME),
+        (0.0, 0.0),
+        0.025,
+        4,
+        ["height", "variance"],
+        (0..12).map(|i| [i as f32 * 0.01, 1e-4]),
+    ));
     (messages::encoding::<ElevationMap>(), messages::encode(&map))
 }

@@ -121,25 +121,30 @@ impl Histogram {
     }
 
     /// p50 and p99 (nearest rank, as the upper edge of their bucket, at most the max) and the
-    /// exact max; zeros when there are no samples.
+    /// exact max; zeros when there are no samples. One pass over the buckets: the servo asks on
+    /// its control thread.
     pub fn percentiles(&self) -> Percentiles {
-        let at = |q: f64| {
-            let rank = ((self.count as f64 * q).ceil() as u64).max(1);
-            let mut seen = 0;
-            for (k, c) in self.counts.iter().enumerate() {
-                seen += c;
-                if seen >= rank {
-                    return ((k + 1) as f64 * self.bucket).min(self.max);
-                }
-            }
-            self.max
-        };
         if self.count == 0 {
             return Percentiles::default();
         }
+        let rank = |q: f64| ((self.count as f64 * q).ceil() as u64).max(1);
+        let ranks = [rank(0.5), rank(0.99)];
+        let mut found = [self.max; 2];
+        let mut next = 0;
+        let mut seen = 0;
+        for (k, c) in self.counts.iter().enumerate() {
+            seen += c;
+            while next < 2 && seen >= ranks[next] {
+                found[next] = ((k + 1) as f64 * self.bucket).min(self.max);
+                next += 1;
+            }
+            if next == 2 {
+                break;
+            }
+        }
         Percentiles {
-            p50: at(0.5),
-            p99: at(0.99),
+            p50: found[0],
+            p99: found[1],
             max: self.max,
             count: self.count,
         }
