@@ -64,6 +64,8 @@ pub enum Invalid {
     },
     #[error("{0} is not finite")]
     NotFiniteValue(&'static str),
+    #[error("{field}.nsec {nsec} is not below 1000000000")]
+    Nanoseconds { field: &'static str, nsec: u32 },
     #[error("frame_id `{0}` must be non-empty printable ASCII")]
     FrameId(String),
     #[error("field `{field}` has unsupported numeric type {numeric_type}")]
@@ -162,6 +164,18 @@ impl Time {
 
     pub fn as_nanos(&self) -> u64 {
         u64::from(self.sec) * 1_000_000_000 + u64::from(self.nsec)
+    }
+
+    /// `nsec` is below a second, as Foxglove's and protobuf's timestamps require: a stamp of
+    /// 1 s and 3.7e9 ns would read as 4.7 s in one tool and be carried to 4 s 0.7e9 in another.
+    pub fn validate(&self, field: &'static str) -> Result<(), Invalid> {
+        if self.nsec >= 1_000_000_000 {
+            return Err(Invalid::Nanoseconds {
+                field,
+                nsec: self.nsec,
+            });
+        }
+        Ok(())
     }
 }
 
@@ -349,8 +363,9 @@ impl Header {
     }
 
     /// A frame id is printable ASCII without spaces, as a key-expression chunk and a Foxglove
-    /// frame name must be.
+    /// frame name must be; the stamp's nanoseconds are below a second.
     pub fn validate(&self) -> Result<(), Invalid> {
+        self.timestamp.validate("header.timestamp")?;
         let frame_id = &self.frame_id;
         if frame_id.is_empty() || !frame_id.bytes().all(|b| b.is_ascii_graphic()) {
             return Err(Invalid::FrameId(frame_id.to_owned()));
@@ -1267,6 +1282,7 @@ impl Message for ServoStatus {
         }
         if let Some(ack) = &self.operator_ack {
             issued_by(&ack.issued_by)?;
+            ack.timestamp.validate("operator_ack.timestamp")?;
         }
         if let Some(goal) = &self.operator_goal {
             goal.validate()?;

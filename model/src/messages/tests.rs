@@ -228,6 +228,24 @@ fn wrong_schema_malformed_json_and_nan_are_errors() {
 }
 
 #[test]
+fn a_stamp_of_a_second_or_more_in_nanoseconds_is_refused() {
+    // Foxglove's Timestamp carries such nanoseconds into seconds: the stamp would not mean
+    // one instant (the messages fuzz target found it in a protobuf cloud; its input is in the
+    // corpus).
+    let imu = |nsec| Imu {
+        header: Header::new(Time { sec: 1, nsec }, 0, "imu"),
+        orientation: YawPitchRoll::new(0.1, 0.0, 0.0),
+    };
+    assert!(decode::<Imu>(&encode(&imu(999_999_999)), None).is_ok());
+    let err = decode::<Imu>(&encode(&imu(1_000_000_000)), None).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("header.timestamp.nsec 1000000000 is not below 1000000000"),
+        "{err}"
+    );
+}
+
+#[test]
 fn a_step_plan_must_swing_a_tripod_for_positive_durations() {
     let configuration = FeaturedConfiguration {
         body_m: [0.0, 0.0, 0.7],
