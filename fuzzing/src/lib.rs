@@ -6,6 +6,7 @@
 //! the committed corpora in `corpus/<target>/` by `cargo test` (stable, in CI), and on one
 //! input by `cargo run -p hexapod-fuzzing -- TARGET FILE` to reproduce a crash.
 
+pub mod inputs;
 pub mod targets;
 
 /// A target: its name (the corpus folder and the cargo-fuzz binary) and its function.
@@ -43,6 +44,10 @@ pub const TARGETS: &[Target] = &[
     Target {
         name: "config",
         run: targets::config,
+    },
+    Target {
+        name: "recording",
+        run: targets::recording,
     },
 ];
 

@@ -153,12 +153,13 @@ pub fn config(data: &[u8]) {
 }
 
 /// A bus with three simulated drives and the master bringing them up, fed arbitrary frames
-/// between its own. The input is a stream of events: `0, id_lo, id_hi, len, data...` puts a
-/// frame on the bus (every drive and the master receive it), any other byte `k` lets `k % 8`
+/// between its own. The input is a stream of bus events ([`crate::inputs::BusEvents`]): a frame
+/// is put on the bus (every drive and the master receive it), a wait `k` lets `k % 8`
 /// milliseconds pass (each drive steps, the master polls what arrived). Whatever arrives,
 /// nothing panics, each drive's power state moves only along CiA 402's transitions, and its
 /// screw moves no faster than its speed limit.
 pub fn can_bus(data: &[u8]) {
+    use crate::inputs::{typed, BusEvent, BusEvents, Frame};
     use hexapod_bridge::canopen::NodeId;
     use hexapod_bridge::master::{BringUp, DriveSetup};
     use hexapod_bridge::simdrive::{DriveSettings, SimDrive};
@@ -197,7 +198,9 @@ pub fn can_bus(data: &[u8]) {
     }
     let (mut master, mut to_drives) = BringUp::start(setups, now_ms, 50, 500);
     let mut master_failed = false;
-    let mut rest = data;
+    let Ok(events) = typed::<BusEvents<Frame>>(data) else {
+        return;
+    };
     // Deliver frames to the drives, checking each one's state change.
     let deliver = |drives: &mut [SimDrive; 3], frames: &[CanFrame], now_ms: u64| {
         let mut out = Vec::new();
@@ -210,23 +213,17 @@ pub fn can_bus(data: &[u8]) {
         }
         out
     };
-    while let Some((&op, tail)) = rest.split_first() {
-        rest = tail;
-        if op == 0 {
-            let Some((&[lo, hi, len], tail)) = rest.split_first_chunk::<3>() else {
-                return;
-            };
-            let len = usize::from(len % 9).min(tail.len());
-            let frame = CanFrame::new(
-                u32::from(u16::from_le_bytes([lo, hi]) & 0x7FF),
-                &tail[..len],
-            )
-            .expect("11 bits and 8 bytes at most");
-            rest = &tail[len..];
-            to_master.push(frame);
-            to_master.extend(deliver(&mut drives, &[frame], now_ms));
-            continue;
-        }
+    for event in events.0 {
+        let op = match event {
+            BusEvent::Frame(Frame { id, data }) => {
+                let frame =
+                    CanFrame::new(u32::from(id), &data).expect("11 bits and 8 bytes at most");
+                to_master.push(frame);
+                to_master.extend(deliver(&mut drives, &[frame], now_ms));
+                continue;
+            }
+            BusEvent::Wait(op) => op,
+        };
         let dt_ms = u64::from(op % 8);
         now_ms += dt_ms;
         let frames = std::mem::take(&mut to_drives);
@@ -287,13 +284,14 @@ fn check_transition(from: hexapod_bridge::cia402::State, to: hexapod_bridge::cia
 }
 
 /// The servo's plan acceptance and the cycles after it, on well-typed plans: the planner's
-/// first step on flat ground (the servo's fixture) with its numbers changed by the input, each
-/// change 11 bytes (an operation, which number, eight bytes of value: set to any finite value,
-/// scale, or add). Whatever the plan, nothing panics; a plan taken is run for up to 3 s of
+/// first step on flat ground (the servo's fixture) with its numbers changed by the input's
+/// edits ([`crate::inputs::PlanEdits`]: which number, set to any finite value, scaled or
+/// shifted). Whatever the plan, nothing panics; a plan taken is run for up to 3 s of
 /// 1 ms cycles (the drives at their commands, no load), and every command is within the screw
 /// bounds, every change within the screw speed and every change of rate within the screw
 /// acceleration, until the step ends or the servo faults.
 pub fn servo_plan(data: &[u8]) {
+    use crate::inputs::{typed, Edit, PlanEdit, PlanEdits};
     use hexapod_servo::testing::FirstStep;
     use hexapod_servo::ServoCore;
     use std::sync::OnceLock;
@@ -309,15 +307,16 @@ pub fn servo_plan(data: &[u8]) {
     let mut numbers = Vec::new();
     numbers_of(&mut json, &mut numbers);
     let count = numbers.len();
-    for change in data.chunks_exact(11) {
-        let index = usize::from(u16::from_le_bytes([change[1], change[2]])) % count;
-        let raw = f64::from_le_bytes(change[3..11].try_into().expect("eight bytes"));
-        let number = &mut *numbers[index];
+    let Ok(PlanEdits(edits)) = typed::<PlanEdits>(data) else {
+        return;
+    };
+    for PlanEdit { edit, index, value } in edits {
+        let number = &mut *numbers[usize::from(index) % count];
         let old = number.as_f64().unwrap_or(0.0);
-        let new = match change[0] % 3 {
-            0 => raw,
-            1 => old * raw,
-            _ => old + raw,
+        let new = match edit {
+            Edit::Set => value,
+            Edit::Scale => old * value,
+            Edit::Shift => old + value,
         };
         // Only what JSON can carry reaches the servo (the decoder takes JSON).
         let Some(new) = serde_json::Number::from_f64(new) else {
@@ -403,13 +402,14 @@ fn numbers_of<'a>(value: &'a mut serde_json::Value, out: &mut Vec<&'a mut serde_
 /// during a planned step: brought up and standing on flat ground, given the fixture plan, then
 /// run millisecond by millisecond with the input's frames delivered to it beside the drives'
 /// own (forged position and current feedback, statuswords, SDO answers, EMCYs, heartbeats, NMT).
-/// The input's first byte picks where in the step it starts (at 0-5 s, a second apart); then it
-/// is a stream of events: `0, bus, id_lo, id_hi, len, data...` delivers a frame from bus
-/// `bus % 6`, any other byte `k` lets `k % 32` milliseconds pass (0.5 s of them at most).
+/// The input ([`crate::inputs::LoopInput`]) says where in the step it starts (at 0-5 s, a
+/// second apart), then is a stream of events: a frame delivered from bus `bus % 6`, or a wait
+/// `k` that lets `k % 32` milliseconds pass (0.5 s of them at most).
 /// Whatever it receives, nothing panics and every target the loop sends a drive is within that
 /// screw's bounds; the loop may fault and quick-stop, and then sends no target at all. 0.2 s
 /// more are run after the input, then it ends.
 pub fn servo_loop(data: &[u8]) {
+    use crate::inputs::{typed, BusEvent, Frame, LoopInput, RoutedFrame};
     use hexapod_bridge::CanFrame;
     use hexapod_servo::testing::{DriveRig, FirstStep};
 
@@ -438,10 +438,10 @@ pub fn servo_loop(data: &[u8]) {
             kept
         };
     }
-    let Some((&second, data)) = data.split_first() else {
+    let Ok(LoopInput { start_s, events }) = typed::<LoopInput>(data) else {
         return;
     };
-    let mut rig = ALONG_THE_STEP.with(|kept| kept[usize::from(second) % kept.len()].fork());
+    let mut rig = ALONG_THE_STEP.with(|kept| kept[usize::from(start_s) % kept.len()].fork());
     let leg = &rig.kinematics.leg;
     let (lo, hi) = (leg.screw_min_m, leg.screw_max_m);
     let mut checked = 0;
@@ -458,35 +458,32 @@ pub fn servo_loop(data: &[u8]) {
         }
         checked = rig.targets.len();
     };
-    let mut rest = data;
     let buses = rig.layout.len();
     // The input's time, then a little more: a fuzzer's long input costs no more than that.
     let input_end_ms = rig.now_ms + 500;
-    while let Some((&op, tail)) = rest.split_first() {
-        rest = tail;
-        if op == 0 {
-            let Some((&[bus, id_lo, id_hi, len], tail)) = rest.split_first_chunk::<4>() else {
-                break;
-            };
-            let len = usize::from(len % 9).min(tail.len());
-            let (payload, tail) = tail.split_at(len);
-            rest = tail;
-            let id = u32::from(u16::from_le_bytes([id_lo, id_hi]) & 0x7ff);
-            if let Ok(frame) = CanFrame::new(id, payload) {
-                let now_ms = rig.now_ms;
-                rig.servo.receive(usize::from(bus) % buses, &frame, now_ms);
-            }
-        } else {
-            if rig.now_ms >= input_end_ms {
-                break;
-            }
-            for _ in 0..op % 32 {
-                if rig.try_tick().is_err() {
-                    check(&rig);
-                    return;
+    for event in events.0 {
+        match event {
+            BusEvent::Frame(RoutedFrame {
+                bus,
+                frame: Frame { id, data },
+            }) => {
+                if let Ok(frame) = CanFrame::new(u32::from(id), &data) {
+                    let now_ms = rig.now_ms;
+                    rig.servo.receive(usize::from(bus) % buses, &frame, now_ms);
                 }
             }
-            check(&rig);
+            BusEvent::Wait(op) => {
+                if rig.now_ms >= input_end_ms {
+                    break;
+                }
+                for _ in 0..op % 32 {
+                    if rig.try_tick().is_err() {
+                        check(&rig);
+                        return;
+                    }
+                }
+                check(&rig);
+            }
         }
     }
     for _ in 0..200 {
@@ -495,4 +492,95 @@ pub fn servo_loop(data: &[u8]) {
         }
     }
     check(&rig);
+}
+
+/// A recording as `hexapod replay` and `hexapod plot` read it: the input is the file's bytes
+/// (empty, truncated, corrupt, chunks that claim what they do not hold). What the reader
+/// accepts holds at least one sample, in log time order, no more than the file's readable
+/// messages (the views are left out, a torn end is dropped); its series (the
+/// plot's) has one body position and one set of screws per time, times from zero on in order,
+/// and margins only at those times. What recovery accepts is a whole MCAP file holding exactly
+/// the messages it counted: the input's first ones, unchanged.
+pub fn recording(data: &[u8]) {
+    // Not `mcap::MessageStream` on the input: it reserves what a chunk's record claims (see
+    // `mcap_read`). The recovered file, written by the recorder's writer, it reads.
+    use hexapod_recording::mcap_read::Messages;
+    use hexapod_recording::record::{read_samples, recover, ENCODING_KEY};
+    use hexapod_recording::series::series_of;
+
+    let path = Path::new("fuzzed.mcap");
+    if let Ok(samples) = read_samples(data, path) {
+        assert!(!samples.is_empty(), "a recording read with no samples");
+        assert!(
+            samples
+                .windows(2)
+                .all(|w| w[0].log_time_ns <= w[1].log_time_ns),
+            "samples out of log time order"
+        );
+        let readable = Messages::new(data)
+            .expect("the reader read it as MCAP")
+            .take_while(Result::is_ok)
+            .count();
+        assert!(
+            samples.len() <= readable,
+            "{} samples from {readable} readable messages",
+            samples.len()
+        );
+        if let Ok((series, _map)) = series_of(&samples) {
+            let n = series.t_s.len();
+            assert!(n > 0, "a series with no times");
+            assert_eq!(series.body_m.len(), n, "body positions against times");
+            assert_eq!(series.screws_m.len(), n, "screws against times");
+            assert!(
+                series.feet_m.is_empty() || series.feet_m.len() == n,
+                "feet against times"
+            );
+            assert!(
+                series.t_s[0] >= 0.0 && series.t_s.windows(2).all(|w| w[0] <= w[1]),
+                "times out of order"
+            );
+            assert!(
+                series.margin_m.iter().all(|(t, _)| series.t_s.contains(t)),
+                "a margin at no sample's time"
+            );
+        }
+    }
+    let mut fixed = std::io::Cursor::new(Vec::new());
+    let Ok(recovered) = recover(data, path, &mut fixed) else {
+        return;
+    };
+    let fixed = fixed.into_inner();
+    let again: Vec<_> = mcap::MessageStream::new(&fixed)
+        .expect("a recovered file is MCAP")
+        .map(|m| m.expect("a recovered file reads whole"))
+        .collect();
+    assert_eq!(
+        again.len() as u64,
+        recovered.messages,
+        "recovery counted other messages than it wrote"
+    );
+    assert!(
+        mcap::Summary::read(&fixed)
+            .expect("a recovered file's summary reads")
+            .is_some(),
+        "a recovered file without a summary"
+    );
+    let original = Messages::new(data).expect("recovery read it as MCAP");
+    for (theirs, ours) in original.zip(&again) {
+        let theirs = theirs.expect("recovery stopped before a damaged record");
+        assert_eq!(
+            (
+                theirs.channel.topic.as_str(),
+                theirs.log_time,
+                &theirs.data[..]
+            ),
+            (ours.channel.topic.as_str(), ours.log_time, &ours.data[..]),
+            "a recovered message differs from the original"
+        );
+        assert_eq!(
+            theirs.channel.metadata.get(ENCODING_KEY),
+            ours.channel.metadata.get(ENCODING_KEY),
+            "a recovered channel lost its encoding"
+        );
+    }
 }

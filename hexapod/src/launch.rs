@@ -662,13 +662,13 @@ fn start_recorder(
     keys: &Keys,
     path: &Path,
     stop: tokio::sync::watch::Receiver<bool>,
-) -> Result<tokio::task::JoinHandle<Result<crate::record::RecordStats>>> {
-    let views = crate::foxglove::Views::from_set(set)?;
+) -> Result<tokio::task::JoinHandle<Result<hexapod_recording::record::RecordStats>>> {
+    let views = hexapod_recording::views::Views::from_set(set)?;
     let session = session.clone();
     // The stack's topics; not the virtual CAN buses' frames (thousands a second).
     let keys: Vec<String> = Topic::ALL.iter().map(|t| keys.topic(*t)).collect();
     let path = path.to_owned();
-    let limits = crate::record::RateLimits::from_config(&set.record);
+    let limits = hexapod_recording::record::RateLimits::from_config(&set.record);
     Ok(tokio::spawn(async move {
         crate::recording::record_until(&session, &keys, &path, (views, limits), stop, false)
             .await
@@ -1212,7 +1212,7 @@ async fn stop(m: &mut Member, label: &str) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testing::truth_with;
+    use hexapod_recording::testing::truth_with;
 
     #[test]
     fn the_transport_is_socketcan_only_where_every_interface_exists() {

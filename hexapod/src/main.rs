@@ -2,7 +2,6 @@
 //! kinematics, terrain, offline mapping and planning, record, replay, monitor, echo and plots.
 
 mod deploy;
-mod foxglove;
 mod launch;
 mod live;
 mod mapping;
@@ -10,11 +9,8 @@ mod monitor;
 mod operator;
 mod planning;
 mod plot;
-mod record;
 mod recording;
 mod suite;
-#[cfg(test)]
-mod testing;
 mod up;
 mod view;
 
@@ -405,9 +401,9 @@ pub(crate) fn plot_recording(
     recording: &std::path::Path,
     out: &std::path::Path,
 ) -> Result<Vec<std::path::PathBuf>> {
-    let bytes = record::read_file(recording)?;
-    let samples = record::read_samples(&bytes, recording)?;
-    let (series, map) = plot::series_of(&samples)?;
+    let bytes = hexapod_recording::record::read_file(recording)?;
+    let samples = hexapod_recording::record::read_samples(&bytes, recording)?;
+    let (series, map) = hexapod_recording::series::series_of(&samples)?;
     plot::plot(
         &series,
         map.as_ref(),
@@ -569,7 +565,7 @@ fn run(cli: Cli) -> Result<()> {
             // The robot drawn in the recording's scene, when the configuration loads.
             let views = ConfigSet::load(&config.config_dir)
                 .ok()
-                .and_then(|set| foxglove::Views::from_set(&set).ok())
+                .and_then(|set| hexapod_recording::views::Views::from_set(&set).ok())
                 .unwrap_or_default();
             recording::record(&config.config_dir, views, &args)?;
         }

@@ -13,8 +13,8 @@ use hexapod_node::SessionArgs;
 use tokio::sync::{mpsc, watch};
 use zenoh::bytes::Encoding;
 
-use crate::foxglove::Views;
-use crate::record::{read_file, read_samples, RateLimits, RecordStats, Recorder};
+use hexapod_recording::record::{read_file, read_samples, RateLimits, RecordStats, Recorder};
+use hexapod_recording::views::Views;
 
 #[derive(Debug, Args)]
 pub struct RecordArgs {
@@ -123,8 +123,8 @@ fn recover(input: &Path, output: &Path) -> Result<()> {
     let bytes = read_file(input)?;
     let file = std::fs::File::create(output)
         .with_context(|| format!("{}: cannot create", output.display()))?;
-    let recovered = crate::record::recover(&bytes, std::io::BufWriter::new(file))
-        .with_context(|| format!("recovering {}", input.display()))?;
+    let recovered =
+        hexapod_recording::record::recover(&bytes, input, std::io::BufWriter::new(file))?;
     eprintln!(
         "record: recovered {} messages from {} into {}{}",
         recovered.messages,

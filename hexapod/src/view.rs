@@ -1,7 +1,7 @@
 //! `hexapod view`: a robot's stack live in Foxglove. The `foxglove` crate's own WebSocket server
 //! (Foxglove's live protocol, `foxglove.sdk.v1`) serves, under the keys they travel on,
 //! the bulk data as it already is (Foxglove's protobuf: the depth image and its calibration,
-//! the cloud, the elevation and cost maps), and the views [`crate::foxglove`] makes of the
+//! the cloud, the elevation and cost maps), and the views [`hexapod_recording::views`] makes of the
 //! other messages (the transforms, the robot, its support polygon and margin, the plan, the
 //! footholds and the terrain profiles). In Foxglove: Open connection, `ws://HOST:PORT`.
 //!
@@ -25,7 +25,7 @@ use hexapod_node::SessionArgs;
 use thiserror::Error;
 use tokio::sync::mpsc;
 
-use crate::foxglove::{View, ViewMessage, Views, VIEW_TOPICS};
+use hexapod_recording::views::{View, ViewMessage, Views, VIEW_TOPICS};
 
 #[derive(Debug, Args)]
 pub struct ViewArgs {
@@ -287,7 +287,7 @@ pub fn view(config_dir: &Path, args: &ViewArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testing;
+    use hexapod_recording::testing;
 
     fn core() -> LiveView {
         LiveView::new(Keys::new("r1").unwrap(), Views::new(None, Some(0.125)))

@@ -6,7 +6,7 @@
 //! bulk messages their Foxglove protobuf schema (`foxglove.PointCloud`, `foxglove.Grid`: schema
 //! and message encoding `protobuf`, the schema's `FileDescriptorSet` from the `foxglove` crate),
 //! so Foxglove decodes and draws them natively. Each channel's metadata keeps the sample's Zenoh
-//! encoding, which replay publishes again. The Foxglove views of [`crate::foxglove`] are added
+//! encoding, which replay publishes again. The Foxglove views of [`crate::views`] are added
 //! beside them (`/tf` and the `/scene/...` topics, protobuf in Foxglove's schemas).
 //!
 //! A recording keeps at most record.toml's rate of the topics it limits ([`RateLimits`]: the
@@ -26,12 +26,15 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
-use anyhow::{bail, Context, Result};
 use hexapod_model::config::RecordConfig;
 use hexapod_model::keys::{parse_topic, Topic};
 use hexapod_model::messages;
 
-use crate::foxglove::{View, ViewMessage, Views};
+use crate::mcap_read::Messages;
+use crate::views::{View, ViewMessage, Views};
+use crate::RecordingError;
+
+type Result<T, E = RecordingError> = std::result::Result<T, E>;
 
 /// The longest a chunk stays open, seconds of log time.
 pub const CHUNK_PERIOD_S: f64 = 1.0;
@@ -133,10 +136,12 @@ impl Seek for SyncedFile {
 impl Recorder<BufWriter<SyncedFile>> {
     /// Create (or truncate) `path`, adding the samples' `views`.
     pub fn create(path: &Path, views: Views) -> Result<Self> {
-        let file =
-            File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
+        let file = File::create(path).map_err(|source| RecordingError::Io {
+            path: path.to_owned(),
+            action: "create",
+            source,
+        })?;
         Self::new(BufWriter::new(SyncedFile(file)), views)
-            .with_context(|| format!("{}: cannot start the recording", path.display()))
     }
 }
 
@@ -307,7 +312,11 @@ pub struct Recorded<'a> {
 
 /// The bytes of a recording file.
 pub fn read_file(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))
+    std::fs::read(path).map_err(|source| RecordingError::Io {
+        path: path.to_owned(),
+        action: "read",
+        source,
+    })
 }
 
 /// The samples of a recording (`bytes`, read from `path`) as they were published (its Foxglove
@@ -315,9 +324,11 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>> {
 pub fn read_samples<'a>(bytes: &'a [u8], path: &Path) -> Result<Vec<Recorded<'a>>> {
     let mut out = Vec::new();
     let mut legacy_refused = 0u64;
-    for message in mcap::MessageStream::new(bytes)
-        .with_context(|| format!("{}: not an MCAP file", path.display()))?
-    {
+    let stream = Messages::new(bytes).map_err(|source| RecordingError::NotMcap {
+        path: path.to_owned(),
+        source,
+    })?;
+    for message in stream {
         let message = match message {
             Ok(message) => message,
             // A recorder killed mid-chunk leaves a torn end: keep what came before it.
@@ -325,7 +336,12 @@ pub fn read_samples<'a>(bytes: &'a [u8], path: &Path) -> Result<Vec<Recorded<'a>
                 tracing::warn!("{}: stopped at a damaged record: {e}", path.display());
                 break;
             }
-            Err(e) => bail!("{}: a damaged record: {e}", path.display()),
+            Err(source) => {
+                return Err(RecordingError::Damaged {
+                    path: path.to_owned(),
+                    source,
+                })
+            }
         };
         let Some(encoding) = message.channel.metadata.get(ENCODING_KEY) else {
             continue;
@@ -368,7 +384,9 @@ pub fn read_samples<'a>(bytes: &'a [u8], path: &Path) -> Result<Vec<Recorded<'a>
         );
     }
     if out.is_empty() {
-        bail!("{}: no recorded samples", path.display());
+        return Err(RecordingError::NoSamples {
+            path: path.to_owned(),
+        });
     }
     Ok(out)
 }
@@ -381,10 +399,10 @@ pub struct Recovered {
     pub damaged: Option<String>,
 }
 
-/// Rewrite what `bytes` (a recording cut short: a recorder killed, a power cut) holds up to its
+/// Rewrite what `bytes` (read from `path`: a recording cut short: a recorder killed, a power cut) holds up to its
 /// first damaged record into `sink` as a whole MCAP file, summary and all: every message with
 /// its channel and schema, in the order written.
-pub fn recover<W: Write + Seek>(bytes: &[u8], sink: W) -> Result<Recovered> {
+pub fn recover<W: Write + Seek>(bytes: &[u8], path: &Path, sink: W) -> Result<Recovered> {
     let mut writer = mcap::WriteOptions::new()
         .profile("")
         .library(concat!(
@@ -397,13 +415,17 @@ pub fn recover<W: Write + Seek>(bytes: &[u8], sink: W) -> Result<Recovered> {
         messages: 0,
         damaged: None,
     };
-    for message in mcap::MessageStream::new(bytes).context("not an MCAP file")? {
+    let stream = Messages::new(bytes).map_err(|source| RecordingError::NotMcap {
+        path: path.to_owned(),
+        source,
+    })?;
+    for message in stream {
         match message {
             Ok(message) => {
                 writer.write(&message)?;
                 recovered.messages += 1;
             }
-            Err(e) if recovered.messages == 0 => bail!("no message to recover: {e}"),
+            Err(e) if recovered.messages == 0 => return Err(RecordingError::NothingToRecover(e)),
             Err(e) => {
                 recovered.damaged = Some(e.to_string());
                 break;
@@ -582,7 +604,7 @@ mod tests {
             "a torn file has no summary"
         );
         let mut fixed = Cursor::new(Vec::new());
-        let recovered = recover(&torn, &mut fixed).unwrap();
+        let recovered = recover(&torn, Path::new("torn.mcap"), &mut fixed).unwrap();
         // Every state sample and its /tf and /scene/support views up to the clock's cut.
         assert_eq!(recovered.messages, 3 * 35);
         let bytes = fixed.into_inner();
@@ -599,7 +621,12 @@ mod tests {
             .collect();
         assert_eq!(states, (0..35).collect::<Vec<_>>());
         // Not MCAP at all: an error, not a panic.
-        assert!(recover(b"not a recording", Cursor::new(Vec::new())).is_err());
+        assert!(recover(
+            b"not a recording",
+            Path::new("x.mcap"),
+            Cursor::new(Vec::new())
+        )
+        .is_err());
     }
 
     fn map(seq: u64) -> messages::ElevationMap {

@@ -1,4 +1,5 @@
-//! Fixtures shared by the binary's unit tests.
+//! Fixtures for the tests of the recordings, the views and the tools that use them (the
+//! `hexapod` binary's): messages as the stack publishes them.
 
 use hexapod_model::messages::{
     self, ElevationMap, Grid, Header, RobotState, SimTruth, StepPhase, Time, GROUND_FRAME,
