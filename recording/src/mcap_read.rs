@@ -6,7 +6,9 @@
 //! a record claiming 8e18 bytes aborted `hexapod replay` and `hexapod plot` ("memory allocation
 //! of 8028075772678730257 bytes failed"; found by the `recording` fuzz target). This reader
 //! refuses such a record ([`MAX_RECORD_BYTES`]), and otherwise yields what `MessageStream`
-//! yields: every message with its channel and schema, in file order, up to the data's end.
+//! yields: every message with its channel and schema, in file order, up to the data's end. As
+//! `MessageStream` does, it refuses a channel or schema id given to two different ones: the
+//! `mcap` writer panics on such a channel, and `hexapod record --recover` writes what this reads.
 
 use std::borrow::Cow;
 use std::collections::HashMap;
@@ -69,7 +71,16 @@ impl<'a> Messages<'a> {
                         encoding: header.encoding,
                         data: Cow::Owned(data.into_owned()),
                     };
-                    self.schemas.insert(schema.id, Arc::new(schema));
+                    // A summary repeats a schema; one id for two schemas is no recording's.
+                    match self.schemas.get(&schema.id) {
+                        Some(known) if **known != schema => {
+                            return Some(Err(McapError::ConflictingSchemas(schema.name)))
+                        }
+                        Some(_) => {}
+                        None => {
+                            self.schemas.insert(schema.id, Arc::new(schema));
+                        }
+                    }
                 }
                 Ok(Record::Channel(channel)) => {
                     let schema = match channel.schema_id {
@@ -86,7 +97,15 @@ impl<'a> Messages<'a> {
                         message_encoding: channel.message_encoding,
                         metadata: channel.metadata,
                     };
-                    self.channels.insert(channel.id, Arc::new(channel));
+                    match self.channels.get(&channel.id) {
+                        Some(known) if **known != channel => {
+                            return Some(Err(McapError::ConflictingChannels(channel.topic)))
+                        }
+                        Some(_) => {}
+                        None => {
+                            self.channels.insert(channel.id, Arc::new(channel));
+                        }
+                    }
                 }
                 Ok(Record::Message { header, data }) => {
                     let Some(channel) = self.channels.get(&header.channel_id) else {
@@ -233,6 +252,29 @@ mod tests {
         let read: Vec<_> = Messages::new(&bytes).unwrap().collect();
         assert!(
             matches!(read[1], Err(McapError::UnknownChannel(0, 9))),
+            "{read:?}"
+        );
+    }
+
+    #[test]
+    fn a_channel_id_given_to_another_channel_is_an_error() {
+        // Channel 1 again, its topic "u": the first message was on "t".
+        let bytes = file_with_chunk(|inner| {
+            let mut channel = Vec::new();
+            channel.extend(1u16.to_le_bytes());
+            channel.extend(0u16.to_le_bytes());
+            for s in ["u", "json"] {
+                channel.extend((s.len() as u32).to_le_bytes());
+                channel.extend(s.as_bytes());
+            }
+            channel.extend(0u32.to_le_bytes());
+            inner.push(0x04);
+            inner.extend((channel.len() as u64).to_le_bytes());
+            inner.extend(channel);
+        });
+        let read: Vec<_> = Messages::new(&bytes).unwrap().collect();
+        assert!(
+            matches!(&read[1], Err(McapError::ConflictingChannels(topic)) if topic == "u"),
             "{read:?}"
         );
     }
