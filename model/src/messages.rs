@@ -759,7 +759,9 @@ impl Grid {
         if !(cx.is_finite() && cx > 0.0 && cy.is_finite() && cy > 0.0) {
             return Err(Invalid::CellSize(cx, cy));
         }
-        if self.row_stride != self.column_count * self.cell_stride {
+        // In u64: the product of two u32 wraps, and a wrapped one can equal a small stride.
+        if u64::from(self.row_stride) != u64::from(self.column_count) * u64::from(self.cell_stride)
+        {
             return Err(Invalid::RowStride {
                 row_stride: self.row_stride,
                 column_count: self.column_count,

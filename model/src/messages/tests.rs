@@ -198,6 +198,17 @@ fn a_map_round_trips_and_checks_its_strides() {
         err.to_string().contains("no float32 field `variance`"),
         "{err}"
     );
+    // 2^29 + 1 columns of 8 bytes are 2^32 + 8 bytes a row: wrapped in u32, the row stride 8
+    // of a one-column map (found by the messages fuzz target's corpus, replayed with overflow
+    // checks). Taken, the map would claim half a billion columns over 20 cells.
+    let mut bad = map(1, 20);
+    bad.0.column_count = (1 << 29) + 1;
+    let err = decode::<ElevationMap>(&encode(&bad), None).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("row_stride 8 != column_count 536870913"),
+        "{err}"
+    );
 }
 
 #[test]
