@@ -148,6 +148,21 @@ impl Iterator for Messages<'_> {
 mod tests {
     use super::*;
 
+    /// Channel record 1 on `topic`: no schema, encoding "json", no metadata.
+    fn channel_record(out: &mut Vec<u8>, topic: &str) {
+        let mut channel = Vec::new();
+        channel.extend(1u16.to_le_bytes());
+        channel.extend(0u16.to_le_bytes());
+        for s in [topic, "json"] {
+            channel.extend((s.len() as u32).to_le_bytes());
+            channel.extend(s.as_bytes());
+        }
+        channel.extend(0u32.to_le_bytes());
+        out.push(0x04);
+        out.extend((channel.len() as u64).to_le_bytes());
+        out.extend(channel);
+    }
+
     /// A file with one channel and one message in a zstd chunk, as the recorder writes them,
     /// and whatever `records` adds to the chunk's records before it is compressed.
     fn file_with_chunk(records: impl FnOnce(&mut Vec<u8>)) -> Vec<u8> {
@@ -160,16 +175,7 @@ mod tests {
         // Header: profile "", library "".
         record(&mut out, 0x01, &[0; 8]);
         let mut inner = Vec::new();
-        // Channel 1, no schema, topic "t", encoding "json", no metadata.
-        let mut channel = Vec::new();
-        channel.extend(1u16.to_le_bytes());
-        channel.extend(0u16.to_le_bytes());
-        for s in ["t", "json"] {
-            channel.extend((s.len() as u32).to_le_bytes());
-            channel.extend(s.as_bytes());
-        }
-        channel.extend(0u32.to_le_bytes());
-        record(&mut inner, 0x04, &channel);
+        channel_record(&mut inner, "t");
         // Message on channel 1, sequence 1, log time 5, publish time 5, data "{}".
         let mut message = Vec::new();
         message.extend(1u16.to_le_bytes());
@@ -259,19 +265,7 @@ mod tests {
     #[test]
     fn a_channel_id_given_to_another_channel_is_an_error() {
         // Channel 1 again, its topic "u": the first message was on "t".
-        let bytes = file_with_chunk(|inner| {
-            let mut channel = Vec::new();
-            channel.extend(1u16.to_le_bytes());
-            channel.extend(0u16.to_le_bytes());
-            for s in ["u", "json"] {
-                channel.extend((s.len() as u32).to_le_bytes());
-                channel.extend(s.as_bytes());
-            }
-            channel.extend(0u32.to_le_bytes());
-            inner.push(0x04);
-            inner.extend((channel.len() as u64).to_le_bytes());
-            inner.extend(channel);
-        });
+        let bytes = file_with_chunk(|inner| channel_record(inner, "u"));
         let read: Vec<_> = Messages::new(&bytes).unwrap().collect();
         assert!(
             matches!(&read[1], Err(McapError::ConflictingChannels(topic)) if topic == "u"),
